@@ -1,0 +1,74 @@
+"""Attack and vulnerable zones, locking, missiles and hits (paper Fig. 1-2, section 3.1).
+
+Staging: a target held in the shooter's attack zone (measured range <= d_ac, attack angle <=
+theta_ac) for ``lock_steps`` consecutive steps is locked; the shooter then fires one missile at
+its longest-held lock.  The missile is resolved in the same step (flight time is below dt):
+it hits with ``p_hit_tail`` when the shooter sits in the target's vulnerable zone (range <= d_de,
+defend angle <= theta_de) and ``p_hit`` otherwise, times ``jam_hit_factor`` when the shooter is
+jammed.  A UAV with its jammer on cannot hold a lock (its emitter is busy): locks reset.
+Leaving the arena or coming within ``collision_radius`` of any other UAV destroys a UAV.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def out_of_arena(pos: np.ndarray, alive: np.ndarray, half_size: float) -> np.ndarray:
+    """Live UAVs (B, A) outside the square arena."""
+    return alive & (np.abs(pos) > half_size).any(axis=-1)
+
+
+def collided(dist: np.ndarray, alive: np.ndarray, radius: float) -> np.ndarray:
+    """Live UAVs (B, A) within ``radius`` of another live UAV of either team."""
+    n = dist.shape[-1]
+    close = (dist < radius) & ~np.eye(n, dtype=bool)[None]
+    return alive & (close & alive[:, None, :]).any(axis=-1)
+
+
+def in_attack_zone(
+    range_meas: np.ndarray, cos_ac: np.ndarray, attack_range: float, cos_half_angle: float
+) -> np.ndarray:
+    """(B, A, A): j inside i's attack cone as i's fire control sees it."""
+    return (range_meas <= attack_range) & (cos_ac >= cos_half_angle)
+
+
+def in_vulnerable_zone(
+    dist: np.ndarray, cos_de: np.ndarray, vulnerable_range: float, cos_half_angle: float
+) -> np.ndarray:
+    """(B, A, A): i inside j's vulnerable tail cone (true geometry)."""
+    return (dist <= vulnerable_range) & (cos_de >= cos_half_angle)
+
+
+def update_locks(lock: np.ndarray, tracking: np.ndarray) -> np.ndarray:
+    """Lock counters (B, A, A): +1 while tracked, back to 0 the moment the track is lost."""
+    return np.where(tracking, lock + 1, 0)
+
+
+def choose_shots(
+    lock: np.ndarray, cos_ac: np.ndarray, can_fire: np.ndarray, lock_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each shooter with a mature lock fires at the longest-held one (ties: nearest the nose).
+
+    Returns ``fired`` (B, A) bool and ``target`` (B, A) int (meaningless where not fired).
+    """
+    mature = lock >= lock_steps
+    score = np.where(mature, lock + 0.25 * (cos_ac + 1.0), -1.0)
+    target = np.argmax(score, axis=-1)
+    fired = can_fire & (np.max(score, axis=-1) >= 0.0)
+    return fired, target
+
+
+def resolve_shots(
+    fired: np.ndarray, target: np.ndarray, p_hit: np.ndarray, roll: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Missile outcomes: ``hit`` (B, A) per shooter, ``killed`` (B, A) per target, and
+    ``shot_at`` (B, A, A), the (shooter, target) pairs that fired this step.
+
+    ``p_hit`` and the uniform ``roll`` are per shooter, already for its chosen target.
+    """
+    hit = fired & (roll < p_hit)
+    n = fired.shape[-1]
+    onehot = target[..., None] == np.arange(n)
+    killed = (hit[..., None] & onehot).any(axis=1)
+    return hit, killed, fired[..., None] & onehot

@@ -1,0 +1,366 @@
+"""The batched battle core: ``reset`` and ``step`` over B battles at once, pure numpy.
+
+    state = reset(cfg, rng, n_battles)
+    state, result = step(state, actions, cfg)          # actions (B, A, 3) in [-1, 1]
+
+Actions per UAV: (roll-rate command, thrust command, jammer switch: on when > 0).
+Randomness comes from each battle's key (see ``envs.prng``), drawn from ``rng`` at reset, so
+``step`` needs no generator and a battle never depends on the other battles of its batch.
+With ``autoreset`` (the default) battles that end start a new episode in place; ``result.obs``
+is then the first observation of that episode and ``result.final_obs`` the last one of the old.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs import combat, prng, sensing
+from envs.config import ScenarioConfig
+from envs.dynamics import integrate
+from envs.geometry import Pairwise, pairwise
+from envs.observations import global_state, obs_dim, observe, slot_tables, state_dim
+from envs.rewards import advantage_scores, closing_rate, outcome, reward_terms
+from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
+
+ACTION_DIM = 3
+
+
+@dataclass(frozen=True)
+class Tables:
+    """Constants derived once per scenario: radians, cosines, team masks, slot indices."""
+
+    cfg: ScenarioConfig
+    red: np.ndarray  # (A,) bool
+    ally: np.ndarray  # (A, A) bool, same team and i != j
+    enemy: np.ndarray  # (A, A) bool
+    allies_flat: np.ndarray  # (A, K-1) flat pair index i * A + j, -1 pads
+    enemies_flat: np.ndarray  # (A, K)
+    names: tuple[str, ...]
+    half: float
+    max_roll: float
+    max_roll_rate: float
+    cos_attack: float
+    cos_vulnerable: float
+    obs_dim: int
+    state_dim: int
+
+
+@functools.lru_cache(maxsize=64)
+def tables(cfg: ScenarioConfig) -> Tables:
+    n, m = cfg.n_red, cfg.n_blue
+    red = np.arange(n + m) < n
+    same = red[:, None] == red[None, :]
+    allies_flat, enemies_flat = slot_tables(n, m)
+    return Tables(
+        cfg=cfg,
+        red=red,
+        ally=same & ~np.eye(n + m, dtype=bool),
+        enemy=~same,
+        allies_flat=allies_flat,
+        enemies_flat=enemies_flat,
+        names=tuple([f"red_{i}" for i in range(n)] + [f"blue_{j}" for j in range(m)]),
+        half=cfg.arena_size / 2.0,
+        max_roll=math.radians(cfg.max_roll),
+        max_roll_rate=math.radians(cfg.max_roll_rate),
+        cos_attack=math.cos(math.radians(cfg.attack_half_angle)),
+        cos_vulnerable=math.cos(math.radians(cfg.vulnerable_half_angle)),
+        obs_dim=obs_dim(cfg.max_team),
+        state_dim=state_dim(n + m),
+    )
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step of B battles produced; arrays are (B, A) unless noted."""
+
+    obs: np.ndarray  # (B, A, O) float32, observation to act on next
+    final_obs: np.ndarray  # (B, A, O) float32, observation at the end of this step, before reset
+    reward: np.ndarray  # float32, sum of the terms
+    terms: dict[str, np.ndarray]  # each reward term, float64
+    active: np.ndarray  # bool, UAV was alive at the start of the step (acted, got reward)
+    terminated: np.ndarray  # bool, UAV destroyed, or its battle won/lost/drawn by elimination
+    truncated: np.ndarray  # bool, live UAV at the step limit
+    done: np.ndarray  # (B,) bool, battle ended this step
+    outcome: np.ndarray  # (B, 2) int8 for (red, blue): +1 win, 0 draw, -1 loss; 0 if not done
+    length: np.ndarray  # (B,) int32, steps of the episode so far (its length where done)
+    kills: np.ndarray  # int32, enemies shot down by the UAV this step
+    fired: np.ndarray  # bool, UAV fired a missile
+    target: np.ndarray  # int64, agent index it fired at (where fired)
+    hit: np.ndarray  # bool, that missile hit
+    died: np.ndarray  # bool, destroyed this step
+    ended: BattleState | None  # state at the end of the step, before any reset (autoreset only)
+
+
+def reset(cfg: ScenarioConfig, rng: np.random.Generator, n_battles: int) -> BattleState:
+    """B fresh battles with keys drawn from ``rng``."""
+    keys = rng.integers(0, 2**64, size=n_battles, dtype=np.uint64, endpoint=False)
+    return reset_from_keys(cfg, keys)
+
+
+def reset_from_keys(
+    cfg: ScenarioConfig, keys: np.ndarray, episode: np.ndarray | None = None
+) -> BattleState:
+    """Fresh battles whose spawn is fixed by ``keys`` (B,) uint64.
+
+    Red spawns in a strip along the west edge facing east, blue along the east edge facing
+    west, each UAV in its own band of the strip (a shuffled, jittered column), so no two
+    UAVs of a team spawn closer than collision range.
+    """
+    tb = tables(cfg)
+    b, n, m = len(keys), cfg.n_red, cfg.n_blue
+    a = n + m
+    zero_t = np.zeros(b, dtype=np.int32)
+    u = prng.uniform(keys, zero_t, prng.SPAWN, (5, a))
+    inner = tb.half - cfg.spawn_margin
+    # Bands along y, shuffled per battle and team so agent ids carry no fixed place.
+    team_sizes = np.where(tb.red, n, m)
+    order = np.empty((b, a), dtype=np.int64)
+    order[:, :n] = np.argsort(u[:, 0, :n], axis=1)
+    order[:, n:] = np.argsort(u[:, 0, n:], axis=1)
+    band = 2.0 * inner / team_sizes
+    y = -inner + (order + 0.5 + 0.7 * (u[:, 1] - 0.5)) * band
+    depth = u[:, 2] * cfg.spawn_depth
+    x = np.where(tb.red, -inner + depth, inner - depth)
+    spread = math.radians(cfg.spawn_heading_spread)
+    heading = np.where(tb.red, math.pi / 2, -math.pi / 2) + spread * (2.0 * u[:, 3] - 1.0)
+    pos = np.stack([x, y], axis=-1)
+    alive = np.ones((b, a), dtype=bool)
+    jam_on = np.zeros((b, a), dtype=bool)
+    pw = pairwise(pos, heading)
+    adjacency, reach, picture = _picture(pw, alive, jam_on, tb)
+    return BattleState(
+        pos=pos,
+        heading=heading,
+        roll=np.zeros((b, a)),
+        speed=np.full((b, a), cfg.v_init),
+        alive=alive,
+        missiles=np.full((b, a), cfg.missiles, dtype=np.int32),
+        jam_on=jam_on,
+        lock=np.zeros((b, a, a), dtype=np.int32),
+        kills=np.zeros((b, a), dtype=np.int32),
+        death_cause=np.zeros((b, a), dtype=np.int8),
+        jammed=np.zeros((b, a), dtype=bool),
+        range_meas=pw.dist,
+        adjacency=adjacency,
+        reach=reach,
+        picture=picture,
+        t=zero_t,
+        key=np.asarray(keys, dtype=np.uint64),
+        episode=np.zeros(b, dtype=np.int64) if episode is None else episode,
+    )
+
+
+def _picture(
+    pw: Pairwise, alive: np.ndarray, jam_on: np.ndarray, tb: Tables
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cfg = tb.cfg
+    adjacency = sensing.links(pw.dist, tb.ally, alive, cfg.comm_range)
+    reach = sensing.reach(adjacency, alive)
+    det = sensing.detections(
+        pw.dist, tb.enemy, alive, jam_on, cfg.radar_range, cfg.jam_detect_range
+    )
+    return adjacency, reach, sensing.team_picture(det, reach)
+
+
+def check_actions(actions: np.ndarray, alive: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """Validate (B, A, 3) actions of live UAVs and clip them to [-1, 1]."""
+    actions = np.asarray(actions, dtype=np.float64)
+    want = (*alive.shape, ACTION_DIM)
+    if actions.shape != want:
+        raise ValueError(
+            f"actions must have shape {want} (battles, agents, 3), got {actions.shape}"
+        )
+    finite = np.isfinite(actions)
+    if not finite.all():
+        bad = alive & ~finite.all(axis=-1)
+        if bad.any():
+            b, i = np.argwhere(bad)[0]
+            raise ValueError(
+                f"action of agent {names[i]} in battle {b} is not finite: {actions[b, i].tolist()}"
+            )
+        actions = np.where(finite, actions, 0.0)  # a down UAV's action is ignored
+    return np.maximum(np.minimum(actions, 1.0), -1.0)
+
+
+def step(
+    state: BattleState, actions: np.ndarray, cfg: ScenarioConfig, *, autoreset: bool = True
+) -> tuple[BattleState, StepResult]:
+    """Advance every battle one step: move, sense, fight, score, observe (and reset if over)."""
+    tb = tables(cfg)
+    act = check_actions(actions, state.alive, tb.names)
+    active = state.alive
+    pos, heading, roll, speed = integrate(
+        state.pos,
+        state.heading,
+        state.roll,
+        state.speed,
+        act[..., 0],
+        act[..., 1],
+        active,
+        dt=cfg.dt,
+        max_roll=tb.max_roll,
+        max_roll_rate=tb.max_roll_rate,
+        mass=cfg.mass,
+        max_thrust=cfg.max_thrust,
+        drag_coef=cfg.drag_coef,
+        v_min=cfg.v_min,
+        v_max=cfg.v_max,
+        gravity=cfg.gravity,
+    )
+    jam_on = active & (act[..., 2] > 0.0)
+    pw = pairwise(pos, heading)
+
+    # Crashes first: leaving the arena or colliding takes a UAV out before it can fire.
+    boundary = combat.out_of_arena(pos, active, tb.half)
+    crash = combat.collided(pw.dist, active, cfg.collision_radius) & ~boundary
+    flying = active & ~boundary & ~crash
+
+    t = state.t + 1
+    a = tb.red.shape[0]
+    draws = prng.uniform(state.key, t, prng.STEP, (a + 1, a))
+    noise, rolls = draws[:, :a], draws[:, a]
+    jammed = sensing.jammed_by(pw.dist, tb.enemy, flying, jam_on, cfg.jam_range)
+    range_meas = sensing.measured_range(pw.dist, jammed, noise, cfg.jam_range_error)
+
+    # Lock and fire (a jamming UAV cannot hold a lock).
+    both = flying[:, :, None] & flying[:, None, :] & tb.enemy[None] & ~jam_on[:, :, None]
+    zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
+    lock = combat.update_locks(state.lock, zone & both)
+    fired, target = combat.choose_shots(
+        lock, pw.cos_ac, flying & (state.missiles > 0), cfg.lock_steps
+    )
+    tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
+    tail_on_target = tail[np.arange(len(t))[:, None], np.arange(a), target]
+    p = np.where(tail_on_target, cfg.p_hit_tail, cfg.p_hit) * np.where(
+        jammed, cfg.jam_hit_factor, 1.0
+    )
+    hit, shot_down, shot_at = combat.resolve_shots(fired, target, p, rolls)
+    alive = flying & ~shot_down
+    # A shot spends the lock; locks on or by a downed UAV are gone.
+    lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
+
+    died = active & ~alive
+    cause = np.where(boundary, BOUNDARY, np.where(crash, COLLISION, MISSILE))
+    death_cause = np.where(died, cause, state.death_cause).astype(np.int8)
+    kills = hit.astype(np.int32)
+
+    # Outcome and rewards on the post-step geometry.
+    done, result = outcome(alive, tb.red, t, cfg.max_steps, cfg.timeout_rule)
+    agent_result = np.where(tb.red[None], result[:, :1], result[:, 1:])
+    valid = tb.enemy[None] & alive[:, :, None] & alive[:, None, :]
+    adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, cfg.radar_range)
+    closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, cfg.v_max)
+    terms = reward_terms(
+        cfg.rewards,
+        active=active,
+        kills=kills,
+        died=died,
+        agent_result=agent_result,
+        done=done,
+        advantage=adv,
+        threat=threat,
+        closing=closing,
+        red=tb.red,
+    )
+    reward = sum(terms.values()).astype(np.float32)
+
+    adjacency, reach, picture = _picture(pw, alive, jam_on & alive, tb)
+    new = BattleState(
+        pos=pos,
+        heading=heading,
+        roll=roll,
+        speed=speed,
+        alive=alive,
+        missiles=state.missiles - fired.astype(np.int32),
+        jam_on=jam_on,
+        lock=lock,
+        kills=state.kills + kills,
+        death_cause=death_cause,
+        jammed=jammed,
+        range_meas=range_meas,
+        adjacency=adjacency,
+        reach=reach,
+        picture=picture,
+        t=t,
+        key=state.key,
+        episode=state.episode,
+    )
+    final_obs = _observe(new, pw, tb)
+    wiped = ~(alive & tb.red).any(axis=1) | ~(alive & ~tb.red).any(axis=1)
+    terminated = died | (active & wiped[:, None])
+    truncated = alive & (done & ~wiped)[:, None]
+
+    obs, ended = final_obs, None
+    if autoreset and done.any():
+        ended = new
+        new, obs = _reset_done(new, done, final_obs, cfg)
+    return new, StepResult(
+        obs=obs,
+        final_obs=final_obs,
+        reward=reward,
+        terms=terms,
+        active=active,
+        terminated=terminated,
+        truncated=truncated,
+        done=done,
+        outcome=result,
+        length=t,
+        kills=kills,
+        fired=fired,
+        target=target,
+        hit=hit,
+        died=died,
+        ended=ended,
+    )
+
+
+def _reset_done(
+    state: BattleState, done: np.ndarray, obs: np.ndarray, cfg: ScenarioConfig
+) -> tuple[BattleState, np.ndarray]:
+    idx = np.flatnonzero(done)
+    episode = state.episode[idx] + 1
+    fresh = reset_from_keys(cfg, prng.next_keys(state.key[idx], episode), episode)
+    obs = obs.copy()
+    obs[idx] = observations(fresh, cfg)
+    return state.put(idx, fresh), obs
+
+
+def _observe(s: BattleState, pw: Pairwise, tb: Tables) -> np.ndarray:
+    cfg = tb.cfg
+    return observe(
+        s,
+        pw,
+        ally=tb.ally,
+        allies_flat=tb.allies_flat,
+        enemies_flat=tb.enemies_flat,
+        half=tb.half,
+        max_roll=tb.max_roll,
+        v_min=cfg.v_min,
+        v_max=cfg.v_max,
+        missiles=cfg.missiles,
+        max_steps=cfg.max_steps,
+        lock_steps=cfg.lock_steps,
+    )
+
+
+def observations(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
+    """Observations (B, A, O) of a state, e.g. right after ``reset``."""
+    return _observe(state, pairwise(state.pos, state.heading), tables(cfg))
+
+
+def global_states(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
+    """Global states (B, A * 10 + 1) for centralized critics."""
+    tb = tables(cfg)
+    return global_state(
+        state,
+        half=tb.half,
+        max_roll=tb.max_roll,
+        v_min=cfg.v_min,
+        v_max=cfg.v_max,
+        missiles=cfg.missiles,
+        max_steps=cfg.max_steps,
+    )

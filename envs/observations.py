@@ -1,0 +1,199 @@
+"""Egocentric partial observations and the global state for centralized critics.
+
+Every UAV gets the same fixed-size vector (K = max(N, M) slots per side):
+  own      (10)        x/h, y/h, sin psi, cos psi, roll/roll_max, speed (scaled to [-1, 1]),
+                       jammer on, jammed, missiles left / missiles, time left / max_steps
+  allies   (K-1) x 7   mask, forward/D, right/D, range/D, sin dpsi, cos dpsi, speed
+  enemies  K x 9       mask, forward/D, right/D, measured range/D, sin dpsi, cos dpsi,
+                       cos attack angle, cos defend angle, lock progress
+h is half the arena side, D its diagonal, (forward, right) the body frame of the observer and
+dpsi the other UAV's heading relative to the observer's.  An ally slot is filled when the ally
+is alive and in the observer's communication component, an enemy slot when the enemy is in the
+team picture; a jammed observer sees enemies at its corrupted range (bearings stay true).
+Empty slots and down UAVs are all zeros.  Every entry lies in [-1, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OWN_FEATURES = (
+    "x",
+    "y",
+    "sin_heading",
+    "cos_heading",
+    "roll",
+    "speed",
+    "jam_on",
+    "jammed",
+    "missiles",
+    "time_left",
+)
+ALLY_FEATURES = ("mask", "forward", "right", "range", "sin_rel_heading", "cos_rel_heading", "speed")
+ENEMY_FEATURES = (
+    "mask",
+    "forward",
+    "right",
+    "range",
+    "sin_rel_heading",
+    "cos_rel_heading",
+    "cos_attack",
+    "cos_defend",
+    "lock",
+)
+STATE_FEATURES = (
+    "alive",
+    "x",
+    "y",
+    "sin_heading",
+    "cos_heading",
+    "roll",
+    "speed",
+    "jam_on",
+    "jammed",
+    "missiles",
+)
+
+
+def obs_dim(max_team: int) -> int:
+    return len(OWN_FEATURES) + (max_team - 1) * len(ALLY_FEATURES) + max_team * len(ENEMY_FEATURES)
+
+
+def state_dim(n_agents: int) -> int:
+    return n_agents * len(STATE_FEATURES) + 1
+
+
+def slot_tables(n_red: int, n_blue: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat pair indices ``i * A + j`` behind each ally slot (A, K-1) and enemy slot (A, K).
+
+    -1 marks a padding slot (the observer's team or the enemy team is smaller than K).
+    """
+    k = max(n_red, n_blue)
+    red, blue = np.arange(n_red), n_red + np.arange(n_blue)
+    allies = np.full((n_red + n_blue, k - 1), -1, dtype=np.int64)
+    enemies = np.full((n_red + n_blue, k), -1, dtype=np.int64)
+    for i in range(n_red + n_blue):  # built once per scenario, not on the hot path
+        own, other = (red, blue) if i < n_red else (blue, red)
+        mates = own[own != i]
+        allies[i, : len(mates)] = i * (n_red + n_blue) + mates
+        enemies[i, : len(other)] = i * (n_red + n_blue) + other
+    return allies, enemies
+
+
+def _clip1(x: np.ndarray) -> np.ndarray:
+    """Clip to [-1, 1] in place (np.clip's wrapper costs more than the work on small arrays)."""
+    return np.maximum(np.minimum(x, 1.0, out=x), -1.0, out=x)
+
+
+def _own_speed(speed: np.ndarray, v_min: float, v_max: float) -> np.ndarray:
+    return (speed - v_min) * (2.0 / max(v_max - v_min, 1e-9)) - 1.0
+
+
+def observe(
+    s,  # BattleState (untyped here: this module must not import the core)
+    pw,  # Pairwise geometry of s
+    *,
+    ally: np.ndarray,
+    allies_flat: np.ndarray,
+    enemies_flat: np.ndarray,
+    half: float,
+    max_roll: float,
+    v_min: float,
+    v_max: float,
+    missiles: int,
+    max_steps: int,
+    lock_steps: int,
+) -> np.ndarray:
+    """Observations (B, A, obs_dim) float32 of every UAV; zeros for UAVs that are down.
+
+    A pair (i, j) is either allies or enemies, never both, so one pairwise feature array
+    holds the ally features on ally pairs and the enemy features on enemy pairs; each slot
+    block is then a single gather of it (``*_flat``: (A, S) indices into the flattened pair
+    axes, -1 for padding), written in one copy.
+    """
+    b, a = s.alive.shape
+    n_own, n_pair = len(OWN_FEATURES), len(ENEMY_FEATURES)
+    n_ally_slots, n_enemy_slots = allies_flat.shape[1], enemies_flat.shape[1]
+    inv_diag = 1.0 / (2.0 * np.sqrt(2.0) * half)
+    alive = s.alive
+    sin_h, cos_h = pw.sin_h, pw.cos_h
+    speed_n = _own_speed(s.speed, v_min, v_max)
+
+    # Masks: an ally in the observer's comm component, an enemy in its team picture.
+    # Both are empty for a down observer (its reach and picture rows are).  Masks are float
+    # so that no ufunc below mixes bool and float (numpy's casting loop is slow).
+    mask = np.where(ally[None], s.reach & alive[:, None, :], s.picture).astype(np.float64)
+    # Allies report their own position; a jammed observer mis-measures enemy ranges only.
+    enemy_scale = s.range_meas / np.maximum(pw.dist, 1e-9)
+    scale = np.where(ally[None], inv_diag, enemy_scale * inv_diag) * mask
+    si, ci = sin_h[:, :, None], cos_h[:, :, None]
+    sj, cj = sin_h[:, None, :], cos_h[:, None, :]
+    pair = np.empty((b, a, a, n_pair), dtype=np.float32)
+    pair[..., 0] = mask
+    pair[..., 1] = _clip1((si * pw.dx + ci * pw.dy) * scale)  # forward
+    pair[..., 2] = _clip1((ci * pw.dx - si * pw.dy) * scale)  # right
+    pair[..., 3] = _clip1(pw.dist * scale)  # range (measured, for enemies)
+    pair[..., 4] = (sj * ci - cj * si) * mask  # sin(psi_j - psi_i)
+    pair[..., 5] = (cj * ci + sj * si) * mask  # cos(psi_j - psi_i)
+    pair[..., 6] = np.where(ally[None], speed_n[:, None, :], pw.cos_ac) * mask
+    # picture and lock are only ever set on enemy pairs, so these stay 0 for allies.
+    pair[..., 7] = pw.cos_de * s.picture
+    pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0)
+
+    obs = np.empty((b, a, obs_dim(n_enemy_slots)), dtype=np.float32)
+    own = obs[..., :n_own]
+    own[..., 0] = s.pos[..., 0] * (1.0 / half)
+    own[..., 1] = s.pos[..., 1] * (1.0 / half)
+    own[..., 2] = sin_h
+    own[..., 3] = cos_h
+    own[..., 4] = s.roll * (1.0 / max_roll)
+    own[..., 5] = speed_n
+    own[..., 6] = s.jam_on
+    own[..., 7] = s.jammed
+    own[..., 8] = s.missiles * (1.0 / max(missiles, 1))
+    own[..., 9] = (1.0 - s.t * (1.0 / max_steps))[:, None]
+    own *= alive[..., None].astype(np.float32)
+
+    flat_pairs = pair.reshape(b, a * a, n_pair)
+    n_ally = len(ALLY_FEATURES)
+    ally_block = obs[..., n_own : n_own + n_ally_slots * n_ally].reshape(b, a, n_ally_slots, n_ally)
+    enemy_block = obs[..., n_own + n_ally_slots * n_ally :].reshape(b, a, n_enemy_slots, n_pair)
+    for block, flat, width in (
+        (ally_block, allies_flat, n_ally),
+        (enemy_block, enemies_flat, n_pair),
+    ):
+        if flat.shape[1] == 0:
+            continue
+        block[...] = np.take(flat_pairs, np.maximum(flat, 0), axis=1)[..., :width]
+        if (flat < 0).any():
+            block[:, flat < 0] = 0.0
+    return obs
+
+
+def global_state(
+    s, *, half: float, max_roll: float, v_min: float, v_max: float, missiles: int, max_steps: int
+) -> np.ndarray:
+    """True state (B, A * 10 + 1) float32 for centralized critics; down UAVs are zeros."""
+    b, a = s.alive.shape
+    per = (
+        np.stack(
+            [
+                s.alive,
+                s.pos[..., 0] / half,
+                s.pos[..., 1] / half,
+                np.sin(s.heading),
+                np.cos(s.heading),
+                s.roll / max_roll,
+                _own_speed(s.speed, v_min, v_max),
+                s.jam_on,
+                s.jammed,
+                s.missiles / max(missiles, 1),
+            ],
+            axis=-1,
+        )
+        * s.alive[..., None]
+    )
+    time_left = 1.0 - s.t[:, None] / max_steps
+    return np.clip(np.concatenate([per.reshape(b, -1), time_left], axis=-1), -1, 1).astype(
+        np.float32
+    )

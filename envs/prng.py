@@ -1,0 +1,56 @@
+"""Counter-based random numbers: each battle's draws depend only on its own key and step.
+
+A battle carries a 64-bit key; the uniforms it uses at step ``t`` for purpose ``stream`` are a
+hash of ``(key, t, stream, index)`` (SplitMix64's finaliser).  So a battle's trajectory does not
+depend on which other battles share its batch, a battle reset in place does not shift anyone
+else's random stream, and the single-battle adapter reproduces the batched core exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+
+# Streams: one constant per purpose, so no two purposes ever share draws.
+SPAWN = 1
+STEP = 2  # everything a step draws (jamming noise, hit rolls), split by the core
+NEXT_KEY = 4
+
+
+def mix(x: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser, elementwise on uint64 (wrapping arithmetic is intended)."""
+    x = (x ^ (x >> _S30)) * _M1
+    x = (x ^ (x >> _S27)) * _M2
+    return x ^ (x >> _S31)
+
+
+def stream_keys(key_B: np.ndarray, t_B: np.ndarray, stream: int) -> np.ndarray:
+    """One uint64 key per battle for (step, purpose)."""
+    counter = (t_B.astype(np.uint64) << np.uint64(8)) + np.uint64(stream)
+    return mix(key_B ^ (counter * _GOLDEN))
+
+
+def uniform(key_B: np.ndarray, t_B: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
+    """Uniforms in [0, 1) of shape ``(B, *shape)``; battle b's block depends on key_B[b] only."""
+    base = stream_keys(key_B, t_B, stream)
+    n = int(np.prod(shape)) if shape else 1
+    idx = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
+    bits = mix(base[:, None] + idx[None, :])
+    return ((bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)).reshape(
+        (len(key_B), *shape)
+    )
+
+
+def next_keys(key_B: np.ndarray, episode_B: np.ndarray) -> np.ndarray:
+    """Key of a battle slot's next episode, derived from its current key."""
+    return stream_keys(key_B, episode_B, NEXT_KEY)
+
+
+def keys_from_seed(seed: int, n: int) -> np.ndarray:
+    """Deterministic battle keys for a user seed (the adapter's ``reset(seed=...)``)."""
+    base = mix(np.array([seed & 0xFFFFFFFFFFFFFFFF], dtype=np.uint64) + _GOLDEN)
+    return mix(base + np.arange(n, dtype=np.uint64) * _GOLDEN)

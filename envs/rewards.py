@@ -1,0 +1,99 @@
+"""Outcome and reward terms; each term is returned on its own so infos can report it.
+
+Per UAV that was alive at the start of the step:
+  kill      = w_kill  * enemies it shot down this step
+  death     = -w_death if it was destroyed this step (missile, collision or boundary)
+  outcome   = +w_win / -w_loss / w_draw on the final step, to every UAV alive at its start
+  advantage = w_adv * (max_j A_ij - max_j A_ji),  A_ij = (1 + cos ac_ij)/2 * (1 + cos de_ij)/2
+              over live enemies within radar range: 1 for a perfect tail position on j
+  closing   = w_close * (v_i cos ac_ij - v_j cos de_ij) / (2 v_max) for the nearest enemy j:
+              the rate at which the gap closes, in [-1, 1] before weighting
+With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
+n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.config import RewardConfig
+
+WIN, DRAW, LOSS = 1, 0, -1
+
+
+def outcome(
+    alive: np.ndarray, red: np.ndarray, t: np.ndarray, max_steps: int, timeout_rule: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``done`` (B,) and ``result`` (B, 2) for (red, blue): +1 win, 0 draw, -1 loss (0 if not done)."""
+    red_left = (alive & red[None]).sum(axis=1)
+    blue_left = (alive & ~red[None]).sum(axis=1)
+    wiped = (red_left == 0) | (blue_left == 0)
+    timeout = t >= max_steps
+    done = wiped | timeout
+    if timeout_rule == "survivors":
+        red_result = np.sign(red_left - blue_left)
+    else:
+        red_result = np.where(wiped, np.sign(red_left - blue_left), 0)
+    red_result = np.where(done, red_result, 0).astype(np.int8)
+    return done, np.stack([red_result, -red_result], axis=1)
+
+
+def advantage_scores(
+    cos_ac: np.ndarray, cos_de: np.ndarray, dist: np.ndarray, valid: np.ndarray, radar: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best positional advantage of each UAV over an enemy, and the worst threat against it."""
+    score = 0.25 * (1.0 + cos_ac) * (1.0 + cos_de)
+    score = np.where(valid & (dist <= radar), score, 0.0)
+    return score.max(axis=2), score.max(axis=1)
+
+
+def closing_rate(
+    cos_ac: np.ndarray,
+    cos_de: np.ndarray,
+    dist: np.ndarray,
+    speed: np.ndarray,
+    valid: np.ndarray,
+    v_max: float,
+) -> np.ndarray:
+    """Normalised closing speed on each UAV's nearest valid enemy, (B, A) in [-1, 1]."""
+    masked = np.where(valid, dist, np.inf)
+    nearest = np.argmin(masked, axis=2)
+    b, a = speed.shape
+    bi, ai = np.arange(b)[:, None], np.arange(a)[None, :]
+    rate = speed * cos_ac[bi, ai, nearest] - speed[bi, nearest] * cos_de[bi, ai, nearest]
+    return np.where(masked[bi, ai, nearest] < np.inf, rate * (0.5 / v_max), 0.0)
+
+
+def reward_terms(
+    w: RewardConfig,
+    *,
+    active: np.ndarray,
+    kills: np.ndarray,
+    died: np.ndarray,
+    agent_result: np.ndarray,
+    done: np.ndarray,
+    advantage: np.ndarray,
+    threat: np.ndarray,
+    closing: np.ndarray,
+    red: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """All reward terms, each (B, A) float64 and zero for UAVs that were already down."""
+    final = done[:, None] & active
+    win = np.where(agent_result == WIN, w.win, np.where(agent_result == LOSS, -w.loss, w.draw))
+    terms = {
+        "kill": w.kill * kills,
+        "death": -w.death * died,
+        "outcome": np.where(final, win, 0.0),
+        "advantage": w.advantage * (advantage - threat),
+        "closing": w.closing * closing,
+    }
+    live = active.astype(np.float64)
+    terms = {k: v * live for k, v in terms.items()}
+    if w.zero_sum:
+        raw = sum(terms.values())
+        team_sum = np.stack([(raw * red).sum(1), (raw * ~red).sum(1)], axis=1)  # (B, 2)
+        n_live = np.stack([(active & red).sum(1), (active & ~red).sum(1)], axis=1)
+        enemy_share = team_sum[:, ::-1] / np.maximum(n_live, 1)
+        per_agent = np.where(red[None], enemy_share[:, :1], enemy_share[:, 1:])
+        terms["zero_sum"] = np.where(active, -per_agent, 0.0)
+    return terms
