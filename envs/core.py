@@ -127,30 +127,66 @@ def reset_from_keys(
     x = np.where(tb.red, -inner + depth, inner - depth)
     spread = math.radians(cfg.spawn_heading_spread)
     heading = np.where(tb.red, math.pi / 2, -math.pi / 2) + spread * (2.0 * u[:, 3] - 1.0)
-    pos = np.stack([x, y], axis=-1)
-    alive = np.ones((b, a), dtype=bool)
-    jam_on = np.zeros((b, a), dtype=bool)
+    return build_state(
+        cfg,
+        np.stack([x, y], axis=-1),
+        heading,
+        keys=np.asarray(keys, dtype=np.uint64),
+        episode=episode,
+    )
+
+
+def build_state(
+    cfg: ScenarioConfig,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    *,
+    speed: np.ndarray | None = None,
+    roll: np.ndarray | None = None,
+    alive: np.ndarray | None = None,
+    missiles: np.ndarray | None = None,
+    jam_on: np.ndarray | None = None,
+    keys: np.ndarray | None = None,
+    episode: np.ndarray | None = None,
+) -> BattleState:
+    """A state at t = 0 from given kinematics (B, A, ...), with sensing filled in.
+
+    Used by ``reset`` and for hand-built situations (tests, scenario editors).  Speeds
+    default to ``v_init``, roll to 0, everyone alive with full missiles and jammers off.
+    """
+    b, a = heading.shape
+    tb = tables(cfg)
+    if a != len(tb.names):
+        raise ValueError(f"expected {len(tb.names)} UAVs (n_red + n_blue), got {a}")
+    alive = np.ones((b, a), dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
+    jam_on = np.zeros((b, a), dtype=bool) if jam_on is None else np.asarray(jam_on, dtype=bool)
+    jam_on = jam_on & alive
+    pos = np.asarray(pos, dtype=np.float64)
+    heading = np.asarray(heading, dtype=np.float64)
     pw = pairwise(pos, heading)
+    jammed = sensing.jammed_by(pw.dist, tb.enemy, alive, jam_on, cfg.jam_range)
     adjacency, reach, picture = _picture(pw, alive, jam_on, tb)
     return BattleState(
         pos=pos,
         heading=heading,
-        roll=np.zeros((b, a)),
-        speed=np.full((b, a), cfg.v_init),
+        roll=np.zeros((b, a)) if roll is None else np.asarray(roll, dtype=np.float64),
+        speed=np.full((b, a), cfg.v_init) if speed is None else np.asarray(speed, np.float64),
         alive=alive,
-        missiles=np.full((b, a), cfg.missiles, dtype=np.int32),
+        missiles=np.full((b, a), cfg.missiles, dtype=np.int32)
+        if missiles is None
+        else np.asarray(missiles, dtype=np.int32),
         jam_on=jam_on,
         lock=np.zeros((b, a, a), dtype=np.int32),
         kills=np.zeros((b, a), dtype=np.int32),
         death_cause=np.zeros((b, a), dtype=np.int8),
-        jammed=np.zeros((b, a), dtype=bool),
+        jammed=jammed,
         range_meas=pw.dist,
         adjacency=adjacency,
         reach=reach,
         picture=picture,
-        t=zero_t,
-        key=np.asarray(keys, dtype=np.uint64),
-        episode=np.zeros(b, dtype=np.int64) if episode is None else episode,
+        t=np.zeros(b, dtype=np.int32),
+        key=np.zeros(b, dtype=np.uint64) if keys is None else np.asarray(keys, np.uint64),
+        episode=np.zeros(b, dtype=np.int64) if episode is None else np.asarray(episode),
     )
 
 

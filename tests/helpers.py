@@ -1,0 +1,44 @@
+"""Hand-built battle states for tests."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs import core
+from envs.config import ScenarioConfig
+from envs.state import BattleState
+
+
+def deg(*a: float) -> np.ndarray:
+    return np.radians(np.array(a, dtype=np.float64))
+
+
+def one_battle(
+    cfg: ScenarioConfig,
+    xy: list[tuple[float, float]],
+    heading_deg: list[float],
+    **kw: object,
+) -> BattleState:
+    """A single battle with the given positions (metres) and compass headings (degrees)."""
+    pos = np.array(xy, dtype=np.float64)[None]
+    heading = deg(*heading_deg)[None]
+    extra = {k: np.asarray(v)[None] for k, v in kw.items()}
+    return core.build_state(cfg, pos, heading, **extra)
+
+
+def straight(cfg: ScenarioConfig, state: BattleState, thrust: float = 0.0) -> np.ndarray:
+    """Wings-level actions for everyone: no roll command, given thrust, jammers off."""
+    a = np.zeros((state.n_battles, cfg.n_agents, 3))
+    a[..., 1] = thrust
+    a[..., 2] = -1.0
+    return a
+
+
+def far_apart(n: int, x0: float, spacing: float = 60.0) -> list[tuple[float, float]]:
+    return [(x0, -spacing * (n - 1) / 2 + k * spacing) for k in range(n)]
+
+
+def sqrt2() -> float:
+    return math.sqrt(2.0)

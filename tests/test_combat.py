@@ -1,0 +1,129 @@
+"""Locking, firing, hit probabilities, collisions and the arena boundary."""
+
+import numpy as np
+import pytest
+
+from envs import core
+from envs.config import ScenarioConfig
+from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
+from tests.helpers import one_battle, straight
+
+CFG = ScenarioConfig(n_red=1, n_blue=1)
+
+
+def tail_chase(cfg: ScenarioConfig = CFG, gap: float = 150.0) -> BattleState:
+    """Red 0 directly behind blue 0, both flying north at the same speed."""
+    return one_battle(
+        cfg,
+        [(0, -gap), (0, 0)] + [(1000.0 * k, 1200.0) for k in range(cfg.n_agents - 2)],
+        [0.0] * cfg.n_agents,
+    )
+
+
+def many(state: BattleState, n: int) -> BattleState:
+    """n copies of a one-battle state, each with its own random key."""
+    s = BattleState.concat([state] * n)
+    keys = np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    return s.put(np.arange(n), BattleState(**{**s.__dict__, "key": keys}))
+
+
+def test_target_held_for_lock_steps_is_fired_on_then():
+    s = tail_chase()
+    a = straight(CFG, s)
+    fired_at = []
+    for step in range(1, CFG.lock_steps + 2):
+        s, res = core.step(s, a, CFG, autoreset=False)
+        if res.fired[0, 0]:
+            fired_at.append(step)
+            assert res.target[0, 0] == 1
+            break
+    assert fired_at == [CFG.lock_steps]
+    assert s.missiles[0, 0] == CFG.missiles - 1
+
+
+def test_losing_the_target_resets_the_lock():
+    s = tail_chase()
+    s, _ = core.step(s, straight(CFG, s), CFG, autoreset=False)
+    assert s.lock[0, 0, 1] == 1
+    # Blue breaks hard right out of the nose cone.
+    moved = core.build_state(CFG, s.pos, s.heading + np.array([[0.0, 1.6]]))
+    moved = BattleState(**{**moved.__dict__, "lock": s.lock})
+    a = straight(CFG, moved)
+    s2, _ = core.step(moved, a, CFG, autoreset=False)
+    s3, _ = core.step(s2, a, CFG, autoreset=False)
+    assert s3.lock[0, 0, 1] == 0
+
+
+def test_no_lock_while_jamming_and_no_shot_without_missiles():
+    s = tail_chase()
+    a = straight(CFG, s)
+    a[0, 0, 2] = 1.0
+    for _ in range(CFG.lock_steps + 2):
+        s, res = core.step(s, a, CFG, autoreset=False)
+        assert not res.fired[0, 0]
+    empty = tail_chase()
+    empty = BattleState(**{**empty.__dict__, "missiles": np.array([[0, 2]], dtype=np.int32)})
+    for _ in range(CFG.lock_steps + 2):
+        empty, res = core.step(empty, straight(CFG, empty), CFG, autoreset=False)
+        assert not res.fired[0, 0]
+
+
+def first_shot_hit_rate(state: BattleState, cfg: ScenarioConfig, jam_blue: bool = False) -> float:
+    s = many(state, 4000)
+    a = straight(cfg, s)
+    if jam_blue:
+        a[:, -1, 2] = 1.0
+    for _ in range(cfg.lock_steps):
+        s, res = core.step(s, a, cfg, autoreset=False)
+    assert res.fired[:, 0].all()
+    return float(res.hit[:, 0].mean())
+
+
+def test_tail_shot_hits_more_often_than_a_frontal_one():
+    p_tail = first_shot_hit_rate(tail_chase(), CFG)
+    # Head-on at 300 m: in each other's nose cone, far from any tail; a head-on pass
+    # closes fast, so this one locks in a single step.
+    head_on = one_battle(CFG, [(0, -150), (0, 150)], [0.0, 180.0])
+    p_front = first_shot_hit_rate(head_on, CFG.model_copy(update={"lock_steps": 1}))
+    assert p_tail == pytest.approx(CFG.p_hit_tail, abs=0.03)
+    assert p_front == pytest.approx(CFG.p_hit, abs=0.03)
+
+
+def test_jammed_shooter_hits_less_often():
+    cfg = ScenarioConfig(n_red=1, n_blue=2)
+    # Blue 1 jams from 300 m off red's wing, outside red's nose cone.
+    s = one_battle(cfg, [(0, -150), (0, 0), (-300, -150)], [0.0, 0.0, 0.0])
+    p = first_shot_hit_rate(s, cfg, jam_blue=True)
+    assert p == pytest.approx(cfg.p_hit_tail * cfg.jam_hit_factor, abs=0.03)
+
+
+def test_a_hit_kills_and_credits_the_shooter():
+    s = many(tail_chase(), 200)
+    a = straight(CFG, s)
+    for _ in range(CFG.lock_steps):
+        s, res = core.step(s, a, CFG, autoreset=False)
+    hit = res.hit[:, 0]
+    assert hit.any() and (~hit).any()
+    np.testing.assert_array_equal(s.alive[:, 1], ~hit)
+    np.testing.assert_array_equal(s.death_cause[hit, 1], MISSILE)
+    np.testing.assert_array_equal(res.kills[:, 0], hit)
+    np.testing.assert_allclose(res.terms["kill"][:, 0], CFG.rewards.kill * hit)
+    np.testing.assert_allclose(res.terms["death"][:, 1], -CFG.rewards.death * hit)
+    assert res.done[hit].all() and (res.outcome[hit] == [1, -1]).all()
+
+
+def test_collision_destroys_both_uavs_of_either_team():
+    cfg = ScenarioConfig(n_red=2, n_blue=1)
+    s = one_battle(cfg, [(0, 0), (0, 5), (1200, 0)], [90, 90, -90])
+    s1, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+    assert s1.alive[0].tolist() == [False, False, True]
+    assert (s1.death_cause[0, :2] == COLLISION).all()
+    assert res.done[0] and res.outcome[0].tolist() == [-1, 1]
+
+
+def test_leaving_the_arena_destroys_the_uav():
+    half = CFG.arena_size / 2
+    s = one_battle(CFG, [(half - 1.0, 0), (0, 0)], [90.0, 0.0])
+    s1, res = core.step(s, straight(CFG, s), CFG, autoreset=False)
+    assert not s1.alive[0, 0] and s1.death_cause[0, 0] == BOUNDARY
+    assert res.terminated[0].all() and res.outcome[0].tolist() == [-1, 1]

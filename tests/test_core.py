@@ -1,0 +1,198 @@
+"""The batched core: determinism, batch independence, in-place resets, outcomes, rewards."""
+
+import hashlib
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from envs import core
+from envs.config import RewardConfig, ScenarioConfig
+from envs.state import BattleState
+from tests.helpers import one_battle, straight
+
+CFG = ScenarioConfig()
+
+
+def run_hashes(cfg: ScenarioConfig, seed: int, b: int, steps: int) -> list[str]:
+    rng = np.random.default_rng(seed)
+    s = core.reset(cfg, rng, b)
+    out = []
+    for _ in range(steps):
+        a = rng.uniform(-1, 1, (b, cfg.n_agents, 3))
+        s, res = core.step(s, a, cfg)
+        h = hashlib.sha256()
+        for arr in (s.pos, s.heading, s.alive, s.lock, res.obs, res.reward, res.done):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        out.append(h.hexdigest())
+    return out
+
+
+def test_same_seed_same_trajectory_to_the_end_of_the_episode():
+    a = run_hashes(CFG, 11, 4, CFG.max_steps + 5)  # crosses one in-place reset
+    assert a == run_hashes(CFG, 11, 4, CFG.max_steps + 5)
+    assert a != run_hashes(CFG, 12, 4, CFG.max_steps + 5)
+
+
+def greedy_actions(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
+    """Deterministic per-battle actions: each UAV turns toward the nearest live enemy."""
+    tb = core.tables(cfg)
+    d = np.linalg.norm(state.pos[:, None] - state.pos[:, :, None], axis=-1)
+    d = np.where(tb.enemy[None] & state.alive[:, None, :], d, np.inf)
+    j = np.argmin(d, axis=-1)
+    target = np.take_along_axis(state.pos, j[..., None].repeat(2, -1), axis=1)
+    rel = target - state.pos
+    want = np.arctan2(rel[..., 0], rel[..., 1])
+    err = np.angle(np.exp(1j * (want - state.heading)))
+    a = np.zeros((*state.alive.shape, 3))
+    a[..., 0] = np.clip(3 * err - 2 * state.roll, -1, 1)
+    a[..., 1] = 1.0
+    a[..., 2] = np.where(np.abs(err) > 2.0, 1.0, -1.0)
+    return a
+
+
+def test_each_battle_of_a_batch_equals_the_same_battle_alone():
+    rng = np.random.default_rng(5)
+    batch = core.reset(CFG, rng, 6)
+    solo = [batch.take(np.array([b])) for b in range(6)]
+    for _ in range(CFG.max_steps + 20):  # through an in-place reset
+        batch, res = core.step(batch, greedy_actions(batch, CFG), CFG)
+        for b in range(6):
+            solo[b], r1 = core.step(solo[b], greedy_actions(solo[b], CFG), CFG)
+            np.testing.assert_array_equal(r1.obs[0], res.obs[b])
+            np.testing.assert_array_equal(r1.reward[0], res.reward[b])
+            np.testing.assert_array_equal(solo[b].pos[0], batch.pos[b])
+
+
+def test_a_battle_that_ends_resets_in_place_without_disturbing_the_others():
+    cfg = ScenarioConfig(n_red=1, n_blue=1)
+    half = cfg.arena_size / 2
+    edge = one_battle(cfg, [(half - 1.0, 0), (0, 0)], [90.0, 0.0])  # red leaves at once
+    others = core.reset(cfg, np.random.default_rng(0), 3)
+    batch = BattleState.concat([edge, others])
+    alone = others
+    batch, res = core.step(batch, straight(cfg, batch), cfg)
+    alone, res_alone = core.step(alone, straight(cfg, alone), cfg)
+    assert res.done.tolist() == [True, False, False, False]
+    assert batch.t[0] == 0 and batch.episode[0] == 1 and batch.alive[0].all()
+    assert res.final_obs[0, 0].sum() == 0  # red was destroyed: its last observation is blank
+    assert not np.array_equal(res.obs[0], res.final_obs[0])
+    np.testing.assert_array_equal(res.obs[1:], res_alone.obs)
+    np.testing.assert_array_equal(res.final_obs[1:], res.obs[1:])
+    for field in ("pos", "heading", "lock", "key"):
+        np.testing.assert_array_equal(getattr(batch, field)[1:], getattr(alone, field))
+
+
+def test_time_limit_survivor_rule_and_draw_rule():
+    cfg = ScenarioConfig(n_red=2, n_blue=1, max_steps=3)
+    far = [(-1000, -600), (-1000, 600), (1000, 0)]
+    s = one_battle(cfg, far, [0.0, 0.0, 0.0])
+    for _ in range(3):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+    assert res.done[0] and res.outcome[0].tolist() == [1, -1]
+    assert res.truncated[0].all() and not res.terminated[0].any()
+    np.testing.assert_allclose(res.terms["outcome"][0], [20.0, 20.0, -20.0])
+    draw_cfg = cfg.model_copy(update={"timeout_rule": "draw"})
+    s = one_battle(draw_cfg, far, [0.0, 0.0, 0.0])
+    for _ in range(3):
+        s, res = core.step(s, straight(draw_cfg, s), draw_cfg, autoreset=False)
+    assert res.outcome[0].tolist() == [0, 0]
+
+
+def test_mutual_destruction_is_a_draw():
+    cfg = ScenarioConfig(n_red=1, n_blue=1)
+    s = one_battle(cfg, [(0, 0), (4, 0)], [0.0, 0.0])
+    _, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+    assert res.done[0] and res.outcome[0].tolist() == [0, 0]
+    assert res.terminated[0].all()
+
+
+def test_reward_is_the_sum_of_its_terms_and_down_uavs_get_nothing():
+    rng = np.random.default_rng(2)
+    s = core.reset(CFG, rng, 32)
+    for _ in range(60):
+        s, res = core.step(s, greedy_actions(s, CFG), CFG)
+        np.testing.assert_allclose(res.reward, sum(res.terms.values()), rtol=1e-5, atol=1e-5)
+        assert np.all(res.reward[~res.active] == 0)
+
+
+def test_zero_sum_option_makes_team_totals_cancel():
+    cfg = ScenarioConfig(rewards=RewardConfig(zero_sum=True))
+    red = core.tables(cfg).red
+    rng = np.random.default_rng(4)
+    s = core.reset(cfg, rng, 32)
+    for _ in range(60):
+        s, res = core.step(s, greedy_actions(s, cfg), cfg)
+        r = res.reward.astype(np.float64)
+        np.testing.assert_allclose(r[:, red].sum(1), -r[:, ~red].sum(1), atol=1e-3)
+        assert "zero_sum" in res.terms
+
+
+def test_observations_shape_range_and_padding_for_uneven_teams():
+    cfg = ScenarioConfig(n_red=3, n_blue=7)
+    tb = core.tables(cfg)
+    assert tb.obs_dim == 10 + 6 * 7 + 7 * 9
+    s = core.reset(cfg, np.random.default_rng(0), 16)
+    for _ in range(30):
+        s, res = core.step(s, greedy_actions(s, cfg), cfg)
+        assert res.obs.shape == (16, 10, tb.obs_dim) and res.obs.dtype == np.float32
+        assert np.all(np.abs(res.obs) <= 1.0)
+        # Red has only 2 allies: ally slots 3..6 are padding and always zero.
+        ally = res.obs[:, :3, 10 : 10 + 6 * 7].reshape(16, 3, 6, 7)
+        assert not ally[:, :, 2:].any()
+        # Blue faces only 3 red UAVs: enemy slots 4..7 are padding.
+        enemy = res.obs[:, 3:, 10 + 6 * 7 :].reshape(16, 7, 7, 9)
+        assert not enemy[:, :, 3:].any()
+        assert not res.obs[~s.alive].any()
+
+
+def test_global_state_shape_and_range():
+    s = core.reset(CFG, np.random.default_rng(0), 3)
+    g = core.global_states(s, CFG)
+    assert g.shape == (3, core.tables(CFG).state_dim) and np.all(np.abs(g) <= 1)
+
+
+def test_bad_actions_are_refused_with_the_agent_named():
+    s = core.reset(CFG, np.random.default_rng(0), 2)
+    with pytest.raises(ValueError, match=r"shape \(2, 10, 3\)"):
+        core.step(s, np.zeros((2, 10, 2)), CFG)
+    a = np.zeros((2, 10, 3))
+    a[1, 6, 0] = np.nan
+    with pytest.raises(ValueError, match="blue_1 in battle 1"):
+        core.step(s, a, CFG)
+
+
+def test_out_of_range_actions_are_clipped_and_dead_agents_may_send_nan():
+    s = core.reset(CFG, np.random.default_rng(0), 1)
+    big = np.full((1, 10, 3), 7.0)
+    s1, r1 = core.step(s, big, CFG)
+    s2, r2 = core.step(s, np.ones((1, 10, 3)), CFG)
+    np.testing.assert_array_equal(r1.obs, r2.obs)
+    dead = core.build_state(CFG, s.pos, s.heading, alive=np.arange(10)[None] != 0)
+    a = np.zeros((1, 10, 3))
+    a[0, 0] = np.nan
+    core.step(dead, a, CFG)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("n_red", 0, "n_red must be between 1 and 64, got 0"),
+        ("n_blue", 65, "n_blue must be between 1 and 64, got 65"),
+        ("radar_range", -5.0, "radar_range must be > 0"),
+        ("attack_half_angle", 190.0, "attack_half_angle must be > 0 and <= 180"),
+        ("p_hit", 1.5, "p_hit must be between 0 and 1"),
+    ],
+)
+def test_config_out_of_range_names_the_field_and_range(field, value, message):
+    with pytest.raises(ValidationError, match=message):
+        ScenarioConfig(**{field: value})
+
+
+def test_config_is_frozen_and_refuses_unknown_fields():
+    with pytest.raises(ValidationError, match="Extra inputs"):
+        ScenarioConfig(n_reds=3)
+    with pytest.raises(ValidationError):
+        CFG.n_red = 3  # type: ignore[misc]
+    with pytest.raises(ValidationError, match="attack_range must be at most radar_range"):
+        ScenarioConfig(attack_range=900.0)
