@@ -302,7 +302,7 @@ def step(
         closing=closing,
         red=tb.red,
     )
-    reward = sum(terms.values()).astype(np.float32)
+    reward = np.sum(list(terms.values()), axis=0).astype(np.float32)
 
     adjacency, reach, picture = _picture(pw, alive, jam_on & alive, tb)
     new = BattleState(

@@ -8,6 +8,8 @@ else's random stream, and the single-battle adapter reproduces the batched core 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -37,12 +39,18 @@ def stream_keys(key_B: np.ndarray, t_B: np.ndarray, stream: int) -> np.ndarray:
 def uniform(key_B: np.ndarray, t_B: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
     """Uniforms in [0, 1) of shape ``(B, *shape)``; battle b's block depends on key_B[b] only."""
     base = stream_keys(key_B, t_B, stream)
-    n = int(np.prod(shape)) if shape else 1
-    idx = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
-    bits = mix(base[:, None] + idx[None, :])
-    return ((bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)).reshape(
-        (len(key_B), *shape)
-    )
+    bits = mix(base[:, None] + _offsets(int(np.prod(shape)) if shape else 1))
+    return ((bits >> _S11) * _TO_UNIT).reshape((len(key_B), *shape))
+
+
+_TO_UNIT = 1.0 / 9007199254740992.0  # 2**-53: the top 53 bits become a double in [0, 1)
+
+
+@functools.lru_cache(maxsize=32)
+def _offsets(n: int) -> np.ndarray:
+    out = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
+    out.setflags(write=False)
+    return out[None, :]
 
 
 def next_keys(key_B: np.ndarray, episode_B: np.ndarray) -> np.ndarray:

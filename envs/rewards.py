@@ -24,7 +24,10 @@ WIN, DRAW, LOSS = 1, 0, -1
 def outcome(
     alive: np.ndarray, red: np.ndarray, t: np.ndarray, max_steps: int, timeout_rule: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``done`` (B,) and ``result`` (B, 2) for (red, blue): +1 win, 0 draw, -1 loss (0 if not done)."""
+    """``done`` (B,) and ``result`` (B, 2) for (red, blue): +1 win, 0 draw, -1 loss.
+
+    ``result`` is 0 for battles that are not done.
+    """
     red_left = (alive & red[None]).sum(axis=1)
     blue_left = (alive & ~red[None]).sum(axis=1)
     wiped = (red_left == 0) | (blue_left == 0)

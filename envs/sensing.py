@@ -23,15 +23,18 @@ def links(dist: np.ndarray, ally: np.ndarray, alive: np.ndarray, comm_range: flo
 def reach(adjacency: np.ndarray, alive: np.ndarray) -> np.ndarray:
     """Transitive closure of the link graph, each live UAV reaching itself: (B, A, A) bool."""
     n = adjacency.shape[-1]
-    eye = np.eye(n, dtype=bool)[None] & alive[:, :, None]
-    r = (adjacency | eye).astype(np.float32)
-    # Repeated squaring: after k rounds r covers paths of length up to 2^k.
+    linked = adjacency.copy()
+    idx = np.arange(n)
+    linked[:, idx, idx] = alive
+    # Repeated squaring: after k rounds the matrix covers paths of up to 2^k links, so
+    # ceil(log2 n) rounds reach every component; stop early once nothing changes.
     for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))))):
-        nxt = np.minimum(r @ r, 1.0)
-        if np.array_equal(nxt, r):
+        f = linked.astype(np.float32)
+        nxt = (f @ f) > 0
+        if np.array_equal(nxt, linked):
             break
-        r = nxt
-    return r > 0
+        linked = nxt
+    return linked
 
 
 def detections(

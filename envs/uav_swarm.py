@@ -41,7 +41,7 @@ _OUTCOME_NAMES = {WIN: "win", LOSS: "loss", DRAW: "draw"}
 
 
 class UAVSwarmParallelEnv(ParallelEnv):
-    metadata = {
+    metadata: dict[str, Any] = {
         "name": "uav_swarm_v0",
         "render_modes": ["human", "rgb_array"],
         "render_fps": 10,

@@ -17,7 +17,8 @@ _RANGE_ERRORS = {"greater_than", "greater_than_equal", "less_than", "less_than_e
 
 def range_text(metadata: list[Any]) -> str | None:
     """Describe the bounds in a field's metadata, e.g. ``between 1 and 64`` or ``> 0``."""
-    lo = hi = None
+    lo: Any = None
+    hi: Any = None
     lo_open = hi_open = False
     for item in metadata:
         if isinstance(item, at.Ge):
