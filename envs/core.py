@@ -35,9 +35,10 @@ class Tables:
 
     cfg: ScenarioConfig
     red: np.ndarray  # (A,) bool
+    team_onehot: np.ndarray  # (A, 2) float, columns (red, blue)
     ally: np.ndarray  # (A, A) bool, same team and i != j
     enemy: np.ndarray  # (A, A) bool
-    allies_flat: np.ndarray  # (A, K-1) flat pair index i * A + j, -1 pads
+    allies_flat: np.ndarray  # (A, K-1) flat pair index i * A + j, A * A pads
     enemies_flat: np.ndarray  # (A, K)
     names: tuple[str, ...]
     half: float
@@ -58,6 +59,7 @@ def tables(cfg: ScenarioConfig) -> Tables:
     return Tables(
         cfg=cfg,
         red=red,
+        team_onehot=np.stack([red, ~red], axis=1).astype(np.float64),
         ally=same & ~np.eye(n + m, dtype=bool),
         enemy=~same,
         allies_flat=allies_flat,
@@ -285,7 +287,7 @@ def step(
     kills = hit.astype(np.int32)
 
     # Outcome and rewards on the post-step geometry.
-    done, result = outcome(alive, tb.red, t, cfg.max_steps, cfg.timeout_rule)
+    done, result, wiped = outcome(alive, tb.team_onehot, t, cfg.max_steps, cfg.timeout_rule)
     agent_result = np.where(tb.red[None], result[:, :1], result[:, 1:])
     valid = tb.enemy[None] & alive[:, :, None] & alive[:, None, :]
     adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, cfg.radar_range)
@@ -302,7 +304,7 @@ def step(
         closing=closing,
         red=tb.red,
     )
-    reward = np.sum(list(terms.values()), axis=0).astype(np.float32)
+    reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
     adjacency, reach, picture = _picture(pw, alive, jam_on & alive, tb)
     new = BattleState(
@@ -326,7 +328,6 @@ def step(
         episode=state.episode,
     )
     final_obs = _observe(new, pw, tb)
-    wiped = ~(alive & tb.red).any(axis=1) | ~(alive & ~tb.red).any(axis=1)
     terminated = died | (active & wiped[:, None])
     truncated = alive & (done & ~wiped)[:, None]
 

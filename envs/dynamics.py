@@ -39,9 +39,11 @@ def integrate(
 
     ``u_roll`` and ``u_thrust`` are commands in [-1, 1]; angles are radians.
     """
-    new_roll = np.clip(roll + u_roll * (max_roll_rate * dt), -max_roll, max_roll)
-    force = (u_thrust + 1.0) * (0.5 * max_thrust)
-    new_speed = np.clip(speed + (force / mass - drag_coef * speed * speed) * dt, v_min, v_max)
+    # np.minimum/np.maximum rather than np.clip: the same result without np.clip's
+    # Python-level overhead, which dominates on the one-battle adapter path.
+    new_roll = np.maximum(np.minimum(roll + u_roll * (max_roll_rate * dt), max_roll), -max_roll)
+    accel = (u_thrust + 1.0) * (0.5 * max_thrust / mass) - drag_coef * speed * speed
+    new_speed = np.maximum(np.minimum(speed + accel * dt, v_max), v_min)
     new_heading = wrap_angle(heading + gravity * np.tan(new_roll) / new_speed * dt)
     new_roll = np.where(moving, new_roll, roll)
     new_speed = np.where(moving, new_speed, speed)

@@ -66,12 +66,14 @@ def state_dim(n_agents: int) -> int:
 def slot_tables(n_red: int, n_blue: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat pair indices ``i * A + j`` behind each ally slot (A, K-1) and enemy slot (A, K).
 
-    -1 marks a padding slot (the observer's team or the enemy team is smaller than K).
+    A padding slot (the observer's team or the enemy team is smaller than K) holds ``A * A``,
+    the index of the all-zero pair that ``observe`` appends.
     """
     k = max(n_red, n_blue)
     red, blue = np.arange(n_red), n_red + np.arange(n_blue)
-    allies = np.full((n_red + n_blue, k - 1), -1, dtype=np.int64)
-    enemies = np.full((n_red + n_blue, k), -1, dtype=np.int64)
+    a = n_red + n_blue
+    allies = np.full((a, k - 1), a * a, dtype=np.int64)
+    enemies = np.full((a, k), a * a, dtype=np.int64)
     for i in range(n_red + n_blue):  # built once per scenario, not on the hot path
         own, other = (red, blue) if i < n_red else (blue, red)
         mates = own[own != i]
@@ -109,7 +111,7 @@ def observe(
     A pair (i, j) is either allies or enemies, never both, so one pairwise feature array
     holds the ally features on ally pairs and the enemy features on enemy pairs; each slot
     block is then a single gather of it (``*_flat``: (A, S) indices into the flattened pair
-    axes, -1 for padding), written in one copy.
+    axes, ``A * A`` for padding), written in one copy.
     """
     b, a = s.alive.shape
     n_own, n_pair = len(OWN_FEATURES), len(ENEMY_FEATURES)
@@ -128,7 +130,10 @@ def observe(
     scale = np.where(ally[None], inv_diag, enemy_scale * inv_diag) * mask
     si, ci = sin_h[:, :, None], cos_h[:, :, None]
     sj, cj = sin_h[:, None, :], cos_h[:, None, :]
-    pair = np.empty((b, a, a, n_pair), dtype=np.float32)
+    # One spare all-zero pair at flat index A*A: padding slots gather it.
+    flat_pairs = np.empty((b, a * a + 1, n_pair), dtype=np.float32)
+    flat_pairs[:, -1] = 0.0
+    pair = flat_pairs[:, :-1].reshape(b, a, a, n_pair)
     pair[..., 0] = mask
     pair[..., 1] = _clip1((si * pw.dx + ci * pw.dy) * scale)  # forward
     pair[..., 2] = _clip1((ci * pw.dx - si * pw.dy) * scale)  # right
@@ -154,7 +159,6 @@ def observe(
     own[..., 9] = (1.0 - s.t * (1.0 / max_steps))[:, None]
     own *= alive[..., None].astype(np.float32)
 
-    flat_pairs = pair.reshape(b, a * a, n_pair)
     n_ally = len(ALLY_FEATURES)
     ally_block = obs[..., n_own : n_own + n_ally_slots * n_ally].reshape(b, a, n_ally_slots, n_ally)
     enemy_block = obs[..., n_own + n_ally_slots * n_ally :].reshape(b, a, n_enemy_slots, n_pair)
@@ -162,11 +166,8 @@ def observe(
         (ally_block, allies_flat, n_ally),
         (enemy_block, enemies_flat, n_pair),
     ):
-        if flat.shape[1] == 0:
-            continue
-        block[...] = np.take(flat_pairs, np.maximum(flat, 0), axis=1)[..., :width]
-        if (flat < 0).any():
-            block[:, flat < 0] = 0.0
+        if flat.shape[1]:
+            block[...] = np.take(flat_pairs, flat, axis=1)[..., :width]
     return obs
 
 

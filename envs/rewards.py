@@ -22,31 +22,29 @@ WIN, DRAW, LOSS = 1, 0, -1
 
 
 def outcome(
-    alive: np.ndarray, red: np.ndarray, t: np.ndarray, max_steps: int, timeout_rule: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """``done`` (B,) and ``result`` (B, 2) for (red, blue): +1 win, 0 draw, -1 loss.
+    alive: np.ndarray, team_onehot: np.ndarray, t: np.ndarray, max_steps: int, timeout_rule: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``done`` (B,), ``result`` (B, 2) and ``wiped`` (B,) for a batch.
 
-    ``result`` is 0 for battles that are not done.
+    ``result`` is per (red, blue): +1 win, 0 draw, -1 loss, and 0 for battles not done;
+    ``wiped`` marks battles that ended because a team has no UAV left.
+    ``team_onehot`` (A, 2) is 1 in column 0 for red UAVs, in column 1 for blue ones.
     """
-    red_left = (alive & red[None]).sum(axis=1)
-    blue_left = (alive & ~red[None]).sum(axis=1)
-    wiped = (red_left == 0) | (blue_left == 0)
-    timeout = t >= max_steps
-    done = wiped | timeout
-    if timeout_rule == "survivors":
-        red_result = np.sign(red_left - blue_left)
-    else:
-        red_result = np.where(wiped, np.sign(red_left - blue_left), 0)
-    red_result = np.where(done, red_result, 0).astype(np.int8)
-    return done, np.stack([red_result, -red_result], axis=1)
+    left = alive.astype(np.float64) @ team_onehot  # (B, 2) survivors per team
+    wiped = left.min(axis=1) == 0
+    done = wiped | (t >= max_steps)
+    lead = np.sign(left[:, 0] - left[:, 1])
+    if timeout_rule == "draw":
+        lead = lead * wiped
+    red_result = (lead * done).astype(np.int8)
+    return done, np.stack([red_result, -red_result], axis=1), wiped
 
 
 def advantage_scores(
     cos_ac: np.ndarray, cos_de: np.ndarray, dist: np.ndarray, valid: np.ndarray, radar: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best positional advantage of each UAV over an enemy, and the worst threat against it."""
-    score = 0.25 * (1.0 + cos_ac) * (1.0 + cos_de)
-    score = np.where(valid & (dist <= radar), score, 0.0)
+    score = (1.0 + cos_ac) * (1.0 + cos_de) * (0.25 * (valid & (dist <= radar)))
     return score.max(axis=2), score.max(axis=1)
 
 
