@@ -1,0 +1,392 @@
+"""Environment throughput, measured side by side with peers in one process: agent-steps/s.
+
+Each row runs for a fixed wall-clock budget after a warm-up, one after the other:
+
+* ``core_b{B}``: the batched core (``envs.core.step``, autoreset, every rule and observation)
+  over B battles, 5v5; B * A agent-steps per call.
+* ``adapter``: our PettingZoo ParallelEnv (one battle); one agent-step per acting agent.
+* ``mpe``: PettingZoo MPE ``simple_tag`` (mpe2), 5 good + 5 adversaries, continuous actions.
+* ``vmas``: VMAS ``simple_tag``, 5 good + 5 adversaries, 1024 envs on the CPU.
+
+Random actions are drawn before timing into a small pool that the timed loop cycles through.
+Peers (``mpe2``, ``vmas``: the ``bench`` extra) are imported only when their row runs.
+
+    python -m benchmarks.bench_env [--seconds S] [--warmup W] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import importlib
+import json
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from envs import core
+from envs.config import ScenarioConfig
+
+POOL = 8  # pre-drawn random action sets the timed loop cycles through
+HORIZON = 100  # episode length given to peers, as our default max_steps
+TEAM = 5  # agents per side in every row
+CORE_BATCHES = (1, 64, 1024)
+VMAS_ENVS = 1024
+MISSING_HINT = "install the benchmark peers with `make bench` (pip extra `bench`: mpe2, vmas)"
+
+Stepper = Callable[[], int]  # one step; returns the agent-steps it did
+
+
+class MissingPeer(Exception):
+    """A peer package (the ``bench`` extra) is not installed."""
+
+
+@dataclass(frozen=True)
+class Ratio:
+    name: str
+    numerator: str  # row id
+    denominator: str
+    target: float
+
+
+RATIOS = (
+    Ratio("core(B=1024) / MPE simple_tag", "core_b1024", "mpe", 100.0),
+    Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 4.0),
+    Ratio("adapter / MPE ParallelEnv", "adapter", "mpe", 5.0),
+)
+
+
+@dataclass
+class Row:
+    id: str
+    label: str
+    batch: int  # battles or envs stepped by one call
+    agents: int  # agents per battle
+    calls: int  # step calls in the timed window
+    agent_steps: int
+    seconds: float
+    agent_steps_per_s: float
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+def run_for(step: Stepper, seconds: float) -> tuple[int, int, float]:
+    """Call ``step`` until ``seconds`` have passed: (calls, agent-steps, elapsed seconds)."""
+    calls = agent_steps = 0
+    start = time.perf_counter()
+    deadline = start + seconds
+    while True:
+        agent_steps += step()
+        calls += 1
+        now = time.perf_counter()
+        if now >= deadline:
+            return calls, agent_steps, now - start
+
+
+def peer(name: str) -> Any:
+    """Import a peer package, or raise ``MissingPeer`` naming the ``bench`` extra."""
+    try:
+        importlib.import_module(name.partition(".")[0])  # the package itself must be there
+        return importlib.import_module(name)
+    except ImportError as err:
+        raise MissingPeer(f"{name} is not installed: {MISSING_HINT}") from err
+
+
+def core_stepper(batch: int, seed: int = 0) -> Stepper:
+    cfg = ScenarioConfig()
+    rng = np.random.default_rng(seed)
+    a = cfg.n_red + cfg.n_blue
+    pool = rng.uniform(-1.0, 1.0, size=(POOL, batch, a, core.ACTION_DIM))
+    state = core.reset(cfg, rng, batch)
+    k = 0
+
+    def step() -> int:
+        nonlocal state, k
+        state, _ = core.step(state, pool[k % POOL], cfg)
+        k += 1
+        return batch * a
+
+    return step
+
+
+def _action_pool(env: Any, agents: Sequence[str], rng: np.random.Generator) -> list[dict]:
+    """POOL dicts agent -> action, uniform over each agent's Box."""
+    pool: list[dict] = [{} for _ in range(POOL)]
+    for name in agents:
+        space = env.action_space(name)
+        draws = rng.uniform(space.low, space.high, size=(POOL, *space.shape))
+        for i in range(POOL):
+            pool[i][name] = draws[i].astype(space.dtype)
+    return pool
+
+
+def parallel_stepper(env: Any, seed: int = 0) -> Stepper:
+    """Random actions to a PettingZoo ParallelEnv; resets when ``env.agents`` is empty."""
+    env.reset(seed=seed)
+    pool = _action_pool(env, env.possible_agents, np.random.default_rng(seed))
+    k = 0
+
+    def step() -> int:
+        nonlocal k
+        if not env.agents:
+            env.reset()
+        actions = pool[k % POOL]
+        acting = {a: actions[a] for a in env.agents}
+        env.step(acting)
+        k += 1
+        return len(acting)
+
+    return step
+
+
+def core_row(batch: int) -> tuple[Stepper, dict[str, Any]]:
+    return core_stepper(batch), {"scenario": "ScenarioConfig() 5v5", "autoreset": True}
+
+
+def adapter_stepper() -> tuple[Stepper, dict[str, Any]]:
+    from envs.uav_swarm import parallel_env
+
+    return parallel_stepper(parallel_env()), {"scenario": "ScenarioConfig() 5v5"}
+
+
+def mpe_stepper() -> tuple[Stepper, dict[str, Any]]:
+    simple_tag_v4 = peer("mpe2.simple_tag_v4")
+    conf = {"num_good": TEAM, "num_adversaries": TEAM, "max_cycles": HORIZON}
+    env = simple_tag_v4.parallel_env(continuous_actions=True, **conf)
+    return parallel_stepper(env), {**conf, "num_obstacles": "default (2)"}
+
+
+def vmas_stepper(
+    num_envs: int = VMAS_ENVS, torch_threads: int | None = None, seed: int = 0
+) -> tuple[Stepper, dict[str, Any]]:
+    """VMAS on the CPU with torch's own thread count unless ``torch_threads`` is given."""
+    vmas = peer("vmas")
+    torch = peer("torch")
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)  # the last row, so nothing else sees it
+    conf = {"num_good_agents": TEAM, "num_adversaries": TEAM, "max_steps": HORIZON}
+    env = vmas.make_env(
+        "simple_tag", num_envs=num_envs, device="cpu", continuous_actions=True, seed=seed, **conf
+    )
+    env.reset()
+    pool = [env.get_random_actions() for _ in range(POOL)]
+    agent_steps = num_envs * env.n_agents
+    k = 0
+
+    def step() -> int:
+        nonlocal k
+        _, _, dones, _ = env.step(pool[k % POOL])
+        k += 1
+        if dones.all():
+            env.reset()
+        elif dones.any():
+            for i in torch.nonzero(dones).flatten().tolist():
+                env.reset_at(i)
+        return agent_steps
+
+    extra = {"num_envs": num_envs, "device": "cpu", "torch_threads": torch.get_num_threads()}
+    return step, {**conf, **extra}
+
+
+@dataclass(frozen=True)
+class Spec:
+    id: str
+    label: str
+    batch: int
+    make: Callable[[], tuple[Stepper, dict[str, Any]]]
+    peer: bool = False
+
+
+def specs(
+    core_batches: Sequence[int] = CORE_BATCHES, torch_threads: int | None = None
+) -> list[Spec]:
+    vmas = functools.partial(vmas_stepper, VMAS_ENVS, torch_threads)
+    rows = [
+        Spec(f"core_b{b}", f"core B={b}", b, functools.partial(core_row, b)) for b in core_batches
+    ]
+    return rows + [
+        Spec("adapter", "adapter ParallelEnv", 1, adapter_stepper),
+        Spec("mpe", "MPE simple_tag ParallelEnv", 1, mpe_stepper, peer=True),
+        Spec("vmas", f"VMAS simple_tag({VMAS_ENVS})", VMAS_ENVS, vmas, peer=True),
+    ]
+
+
+def measure(spec: Spec, seconds: float, warmup: float) -> Row:
+    step, config = spec.make()
+    run_for(step, warmup)
+    calls, agent_steps, elapsed = run_for(step, seconds)
+    return Row(
+        id=spec.id,
+        label=spec.label,
+        batch=spec.batch,
+        agents=2 * TEAM,
+        calls=calls,
+        agent_steps=agent_steps,
+        seconds=elapsed,
+        agent_steps_per_s=agent_steps / elapsed,
+        config=config,
+    )
+
+
+def tune_allocator() -> dict[str, Any]:
+    """Call ``envs.perf.tune_allocator()`` if that function exists; say whether it ran."""
+    try:
+        perf = importlib.import_module("envs.perf")
+    except ModuleNotFoundError:
+        perf = None
+    fn = getattr(perf, "tune_allocator", None)
+    if fn is None:
+        return {"used": False}
+    result = fn()
+    plain = result is None or isinstance(result, bool | int | float | str)
+    return {"used": True, "result": result if plain else repr(result)}
+
+
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def machine() -> dict[str, Any]:
+    cpu = None
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        models = [ln for ln in cpuinfo.read_text().splitlines() if ln.startswith("model name")]
+        cpu = models[0].split(":", 1)[1].strip() if models else None
+    return {
+        "nproc": os.cpu_count(),
+        "cpu_model": cpu,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        **{pkg: _version(pkg) for pkg in ("torch", "pettingzoo", "mpe2", "vmas")},
+    }
+
+
+def ratios(rows: Sequence[Row]) -> list[dict[str, Any]]:
+    rate = {r.id: r.agent_steps_per_s for r in rows}
+    out = []
+    for q in RATIOS:
+        value = None
+        if q.numerator in rate and q.denominator in rate:
+            value = rate[q.numerator] / rate[q.denominator]
+        verdict = "n/a" if value is None else ("PASS" if value >= q.target else "FAIL")
+        out.append({**asdict(q), "value": value, "verdict": verdict})
+    return out
+
+
+def run(
+    seconds: float = 5.0,
+    warmup: float = 1.0,
+    *,
+    core_batches: Sequence[int] = CORE_BATCHES,
+    peers: bool = True,
+    torch_threads: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Measure every row one after the other; the report is plain JSON-ready data."""
+    allocator = tune_allocator()
+    rows: list[Row] = []
+    missing: list[str] = []
+    for spec in specs(core_batches, torch_threads):
+        if spec.peer and not peers:
+            continue
+        try:
+            row = measure(spec, seconds, warmup)
+        except MissingPeer as err:
+            missing.append(str(err))
+            continue
+        rows.append(row)
+        if progress is not None:
+            progress(f"{row.label}: {row.agent_steps_per_s:,.0f} agent-steps/s")
+    return {
+        "benchmark": "env",
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": machine(),
+        "seconds": seconds,
+        "warmup": warmup,
+        "tune_allocator": allocator,
+        "rows": [asdict(r) for r in rows],
+        "ratios": ratios(rows),
+        "missing": missing,
+    }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    lines = [
+        f"env throughput, {report['date']}, {m['nproc']} x {m['cpu_model']}, "
+        f"{report['seconds']:g} s per row after {report['warmup']:g} s warm-up, "
+        f"tune_allocator: {_allocator_note(report['tune_allocator'])}",
+        "",
+        f"| {'benchmark':<28} | {'batch':>5} | {'agents':>6} | {'steps':>7} "
+        f"| {'agent-steps/s':>14} |",
+        f"|{'-' * 30}|{'-' * 6}:|{'-' * 7}:|{'-' * 8}:|{'-' * 15}:|",
+    ]
+    for r in report["rows"]:
+        lines.append(
+            f"| {r['label']:<28} | {r['batch']:>5} | {r['agents']:>6} | {r['calls']:>7} "
+            f"| {r['agent_steps_per_s']:>14,.0f} |"
+        )
+    lines.append("")
+    for q in report["ratios"]:
+        value = "n/a" if q["value"] is None else f"{q['value']:,.1f}x"
+        lines.append(f"{q['name']:<40} {value:>10}  target >= {q['target']:g}x  {q['verdict']}")
+    lines += [f"skipped: {msg}" for msg in report["missing"]]
+    return "\n".join(lines)
+
+
+def _allocator_note(allocator: dict[str, Any]) -> str:
+    if not allocator["used"]:
+        return "not available"
+    return f"used, returned {allocator['result']!r}"
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="timed budget per row (s)")
+    ap.add_argument("--warmup", type=float, default=1.0, help="warm-up per row (s)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the report here")
+    add_torch_threads(ap)
+    return ap.parse_args(argv)
+
+
+def add_torch_threads(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument(
+        "--torch-threads",
+        type=int,
+        default=None,
+        help="torch threads for VMAS (default: torch's own; our numpy core runs on one core)",
+    )
+
+
+def write_json(report: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    report = run(
+        args.seconds,
+        args.warmup,
+        torch_threads=args.torch_threads,
+        progress=lambda msg: print(msg, flush=True),
+    )
+    print(format_report(report))
+    if args.json is not None:
+        write_json(report, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Smoke test of benchmarks/: tiny budgets, report structure only (speed is never asserted)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from benchmarks import bench_env
+from benchmarks import run as bench_run
+
+ROW_KEYS = {"id", "label", "batch", "agents", "calls", "agent_steps", "seconds"}
+ROW_KEYS |= {"agent_steps_per_s", "config"}
+
+
+def check_rows(report: dict, ids: list[str]) -> None:
+    assert [r["id"] for r in report["rows"]] == ids
+    for row in report["rows"]:
+        assert set(row) == ROW_KEYS
+        assert row["calls"] >= 1 and row["agent_steps"] >= 1 and row["seconds"] > 0
+        assert row["agent_steps"] <= row["calls"] * row["batch"] * row["agents"]
+        if row["id"].startswith("core_b"):
+            assert row["agent_steps"] == row["calls"] * row["batch"] * row["agents"]
+
+
+def test_core_and_adapter_report() -> None:
+    report = bench_env.run(seconds=0.2, warmup=0.05, peers=False)
+    check_rows(report, ["core_b1", "core_b64", "core_b1024", "adapter"])
+    assert {"nproc", "cpu_model", "python", "numpy", "torch"} <= set(report["machine"])
+    assert isinstance(report["tune_allocator"]["used"], bool)
+    assert [q["name"] for q in report["ratios"]] == [q.name for q in bench_env.RATIOS]
+    assert all(q["value"] is None and q["verdict"] == "n/a" for q in report["ratios"])
+    assert report["missing"] == []
+    json.dumps(report)  # JSON-ready as it is
+    text = bench_env.format_report(report)
+    assert all(r["label"] in text for r in report["rows"]) and "n/a" in text
+
+
+def test_peer_ratios() -> None:
+    pytest.importorskip("mpe2")
+    pytest.importorskip("vmas")
+    report = bench_env.run(seconds=0.2, warmup=0.05, core_batches=(1024,))
+    check_rows(report, ["core_b1024", "adapter", "mpe", "vmas"])
+    for q in report["ratios"]:
+        assert q["value"] > 0 and q["verdict"] in ("PASS", "FAIL")
+
+
+def test_missing_peers_message(monkeypatch, capsys, tmp_path) -> None:
+    monkeypatch.setitem(sys.modules, "mpe2", None)  # makes `import mpe2` fail
+    monkeypatch.setitem(sys.modules, "vmas", None)
+    out = tmp_path / "bench.json"
+    assert bench_run.main(["--seconds", "0.05", "--warmup", "0", "--json", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "make bench" in captured.err
+    report = json.loads(out.read_text())["env"]
+    assert len(report["missing"]) == 2 and all("make bench" in m for m in report["missing"])
+    assert "adapter" in [r["id"] for r in report["rows"]]
