@@ -5,8 +5,10 @@ theta_ac) for ``lock_steps`` consecutive steps is locked; the shooter then fires
 its longest-held lock.  The missile is resolved in the same step (flight time is below dt):
 it hits with ``p_hit_tail`` when the shooter sits in the target's vulnerable zone (range <= d_de,
 defend angle <= theta_de) and ``p_hit`` otherwise, times ``jam_hit_factor`` when the shooter is
-jammed.  A UAV with its jammer on cannot hold a lock (its emitter is busy): locks reset.
-Leaving the arena or coming within ``collision_radius`` of any other UAV destroys a UAV.
+jammed; a missile fired at a target whose true range exceeds d_ac (a jammed fire control's
+mistake) cannot reach it and misses.  A UAV with its jammer on cannot hold a lock (its emitter is busy): locks reset.
+Leaving the arena or coming within ``collision_radius`` of any other UAV at any moment of the
+step (straight-line motion between the step's end points) destroys a UAV.
 """
 
 from __future__ import annotations
@@ -19,10 +21,26 @@ def out_of_arena(pos: np.ndarray, alive: np.ndarray, half_size: float) -> np.nda
     return alive & (np.abs(pos) > half_size).any(axis=-1)
 
 
-def collided(dist: np.ndarray, alive: np.ndarray, radius: float) -> np.ndarray:
-    """Live UAVs (B, A) within ``radius`` of another live UAV of either team."""
-    n = dist.shape[-1]
-    close = (dist < radius) & ~np.eye(n, dtype=bool)[None]
+def closest_approach(
+    dx0: np.ndarray, dy0: np.ndarray, dx1: np.ndarray, dy1: np.ndarray
+) -> np.ndarray:
+    """Smallest distance (B, A, A) of each pair during a step, moving in straight lines.
+
+    ``d*0`` are the pair offsets at the start of the step and ``d*1`` at its end.  Checking
+    only the end points would let two UAVs closing at 80 m/s pass through each other.
+    """
+    ddx, ddy = dx1 - dx0, dy1 - dy0
+    moved = ddx * ddx + ddy * ddy
+    frac = -(dx0 * ddx + dy0 * ddy) / np.maximum(moved, 1e-12)
+    frac = np.minimum(np.maximum(frac, 0.0), 1.0)
+    cx, cy = dx0 + frac * ddx, dy0 + frac * ddy
+    return np.sqrt(cx * cx + cy * cy)
+
+
+def collided(min_dist: np.ndarray, alive: np.ndarray, radius: float) -> np.ndarray:
+    """Live UAVs (B, A) that came within ``radius`` of another live UAV of either team."""
+    n = min_dist.shape[-1]
+    close = (min_dist < radius) & ~np.eye(n, dtype=bool)[None]
     return alive & (close & alive[:, None, :]).any(axis=-1)
 
 

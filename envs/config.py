@@ -55,10 +55,10 @@ class ScenarioConfig(FrozenModel):
         3000.0, gt=0.0, le=1e6, description="Side of the square arena in metres, centred on 0"
     )
     spawn_depth: float = Field(
-        500.0, gt=0.0, le=1e6, description="Depth of each team's spawn strip from its edge (m)"
+        400.0, gt=0.0, le=1e6, description="Depth of each team's spawn strip from its edge (m)"
     )
     spawn_margin: float = Field(
-        400.0, ge=0.0, le=1e6, description="Distance of the spawn strips from the arena edges (m)"
+        600.0, ge=0.0, le=1e6, description="Distance of the spawn strips from the arena edges (m)"
     )
     spawn_heading_spread: float = Field(
         30.0, ge=0.0, le=180.0, description="Spawn heading noise around facing the enemy (deg)"

@@ -254,7 +254,11 @@ def step(
 
     # Crashes first: leaving the arena or colliding takes a UAV out before it can fire.
     boundary = combat.out_of_arena(pos, active, tb.half)
-    crash = combat.collided(pw.dist, active, cfg.collision_radius) & ~boundary
+    x0, y0 = state.pos[..., 0], state.pos[..., 1]
+    min_dist = combat.closest_approach(
+        x0[:, None, :] - x0[:, :, None], y0[:, None, :] - y0[:, :, None], pw.dx, pw.dy
+    )
+    crash = combat.collided(min_dist, active, cfg.collision_radius) & ~boundary
     flying = active & ~boundary & ~crash
 
     t = state.t + 1
@@ -272,9 +276,13 @@ def step(
         lock, pw.cos_ac, flying & (state.missiles > 0), cfg.lock_steps
     )
     tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
-    tail_on_target = tail[np.arange(len(t))[:, None], np.arange(a), target]
-    p = np.where(tail_on_target, cfg.p_hit_tail, cfg.p_hit) * np.where(
-        jammed, cfg.jam_hit_factor, 1.0
+    pick = (np.arange(len(t))[:, None], np.arange(a), target)
+    # A jammed fire control may fire beyond the missile's reach: such a shot always misses.
+    reachable = pw.dist[pick] <= cfg.attack_range
+    p = (
+        np.where(tail[pick], cfg.p_hit_tail, cfg.p_hit)
+        * np.where(jammed, cfg.jam_hit_factor, 1.0)
+        * reachable
     )
     hit, shot_down, shot_at = combat.resolve_shots(fired, target, p, rolls)
     alive = flying & ~shot_down
@@ -314,7 +322,7 @@ def step(
         speed=speed,
         alive=alive,
         missiles=state.missiles - fired.astype(np.int32),
-        jam_on=jam_on,
+        jam_on=jam_on & alive,
         lock=lock,
         kills=state.kills + kills,
         death_cause=death_cause,

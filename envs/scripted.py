@@ -15,19 +15,22 @@ Rungs (``LADDER``, in increasing strength):
 
 ``greedy``
     Pure pursuit of the nearest enemy in the team picture at full thrust, jammer always off.
-    With nobody in the picture it heads for the arena centre (towards the enemy side).  It
-    turns back from the boundary before it would cross it.
+    With nobody in the picture it heads for the arena centre, where the teams meet, and
+    circles it.  It turns back from the boundary before it would cross it.
 
 ``tactical``
     Plays the zones.  Each UAV picks the enemy it is best placed against (small attack angle,
     on the enemy's tail, near, a lock already building) and flies lag pursuit: it steers for
     a point behind the target so that it slides into the target's vulnerable tail zone
     instead of overshooting, and points its nose at the target once inside attack range.
-    When an enemy has it in its nose cone and it has no lock opportunity of its own it
-    switches the jammer on (the enemy's shot loses most of its hit probability and the enemy
-    locks late) and breaks across the threat's nose; it slows down in hard turns to out-turn
-    faster enemies, keeps clear of the boundary and of its allies, and once out of missiles
-    keeps jamming to shield its allies.
+    When an enemy has it in its nose cone and it has no clean shot of its own, it switches
+    the jammer on (the enemy's shot then hits a third as often, and locks late) and, with
+    the enemy's nose right on it, turns away.  A head-on shot is taken when the target sits
+    in the jamming bubble of an ally, and otherwise declined: an even trade is worse than
+    jamming.  It cuts thrust in hard turns (a slower UAV turns tighter), eases off behind a
+    near target, steers clear of predicted collisions with allies and enemies and of the
+    boundary, and once out of missiles jams near the enemy to shield its allies and keeps
+    out of enemy noses (survivors decide a battle at the time limit).
 
 ``make_policy(name, strength)`` blends a rung with random play: each UAV each step follows the
 rung with probability ``strength`` and otherwise acts uniformly at random, so strength 0 is
@@ -39,17 +42,34 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from envs.config import ScenarioConfig
-from envs.geometry import wrap_angle
+from envs.geometry import unit_heading, wrap_angle
 from envs.state import BattleState
+
+__all__ = [
+    "LADDER",
+    "TACTICS",
+    "ScriptedPolicy",
+    "Tactics",
+    "TeamView",
+    "avoid_boundary",
+    "bearing",
+    "joint_actions",
+    "make_policy",
+    "random_actions",
+    "roll_rate_command",
+    "team_view",
+    "turn_radius",
+]
 
 LADDER = ("random", "greedy", "tactical")
 TEAMS = ("red", "blue")
 
-Rung = Callable[["TeamView", ScenarioConfig, np.random.Generator], np.ndarray]
+Rung = Callable[["TeamView", ScenarioConfig, np.random.Generator, "Tactics"], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -68,7 +88,7 @@ class TeamView:
     dist: np.ndarray  # (B, n, m) measured range (inf where not seen)
     enemy_dir: np.ndarray  # (B, n, m, 2) unit heading of each seen enemy (0 where not seen)
     ally_rel: np.ndarray  # (B, n, n, 2) ally position relative to the UAV
-    ally_live: np.ndarray  # (B, n, n) live ally other than the UAV itself
+    ally_live: np.ndarray  # (B, n, n) live ally in the UAV's comm component, not itself
 
 
 def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
@@ -85,10 +105,11 @@ def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
     # Bearing is true, range is what the UAV measures (jamming corrupts it).
     rel = true_rel * (meas / np.maximum(true_dist, 1e-9))[..., None]
     eh = state.heading[:, other]
-    enemy_dir = np.stack([np.sin(eh), np.cos(eh)], axis=-1)[:, None] * seen[..., None]
+    enemy_dir = unit_heading(eh)[:, None] * seen[..., None]
     alive = state.alive[:, own]
     n = alive.shape[1]
-    ally_live = alive[:, None, :] & alive[:, :, None] & ~np.eye(n, dtype=bool)[None]
+    # Allies are known through the communication network, as in the observations.
+    ally_live = state.reach[:, own, own] & alive[:, None, :] & ~np.eye(n, dtype=bool)[None]
     return TeamView(
         pos=pos,
         heading=state.heading[:, own],
@@ -156,8 +177,7 @@ def avoid_boundary(
     """
     half = cfg.arena_size / 2.0
     ahead = turn_radius(speed, cfg) + speed * 2.0 * cfg.dt + margin
-    u = np.stack([np.sin(heading), np.cos(heading)], axis=-1)
-    probe = pos + u * ahead[..., None]
+    probe = pos + unit_heading(heading) * ahead[..., None]
     danger = (np.abs(probe) > half - margin).any(axis=-1)
     danger |= (np.abs(pos) > half - 2.0 * margin).any(axis=-1)
     return np.where(danger, bearing(-pos), desired)
@@ -171,13 +191,19 @@ def random_actions(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarr
     return rng.uniform(-1.0, 1.0, size=(*shape, 3))
 
 
-def _random(view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator) -> np.ndarray:
+def _random(
+    view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator, tac: Tactics
+) -> np.ndarray:
+    """The floor of the ladder: what an untrained policy does."""
     return random_actions(rng, view.alive.shape)
 
 
 def _no_contact_heading(view: TeamView, cfg: ScenarioConfig) -> np.ndarray:
-    """Heading with nobody in the picture: for the arena centre, the way to the enemy."""
-    return bearing(-view.pos)
+    """Heading with nobody in the picture: for the arena centre, where the teams meet, then
+    round it (flying *at* the centre point itself would make the bearing to it spin)."""
+    to_centre = bearing(-view.pos)
+    near = np.linalg.norm(view.pos, axis=-1) < cfg.arena_size / 15.0
+    return np.where(near, to_centre + 0.5 * np.pi, to_centre)
 
 
 def _nearest(view: TeamView) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +218,10 @@ def _gather(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return np.take_along_axis(arr, ix, axis=2)[:, :, 0]
 
 
-def _greedy(view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator) -> np.ndarray:
+def _greedy(
+    view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator, tac: Tactics
+) -> np.ndarray:
+    """Nose on the nearest enemy at full thrust, never jamming (jamming would reset locks)."""
     idx, any_seen = _nearest(view)
     rel = _gather(view.rel, idx)
     desired = np.where(any_seen, bearing(rel), _no_contact_heading(view, cfg))
@@ -206,17 +235,218 @@ def _greedy(view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator) -> np
 
 @dataclass(frozen=True)
 class Tactics:
-    """Knobs of the tactical rung (distances in metres, angles in degrees, times in s)."""
+    """Knobs of the tactical rung (metres, degrees, seconds), tuned against ``greedy``."""
 
-    threat_range: float = 450.0  # an enemy this close with its nose on us is a threat
-    threat_angle: float = 40.0  # ... its attack angle on us below this
-    lag: float = 150.0  # aim this far behind the target while closing
-    w_tail: float = 1.0  # target score weight of being on its tail (cos defend angle)
+    threat_range: float = 350.0  # an enemy this near with its nose on us is dangerous
+    jam_angle: float = 40.0  # ... its attack angle on us below this: jam (no clean shot)
+    evade_angle: float = 20.0  # ... below this: also turn away
+    evade_offset: float = 135.0  # turn away to this far off the threat's bearing
+    lag: float = 75.0  # aim this far behind the target while closing
+    w_tail: float = 1.0  # target score weight of sitting on its tail (cos defend angle)
     w_range: float = 1.0  # ... penalty per radar range of distance
     w_lock: float = 0.5  # ... bonus for a lock already building
-    ally_gap: float = 60.0  # steer apart from allies closer than this
-    slow_error: float = 60.0  # heading error above which we cut thrust to turn tighter
-    follow_gap: float = 150.0  # behind a target closer than this, ease off not to overshoot
+    miss_gap: float = 40.0  # steer apart from UAVs predicted to pass closer than this
+    miss_time: float = 3.0  # ... within this many seconds
+    slow_error: float = 30.0  # heading error above which we cut thrust to turn tighter
+    follow_gap: float = 150.0  # behind a target nearer than this, ease off not to overshoot
 
 
 TACTICS = Tactics()
+
+
+class Assessment(NamedTuple):
+    """How each UAV (B, n) stands against each seen enemy (B, n, m)."""
+
+    cos_ac: np.ndarray  # (B, n, m) cos of our attack angle on the enemy
+    cos_de: np.ndarray  # (B, n, m) cos of its defend angle: 1 = we sit on its tail
+    threat: np.ndarray  # (B, n, m) its nose is right on us: turn away
+    jam: np.ndarray  # (B, n) switch the jammer on
+    evade: np.ndarray  # (B, n) turn away from the worst threat
+
+
+def _pair_cosines(view: TeamView) -> tuple[np.ndarray, np.ndarray]:
+    """(B, n, m) cos of our attack angle on each seen enemy, and cos of its defend angle
+    against us (1 = we sit dead astern of it; -1 = its nose points straight at us)."""
+    r = np.maximum(np.where(view.seen, view.dist, 1.0), 1e-9)
+    cos_ac = np.sum(unit_heading(view.heading)[:, :, None, :] * view.rel, axis=-1) / r
+    cos_de = np.sum(view.enemy_dir * view.rel, axis=-1) / r
+    return cos_ac, cos_de
+
+
+def _assess(view: TeamView, cfg: ScenarioConfig, tac: Tactics) -> Assessment:
+    """Who has a shot, who is exposed to one, and so who jams and who turns away."""
+    cos_ac, cos_de = _pair_cosines(view)
+    armed = view.missiles > 0
+    in_zone = view.seen & (cos_ac >= math.cos(math.radians(cfg.attack_half_angle)))
+    in_zone &= (view.dist <= cfg.attack_range) & armed[..., None]
+    nose = view.seen & (view.dist <= tac.threat_range)
+    exposed = nose & (-cos_de >= math.cos(math.radians(tac.jam_angle)))
+    threat = nose & (-cos_de >= math.cos(math.radians(tac.evade_angle)))
+    # A clean shot: in our zone and not in the target's nose, or our lock about to mature
+    # (a head-on trade at equal odds is a bad deal while jamming cuts its odds to a third).
+    clean = in_zone & (~exposed | (view.lock >= cfg.lock_steps - 1))
+    unarmed_jam = ~armed & (view.dist <= 1.5 * cfg.jam_range).any(axis=-1)
+    # Allies with no shot at all surely jam: a head-on target inside one of their
+    # bubbles shoots back at a third of the odds, so that shot is worth taking.
+    covers = (exposed.any(axis=-1) & ~in_zone.any(axis=-1)) | unarmed_jam
+    clean |= in_zone & _covered(view, covers, cfg)
+    no_shot = ~clean.any(axis=-1)
+    jam = (exposed.any(axis=-1) & no_shot) | unarmed_jam
+    # Out of missiles there is nothing left to fight for but survival: any nose is a threat.
+    threat |= ~armed[..., None] & exposed
+    evade = threat.any(axis=-1) & (no_shot | ~armed)
+    return Assessment(cos_ac, cos_de, threat, jam, evade)
+
+
+def _covered(view: TeamView, covers: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
+    """(B, n, m): enemy j sits inside the jamming bubble of a covering ally of i."""
+    bubble = covers[..., None] & (view.dist <= cfg.jam_range)  # (B, k, m)
+    mates = view.ally_live.astype(np.float64)  # (B, i, k)
+    return np.einsum("bik,bkm->bim", mates, bubble.astype(np.float64)) > 0
+
+
+def _choose_target(
+    view: TeamView, ev: Assessment, cfg: ScenarioConfig, tac: Tactics
+) -> tuple[np.ndarray, np.ndarray]:
+    """The seen enemy each UAV is best placed against (B, n), and whether there is one."""
+    score = (
+        ev.cos_ac
+        + tac.w_tail * ev.cos_de
+        - tac.w_range * view.dist / cfg.radar_range
+        + tac.w_lock * (view.lock > 0)  # stick with a lock in progress
+    )
+    score = np.where(view.seen, score, -np.inf)
+    return np.argmax(score, axis=-1), np.isfinite(np.max(score, axis=-1))
+
+
+def _attack_heading(
+    view: TeamView, idx: np.ndarray, cfg: ScenarioConfig, tac: Tactics
+) -> np.ndarray:
+    """Lag pursuit: aim behind the target while closing (pure pursuit from afar overshoots
+    a turning target and ends in a head-on pass), straight at it inside attack range."""
+    rel = _gather(view.rel, idx)
+    dist = _gather(view.dist, idx)
+    lag = np.where(dist > cfg.attack_range, tac.lag, 0.0)
+    return bearing(rel - _gather(view.enemy_dir, idx) * lag[..., None])
+
+
+def _evade_heading(view: TeamView, ev: Assessment, tac: Tactics) -> np.ndarray:
+    """Turn away from the worst threat, to ``evade_offset`` off its bearing on the side we
+    already face (the shorter turn).  Opening the range beats beaming it (90 degrees) in
+    duels: a jammed enemy's lock needs its noisy range reading under the attack range for
+    ``lock_steps`` steps in a row, which gets unlikely fast as the true range grows."""
+    worst = np.where(ev.threat, -ev.cos_de - view.dist / tac.threat_range, -np.inf)
+    los = bearing(_gather(view.rel, np.argmax(worst, axis=-1)))
+    off = math.radians(tac.evade_offset)
+    left, right = los - off, los + off
+    go_left = np.abs(wrap_angle(left - view.heading)) < np.abs(wrap_angle(right - view.heading))
+    return np.where(go_left, left, right)
+
+
+def _avoid_collisions(
+    desired: np.ndarray, view: TeamView, cfg: ScenarioConfig, tac: Tactics
+) -> np.ndarray:
+    """Turn away from the nearest predicted miss, ally or enemy (a collision kills both).
+
+    Closest approach in straight flight within ``miss_time``: allies' velocities are
+    known, an enemy's speed is taken as v_max (the worst case) along its heading.
+    """
+    vel = unit_heading(view.heading) * view.speed[..., None]  # (B, n, 2)
+    rel = np.concatenate([view.ally_rel, view.rel], axis=2)  # (B, n, n + m, 2)
+    v_other = np.concatenate(
+        [np.broadcast_to(vel[:, None], view.ally_rel.shape), view.enemy_dir * cfg.v_max], axis=2
+    )
+    rv = v_other - vel[:, :, None, :]
+    t = -np.sum(rel * rv, axis=-1) / np.maximum(np.sum(rv * rv, axis=-1), 1e-9)
+    miss = rel + rv * np.clip(t, 0.0, tac.miss_time)[..., None]
+    live = np.concatenate([view.ally_live, view.seen], axis=2)
+    gap = np.where(live, np.linalg.norm(miss, axis=-1), np.inf)
+    away = bearing(-_gather(miss, np.argmin(gap, axis=-1)))
+    return np.where(np.min(gap, axis=-1) < tac.miss_gap, away, desired)
+
+
+def _thrust(
+    view: TeamView, desired: np.ndarray, idx: np.ndarray, ev: Assessment, tac: Tactics
+) -> np.ndarray:
+    """Full thrust to close, ease off behind a near target so as not to overshoot it, and
+    cut thrust in hard turns: the turn radius grows with the square of the speed."""
+    dist = _gather(view.dist, idx)  # inf without a target: full thrust
+    behind = _gather(ev.cos_de, idx) > 0.5
+    thrust = np.where(behind, np.clip((dist - tac.follow_gap) / 100.0, -1.0, 1.0), 1.0)
+    err = np.abs(wrap_angle(desired - view.heading))
+    return np.where(err > math.radians(tac.slow_error), -1.0, thrust)
+
+
+def _tactical(
+    view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator, tac: Tactics
+) -> np.ndarray:
+    """Pick the best-placed target, lag-pursue it, jam and turn away when exposed."""
+    ev = _assess(view, cfg, tac)
+    idx, has_target = _choose_target(view, ev, cfg, tac)
+    desired = np.where(
+        has_target, _attack_heading(view, idx, cfg, tac), _no_contact_heading(view, cfg)
+    )
+    desired = np.where(ev.evade, _evade_heading(view, ev, tac), desired)
+    # Safety last, so that it overrides the fight: first collisions, then the boundary.
+    desired = _avoid_collisions(desired, view, cfg, tac)
+    desired = avoid_boundary(desired, view.pos, view.heading, view.speed, cfg)
+    act = np.empty((*view.alive.shape, 3))
+    act[..., 0] = roll_rate_command(desired, view.heading, view.roll, view.speed, cfg)
+    act[..., 1] = _thrust(view, desired, idx, ev, tac)
+    act[..., 2] = np.where(ev.jam, 1.0, -1.0)
+    return act
+
+
+# --- policies ---------------------------------------------------------------------------
+
+_RUNGS: dict[str, Rung] = {"random": _random, "greedy": _greedy, "tactical": _tactical}
+
+
+@dataclass(frozen=True)
+class ScriptedPolicy:
+    """A ladder rung blended with random play; call it for one team's actions (B, n, 3).
+
+    Each UAV each step follows the rung with probability ``strength`` and otherwise acts
+    uniformly at random.  ``tactics`` tunes the tactical rung.
+    """
+
+    name: str
+    strength: float = 1.0
+    tactics: Tactics = TACTICS
+
+    def __post_init__(self) -> None:
+        if self.name not in _RUNGS:
+            raise ValueError(f"name must be one of {LADDER}, got {self.name!r}")
+        if not 0.0 <= self.strength <= 1.0:  # also rejects NaN
+            raise ValueError(f"strength must be between 0 and 1, got {self.strength!r}")
+
+    def __call__(
+        self, state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    ) -> np.ndarray:
+        if team not in TEAMS:
+            raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
+        view = team_view(state, cfg, team)
+        act = _RUNGS[self.name](view, cfg, rng, self.tactics)
+        if self.name != "random" and self.strength < 1.0:
+            follow = rng.random(view.alive.shape) < self.strength
+            act = np.where(follow[..., None], act, random_actions(rng, view.alive.shape))
+        return np.clip(act, -1.0, 1.0)
+
+
+def make_policy(name: str, strength: float = 1.0) -> ScriptedPolicy:
+    """The ladder rung ``name`` (one of ``LADDER``), followed with probability ``strength``
+    in [0, 1] by each UAV each step and replaced by a uniform random action otherwise."""
+    return ScriptedPolicy(name, float(strength))
+
+
+def joint_actions(
+    state: BattleState,
+    cfg: ScenarioConfig,
+    red_policy: ScriptedPolicy,
+    blue_policy: ScriptedPolicy,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Both teams' actions (B, n_red + n_blue, 3), red's first as the core expects."""
+    red = red_policy(state, cfg, "red", rng)
+    blue = blue_policy(state, cfg, "blue", rng)
+    return np.concatenate([red, blue], axis=1)

@@ -127,3 +127,33 @@ def test_leaving_the_arena_destroys_the_uav():
     s1, res = core.step(s, straight(CFG, s), CFG, autoreset=False)
     assert not s1.alive[0, 0] and s1.death_cause[0, 0] == BOUNDARY
     assert res.terminated[0].all() and res.outcome[0].tolist() == [-1, 1]
+
+
+def test_uavs_cannot_pass_through_each_other_between_steps():
+    # Head-on at 40 m/s each, 20 m apart: after one step they have crossed (40 m closed),
+    # 20 m apart at both end points, yet they met in between.
+    cfg = ScenarioConfig(n_red=1, n_blue=1)
+    s = one_battle(cfg, [(0, -10), (0, 10)], [0.0, 180.0], speed=[40.0, 40.0])
+    s1, res = core.step(s, straight(cfg, s, thrust=1.0), cfg, autoreset=False)
+    assert abs(s1.pos[0, 0, 1] - s1.pos[0, 1, 1]) > cfg.collision_radius
+    assert not s1.alive[0].any() and (s1.death_cause[0] == COLLISION).all()
+    # Side by side on parallel tracks 30 m apart: no collision.
+    s = one_battle(cfg, [(0, 0), (30, 0)], [0.0, 0.0])
+    s1, _ = core.step(s, straight(cfg, s), cfg, autoreset=False)
+    assert s1.alive[0].all()
+
+
+def test_a_jammed_shot_beyond_missile_reach_always_misses():
+    cfg = ScenarioConfig(n_red=1, n_blue=2, jam_range_error=0.9)
+    # Red tail-chases blue 0 at 500 m (beyond d_ac = 350 m); blue 1 jams red from its wing.
+    base = one_battle(cfg, [(0, -500), (0, 0), (-300, -500)], [0.0, 0.0, 0.0])
+    s = many(base, 3000)
+    a = straight(cfg, s)
+    a[:, 2, 2] = 1.0
+    fired = hits = 0
+    for _ in range(12):
+        s, res = core.step(s, a, cfg, autoreset=False)
+        fired += int(res.fired[:, 0].sum())
+        hits += int(res.hit[:, 0].sum())
+    assert fired > 0  # the corrupted range did put the target "inside" the zone
+    assert hits == 0
