@@ -6,7 +6,8 @@ its longest-held lock.  The missile is resolved in the same step (flight time is
 it hits with ``p_hit_tail`` when the shooter sits in the target's vulnerable zone (range <= d_de,
 defend angle <= theta_de) and ``p_hit`` otherwise, times ``jam_hit_factor`` when the shooter is
 jammed; a missile fired at a target whose true range exceeds d_ac (a jammed fire control's
-mistake) cannot reach it and misses.  A UAV with its jammer on cannot hold a lock (its emitter is busy): locks reset.
+mistake) cannot reach it and misses.  A UAV with its jammer on cannot hold a lock (its
+emitter is busy): its locks reset.
 Leaving the arena or coming within ``collision_radius`` of any other UAV at any moment of the
 step (straight-line motion between the step's end points) destroys a UAV.
 """
