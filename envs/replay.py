@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,20 +64,19 @@ from PIL import Image
 
 from envs import core, prng
 from envs.config import ScenarioConfig
+from envs.policy import Policy, joint_actions
 from envs.rewards import DRAW, LOSS, WIN
 from envs.state import DEATH_CAUSES, BattleState
 
 __all__ = [
     "Policy",
     "Replay",
-    "joint_policy_actions",
     "record_battle",
     "write_acmi",
     "write_gif",
     "acmi_text",
 ]
 
-Policy = Callable[[BattleState, ScenarioConfig, str, np.random.Generator], np.ndarray]
 Shot = tuple[int, int, bool]  # (shooter, target, hit) agent indices
 Death = tuple[int, str]  # (agent, cause): "missile", "collision" or "boundary"
 
@@ -210,27 +208,6 @@ class Replay:
         }
 
 
-def joint_policy_actions(
-    state: BattleState,
-    cfg: ScenarioConfig,
-    red_policy: Policy,
-    blue_policy: Policy,
-    rng: np.random.Generator,
-) -> np.ndarray:
-    """(B, A, 3) actions: red's then blue's, each checked for its (B, n_team, 3) shape."""
-    b = state.n_battles
-    parts = []
-    for team, policy, n in (("red", red_policy, cfg.n_red), ("blue", blue_policy, cfg.n_blue)):
-        act = np.asarray(policy(state, cfg, team, rng), dtype=np.float64)
-        if act.shape != (b, n, core.ACTION_DIM):
-            raise ValueError(
-                f"the {team} policy must return actions of shape {(b, n, core.ACTION_DIM)} "
-                f"(battles, {team} UAVs, 3), got {act.shape}"
-            )
-        parts.append(act)
-    return np.concatenate(parts, axis=1)
-
-
 # BattleState fields recorded per step (the per-UAV ones; pairwise sensing is not kept).
 _RECORDED = (
     "pos",
@@ -271,7 +248,7 @@ def record_battle(
     deaths: list[tuple[Death, ...]] = [()]
     outcome: tuple[int, int] | None = None
     for _ in range(cfg.max_steps):
-        actions = joint_policy_actions(state, cfg, red_policy, blue_policy, rng)
+        actions = joint_actions(state, cfg, red_policy, blue_policy, rng)
         state, res = core.step(state, actions, cfg, autoreset=False)
         for name in _RECORDED:
             frames[name].append(getattr(state, name)[0].copy())

@@ -48,6 +48,7 @@ import numpy as np
 
 from envs.config import ScenarioConfig
 from envs.geometry import unit_heading, wrap_angle
+from envs.policy import joint_actions
 from envs.state import BattleState
 
 __all__ = [
@@ -437,16 +438,3 @@ def make_policy(name: str, strength: float = 1.0) -> ScriptedPolicy:
     """The ladder rung ``name`` (one of ``LADDER``), followed with probability ``strength``
     in [0, 1] by each UAV each step and replaced by a uniform random action otherwise."""
     return ScriptedPolicy(name, float(strength))
-
-
-def joint_actions(
-    state: BattleState,
-    cfg: ScenarioConfig,
-    red_policy: ScriptedPolicy,
-    blue_policy: ScriptedPolicy,
-    rng: np.random.Generator,
-) -> np.ndarray:
-    """Both teams' actions (B, n_red + n_blue, 3), red's first as the core expects."""
-    red = red_policy(state, cfg, "red", rng)
-    blue = blue_policy(state, cfg, "blue", rng)
-    return np.concatenate([red, blue], axis=1)

@@ -386,7 +386,7 @@ def play_battles(
     ``length`` (B,) and ``survivors`` (B, 2).
     """
     from envs import core, prng
-    from envs.replay import joint_policy_actions
+    from envs.policy import joint_actions
 
     rng = np.random.default_rng(seed)
     state = core.reset_from_keys(cfg, prng.keys_from_seed(seed, episodes))
@@ -396,7 +396,7 @@ def play_battles(
     length = np.zeros(episodes, dtype=np.int32)
     survivors = np.zeros((episodes, 2), dtype=np.int32)
     for _ in range(cfg.max_steps):
-        actions = joint_policy_actions(state, cfg, red_policy, blue_policy, rng)
+        actions = joint_actions(state, cfg, red_policy, blue_policy, rng)
         state, res = core.step(state, actions, cfg, autoreset=False)
         done = res.done
         if done.any():

@@ -12,11 +12,11 @@ from PIL import Image, ImageSequence
 from envs import core, prng
 from envs.config import ScenarioConfig
 from envs.geometry import wrap_angle
+from envs.policy import joint_actions
 from envs.replay import (
     DEFAULT_REFERENCE,
     EARTH_RADIUS,
     Replay,
-    joint_policy_actions,
     record_battle,
     write_acmi,
     write_gif,
@@ -133,7 +133,7 @@ def test_matches_the_core_stepped_by_hand(replay: Replay) -> None:
     rng = np.random.default_rng(replay.seed)
     state = core.reset_from_keys(CFG, prng.keys_from_seed(replay.seed, 1))
     for k in range(1, replay.steps + 1):
-        actions = joint_policy_actions(state, CFG, chase, jittery, rng)
+        actions = joint_actions(state, CFG, chase, jittery, rng)
         state, res = core.step(state, actions, CFG, autoreset=False)
         np.testing.assert_array_equal(state.pos[0], replay.pos[k])
         assert bool(res.done[0]) == (k == replay.steps)
