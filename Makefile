@@ -31,7 +31,7 @@ install-bench: $(BENCH_STAMP)
 # Until the training service exists, `make run` flies a scripted 5v5 battle and writes its
 # replay (Tacview ACMI and GIF) under replays/.
 run: install
-	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 7 --out replays
+	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 3 --out replays
 
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)
