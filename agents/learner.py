@@ -1,0 +1,223 @@
+"""What MADDPG and MASAC share: networks per team, optimiser steps, targets, weights, state.
+
+A learner owns one team.  Its whole interface to the rest of the system is
+``act(obs, explore, rng)``, ``update(sample) -> metrics``, ``get_weights()`` /
+``set_weights()`` (the actors, for rollout workers) and ``state_dict()`` /
+``load_state_dict()`` (everything, for checkpoints).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from agents.batch import TeamBatch, TeamSpec, team_batch
+from agents.config import LearnerConfig
+from agents.networks import StackedMLP, make_mlp, polyak_update
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or gradient became NaN or infinite; the update was not applied."""
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def clip_grad_per_agent(module: nn.Module, max_norm: float) -> Tensor:
+    """Clip each agent's gradient norm separately; returns the norms before clipping (n,).
+
+    A stacked module's parameters all lead with the agent axis, so agent i's gradient is the
+    i-th slice of each; a shared module is one network and is clipped as a whole.
+    """
+    if isinstance(module, nn.ModuleList):  # e.g. MASAC's twin critics: each on its own
+        return torch.stack([clip_grad_per_agent(m, max_norm) for m in module]).amax(dim=0)
+    grads = [p.grad for p in module.parameters() if p.grad is not None]
+    if isinstance(module, StackedMLP):
+        sq = sum(g.pow(2).flatten(1).sum(dim=1) for g in grads)
+        norms = torch.as_tensor(sq).sqrt()
+        if max_norm > 0:
+            scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+            for g in grads:
+                g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
+        return norms
+    norm = torch.nn.utils.clip_grad_norm_(
+        module.parameters(), max_norm if max_norm > 0 else math.inf
+    )
+    return norm.reshape(1)
+
+
+class TeamLearner:
+    """Base class: subclasses build ``self.actor`` and critics and implement the losses."""
+
+    config: LearnerConfig
+    actor: nn.Module
+
+    def __init__(
+        self,
+        config: LearnerConfig,
+        spec: TeamSpec,
+        *,
+        seed: int = 0,
+        device: torch.device | str | None = None,
+    ) -> None:
+        self.config = config
+        self.spec = spec
+        self.device = torch.device(device) if device is not None else default_device()
+        self.updates = 0  # gradient updates done
+        self.env_steps = 0  # environment steps the trainer reported (for schedules)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self._build()
+
+    # -- construction -----------------------------------------------------------------
+    def _mlp(self, in_dim: int, out_dim: int) -> nn.Module:
+        return make_mlp(
+            self.spec.n_agents,
+            in_dim,
+            out_dim,
+            self.config.hidden,
+            shared=self.config.share_parameters,
+            device=self.device,
+        )
+
+    def _build(self) -> None:
+        raise NotImplementedError
+
+    @staticmethod
+    def _target(module: nn.Module) -> nn.Module:
+        target = copy.deepcopy(module)
+        target.requires_grad_(False)
+        return target
+
+    # -- acting -----------------------------------------------------------------------
+    def act(self, obs: np.ndarray, explore: bool, rng: np.random.Generator) -> np.ndarray:
+        """Actions (B, n, 3) in [-1, 1] for the team's observations (B, n, O)."""
+        x = torch.as_tensor(
+            np.ascontiguousarray(obs.swapaxes(0, 1)), dtype=torch.float32, device=self.device
+        )
+        with torch.no_grad():
+            out = self._act(x, explore, rng)
+        return out.transpose(0, 1).cpu().numpy()
+
+    def _act(self, obs: Tensor, explore: bool, rng: np.random.Generator) -> Tensor:
+        raise NotImplementedError
+
+    def observe_env_steps(self, steps: int) -> None:
+        self.env_steps += int(steps)
+
+    # -- learning ---------------------------------------------------------------------
+    def update(self, sample: dict[str, np.ndarray]) -> dict[str, float]:
+        """One gradient update of every agent's critic(s) and actor from a joint sample."""
+        batch = team_batch(sample, self.spec, self.config.critic_input, self.device)
+        metrics = self._update(batch)
+        self.updates += 1
+        if self.updates % self.config.target_update_interval == 0:
+            self._update_targets()
+        return metrics
+
+    def _update(self, batch: TeamBatch) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _update_targets(self) -> None:
+        raise NotImplementedError
+
+    def _step(
+        self, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module, what: str
+    ) -> float:
+        """Backward, per-agent clip, NaN guard, optimiser step; returns the mean grad norm."""
+        if not torch.isfinite(loss):
+            raise TrainingDiverged(f"{what} loss is {loss.item()} at update {self.updates}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norms = clip_grad_per_agent(module, self.config.grad_clip)
+        if not torch.isfinite(norms).all():
+            raise TrainingDiverged(f"{what} gradient is not finite at update {self.updates}")
+        optimizer.step()
+        return float(norms.mean())
+
+    @staticmethod
+    @contextlib.contextmanager
+    def _frozen(*modules: nn.Module) -> Iterator[None]:
+        """No parameter gradients for ``modules`` (the critics during the actor update)."""
+        for m in modules:
+            m.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for m in modules:
+                m.requires_grad_(True)
+
+    @staticmethod
+    def _soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+        polyak_update(target, online, tau)
+
+    # -- weights and checkpoints --------------------------------------------------------
+    def get_weights(self) -> dict[str, np.ndarray]:
+        """The actors' weights as numpy arrays: all a rollout worker needs to act."""
+        return {k: v.detach().cpu().numpy() for k, v in self.actor.state_dict().items()}
+
+    def set_weights(self, weights: dict[str, np.ndarray]) -> None:
+        self.actor.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
+
+    def modules(self) -> dict[str, nn.Module]:
+        raise NotImplementedError
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algorithm": self.config.algorithm,  # type: ignore[attr-defined]
+            "config": self.config.model_dump(mode="json"),
+            "spec": self.spec.__dict__,
+            "modules": {k: m.state_dict() for k, m in self.modules().items()},
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers().items()},
+            "extra": self._extra_state(),
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "generator": self.generator.get_state(),
+        }
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a checkpoint; refuses one made for another algorithm or scenario size."""
+        mine = self.config.algorithm  # type: ignore[attr-defined]
+        if state.get("algorithm") != mine:
+            raise ValueError(
+                f"checkpoint is for algorithm {state.get('algorithm')!r}, this learner is {mine!r}"
+            )
+        if state.get("spec") != self.spec.__dict__:
+            raise ValueError(
+                f"checkpoint was made for team {state.get('spec')}, "
+                f"this learner is for {self.spec.__dict__}"
+            )
+        saved = state.get("config", {})
+        for key in ("hidden", "critic_input", "share_parameters"):
+            if key in saved and saved[key] != self.config.model_dump(mode="json")[key]:
+                raise ValueError(
+                    f"checkpoint has {key}={saved[key]!r}, this learner has "
+                    f"{self.config.model_dump(mode='json')[key]!r}"
+                )
+        for k, m in self.modules().items():
+            m.load_state_dict(state["modules"][k])
+        for k, o in self.optimizers().items():
+            o.load_state_dict(state["optimizers"][k])
+        self._load_extra_state(state.get("extra", {}))
+        self.updates = int(state["updates"])
+        self.env_steps = int(state["env_steps"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,89 @@
+"""Losses as small functions over agent-major tensors ``(N, B)``; each returns (loss, metrics).
+
+Every per-sample term is weighted by a ``mask`` (N, B): 1 where the agent was alive and acted
+at that step, 0 where it was already down (its observation is blank and its action ignored).
+Each agent's loss is its own masked mean; the team loss is the sum over agents, so an agent's
+gradient does not shrink as the team grows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+Metrics = dict[str, float]
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Per-agent mean over the batch of ``x`` (N, B) where ``mask`` is 1, summed over agents."""
+    count = mask.sum(dim=1).clamp_min(1.0)
+    return ((x * mask).sum(dim=1) / count).sum()
+
+
+def td_target(reward: Tensor, done: Tensor, next_value: Tensor, gamma: float) -> Tensor:
+    """Bellman target ``r + gamma (1 - done) V(s')`` (paper eq. 7), no gradient."""
+    return (reward + gamma * (1.0 - done) * next_value).detach()
+
+
+def soft_value(next_q_min: Tensor, next_log_prob: Tensor, alpha: Tensor) -> Tensor:
+    """Soft state value ``min_j Q_j(s', a') - alpha log pi(a'|o')`` (MASAC critic target)."""
+    return next_q_min - alpha * next_log_prob
+
+
+def maddpg_critic_loss(q: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Metrics]:
+    """Squared TD error of eq. 7."""
+    loss = masked_mean((q - target) ** 2, mask)
+    n = q.shape[0]
+    return loss, {"critic_loss": loss.item() / n, "q_mean": masked_mean(q, mask).item() / n}
+
+
+def maddpg_actor_loss(q_of_policy: Tensor, mask: Tensor) -> tuple[Tensor, Metrics]:
+    """Deterministic policy gradient of eq. 6: ascend Q at the actor's own action."""
+    loss = -masked_mean(q_of_policy, mask)
+    return loss, {"actor_loss": loss.item() / q_of_policy.shape[0]}
+
+
+def masac_critic_loss(
+    q1: Tensor, q2: Tensor, target: Tensor, mask: Tensor
+) -> tuple[Tensor, Metrics]:
+    """Both critics regress on the same soft target (paper section 3.3, j = 1, 2)."""
+    loss = masked_mean((q1 - target) ** 2, mask) + masked_mean((q2 - target) ** 2, mask)
+    n = q1.shape[0]
+    return loss, {
+        "critic_loss": loss.item() / (2 * n),
+        "q_mean": masked_mean(torch.minimum(q1, q2), mask).item() / n,
+    }
+
+
+def masac_actor_loss(
+    q_min: Tensor, log_prob: Tensor, alpha: Tensor, mask: Tensor
+) -> tuple[Tensor, Metrics]:
+    """``E[alpha log pi(a|o) - min_j Q_j(o, a)]`` with a reparameterised action (eq. 8)."""
+    loss = masked_mean(alpha.detach() * log_prob - q_min, mask)
+    n = q_min.shape[0]
+    return loss, {"actor_loss": loss.item() / n, "entropy": -masked_mean(log_prob, mask).item() / n}
+
+
+def alpha_loss(
+    log_alpha: Tensor, log_prob: Tensor, target_entropy: float, mask: Tensor
+) -> tuple[Tensor, Metrics]:
+    """Temperature loss ``-log_alpha (log pi + H_target)``: raises alpha while entropy is low.
+
+    ``log_alpha`` is (N, 1), one temperature per agent.
+    """
+    loss = -masked_mean(log_alpha * (log_prob.detach() + target_entropy), mask)
+    return loss, {"alpha": log_alpha.detach().exp().mean().item()}
+
+
+def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+    """log pi(a) of ``a = tanh(u)``, ``u ~ N(mean, std)``, summed over action dimensions.
+
+    Uses ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``, which stays finite where
+    ``tanh(u)`` rounds to +/-1.
+    """
+    var = torch.exp(2.0 * log_std)
+    gauss = -((pre_tanh - mean) ** 2) / (2.0 * var) - log_std - 0.5 * math.log(2.0 * math.pi)
+    correction = 2.0 * (math.log(2.0) - pre_tanh - torch.nn.functional.softplus(-2.0 * pre_tanh))
+    return (gauss - correction).sum(dim=-1)

@@ -1,0 +1,131 @@
+"""A training run's whole configuration: the scenario, each team's controller, the budget.
+
+One team, one controller: red and blue each choose MADDPG, MASAC, a scripted rung of the
+simulator's ladder, or a frozen checkpoint.  MASAC red against MADDPG blue is the paper's
+comparison and a normal configuration.  The same model is the request body of the HTTP API
+later, so its JSON schema is the trainer's schema.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import Discriminator, Field, Tag
+
+from agents.config import (
+    PAPER_TABLE_1,
+    MADDPGConfig,
+    MASACConfig,
+    ReplayConfig,
+)
+from envs.config import ScenarioConfig
+from envs.validation import FrozenModel
+
+
+class MADDPGTeam(FrozenModel):
+    kind: Literal["maddpg"] = "maddpg"
+    config: MADDPGConfig = Field(default_factory=MADDPGConfig, description="Hyperparameters")
+
+
+class MASACTeam(FrozenModel):
+    kind: Literal["masac"] = "masac"
+    config: MASACConfig = Field(default_factory=MASACConfig, description="Hyperparameters")
+
+
+class ScriptedTeam(FrozenModel):
+    kind: Literal["scripted"] = "scripted"
+    name: Literal["random", "greedy", "tactical"] = Field(
+        "greedy", description="Rung of the scripted ladder"
+    )
+    strength: float = Field(1.0, ge=0.0, le=1.0, description="Share of steps played by the rung")
+
+
+class FrozenTeam(FrozenModel):
+    kind: Literal["frozen"] = "frozen"
+    checkpoint: str = Field(..., min_length=1, description="Path of a checkpoint file")
+    team: Literal["red", "blue"] = Field(
+        "red", description="Which team of the checkpoint plays (its actors only)"
+    )
+
+
+def _kind(value: Any) -> str | None:
+    return value.get("kind") if isinstance(value, dict) else getattr(value, "kind", None)
+
+
+# A callable discriminator: the field-level range messages of FrozenModel wrap every field,
+# which pydantic's inferred discriminators do not allow on the tag field.
+TeamConfig = Annotated[
+    Annotated[MADDPGTeam, Tag("maddpg")]
+    | Annotated[MASACTeam, Tag("masac")]
+    | Annotated[ScriptedTeam, Tag("scripted")]
+    | Annotated[FrozenTeam, Tag("frozen")],
+    Discriminator(
+        _kind,
+        custom_error_type="team_kind",
+        custom_error_message="kind must be one of 'maddpg', 'masac', 'scripted', 'frozen'",
+    ),
+]
+LEARNING_KINDS = ("maddpg", "masac")
+
+
+class RunConfig(FrozenModel):
+    """Everything a training run needs; written, fully resolved, into the run's folder."""
+
+    name: str = Field("run", min_length=1, max_length=100, description="Run name")
+    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig, description="The battle")
+    red: TeamConfig = Field(default_factory=MADDPGTeam, description="Red team's controller")
+    blue: TeamConfig = Field(default_factory=MADDPGTeam, description="Blue team's controller")
+    episodes: int = Field(6000, ge=1, le=100_000_000, description="Episodes to train")
+    n_battles: int = Field(
+        16, ge=1, le=65_536, description="Battles stepped at once by each rollout loop"
+    )
+    replay: ReplayConfig = Field(default_factory=ReplayConfig, description="Replay storage")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="Seed of every random stream")
+    checkpoint_every: int = Field(
+        500, ge=0, le=100_000_000, description="Episodes between checkpoints (0: only at the end)"
+    )
+    checkpoint_replay: bool = Field(
+        False, description="Save the replay contents with checkpoints (exact resume)"
+    )
+    metrics_window: int = Field(
+        100, ge=1, le=100_000, description="Episodes in the moving win-rate window"
+    )
+
+    def team(self, name: str) -> MADDPGTeam | MASACTeam | ScriptedTeam | FrozenTeam:
+        return self.red if name == "red" else self.blue
+
+
+def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
+    return RunConfig(
+        name=name,
+        red=red,
+        blue=blue,
+        episodes=6000,
+        n_battles=16,
+        checkpoint_every=500,
+    )
+
+
+PRESETS = {
+    "paper-maddpg": lambda: _paper(
+        MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
+        MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
+        "paper-maddpg",
+    ),
+    "paper-masac": lambda: _paper(
+        MASACTeam(config=MASACConfig(**PAPER_TABLE_1)),
+        MASACTeam(config=MASACConfig(**PAPER_TABLE_1)),
+        "paper-masac",
+    ),
+    "masac-vs-maddpg": lambda: _paper(
+        MASACTeam(config=MASACConfig(**PAPER_TABLE_1)),
+        MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
+        "masac-vs-maddpg",
+    ),
+}
+
+
+def preset(name: str) -> RunConfig:
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]()

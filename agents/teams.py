@@ -1,0 +1,121 @@
+"""Team controllers: a learner that trains, or a fixed policy (scripted rung, frozen checkpoint).
+
+A controller turns the team's observations (or, for scripted play, the battle state) into
+its actions.  ``build_controller`` makes one from a run's ``TeamConfig``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from agents import checkpoint
+from agents.batch import TeamSpec
+from agents.config import MADDPGConfig, MASACConfig
+from agents.learner import TeamLearner
+from agents.maddpg import MADDPG
+from agents.masac import MASAC
+from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, ScriptedTeam, TeamConfig
+from envs import core
+from envs.config import ScenarioConfig
+from envs.policy import Policy
+from envs.state import BattleState
+
+
+def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
+    tb = core.tables(cfg)
+    n, m = (cfg.n_red, cfg.n_blue) if team == "red" else (cfg.n_blue, cfg.n_red)
+    return TeamSpec(
+        team=team,
+        first=0 if team == "red" else cfg.n_red,
+        n_agents=n,
+        n_opponents=m,
+        obs_dim=tb.obs_dim,
+        state_dim=tb.state_dim,
+    )
+
+
+def make_learner(
+    algorithm_config: MADDPGConfig | MASACConfig,
+    spec: TeamSpec,
+    *,
+    seed: int,
+    device: torch.device | str | None = None,
+) -> TeamLearner:
+    cls = MADDPG if isinstance(algorithm_config, MADDPGConfig) else MASAC
+    return cls(algorithm_config, spec, seed=seed, device=device)
+
+
+@dataclass
+class Controller:
+    """One team's decision maker; ``learner`` is set when the team trains."""
+
+    team: str
+    spec: TeamSpec
+    learner: TeamLearner | None = None
+    actor: TeamLearner | None = None  # a frozen learner used for acting only
+    policy: Policy | None = None  # a scripted rung
+
+    @property
+    def learns(self) -> bool:
+        return self.learner is not None
+
+    def act(
+        self,
+        obs: np.ndarray,
+        state: BattleState,
+        cfg: ScenarioConfig,
+        rng: np.random.Generator,
+        explore: bool,
+    ) -> np.ndarray:
+        """Team actions (B, n, 3); ``obs`` is the joint observation (B, A, O)."""
+        if self.policy is not None:
+            return self.policy(state, cfg, self.team, rng)
+        net = self.learner if self.learner is not None else self.actor
+        assert net is not None
+        return net.act(obs[:, self.spec.own], explore and self.learns, rng)
+
+
+def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> TeamLearner:
+    """The saved team's learner, checked to fit this team's size and observations."""
+    payload = checkpoint.load(team_cfg.checkpoint)
+    saved = payload.get("teams", {}).get(team_cfg.team)
+    if saved is None:
+        raise ValueError(
+            f"checkpoint {team_cfg.checkpoint} has no trained {team_cfg.team} team "
+            f"(teams with learners: {sorted(k for k, v in payload.get('teams', {}).items() if v)})"
+        )
+    s = saved["spec"]
+    if (s["n_agents"], s["obs_dim"]) != (spec.n_agents, spec.obs_dim):
+        raise ValueError(
+            f"checkpoint {team_cfg.checkpoint} holds a {s['n_agents']}-UAV team with "
+            f"{s['obs_dim']} observations; this run's {spec.team} team has {spec.n_agents} "
+            f"UAVs with {spec.obs_dim}"
+        )
+    algo_cfg: MADDPGConfig | MASACConfig = (
+        MADDPGConfig(**saved["config"])
+        if saved["algorithm"] == "maddpg"
+        else MASACConfig(**saved["config"])
+    )
+    learner = make_learner(algo_cfg, TeamSpec(**s), seed=0, device=device)
+    learner.load_state_dict(saved)
+    learner.actor.requires_grad_(False)
+    return learner
+
+
+def build_controller(
+    team_cfg: TeamConfig, cfg: ScenarioConfig, team: str, *, seed: int, device: Any = None
+) -> Controller:
+    spec = team_spec(cfg, team)
+    if isinstance(team_cfg, (MADDPGTeam, MASACTeam)):
+        return Controller(
+            team, spec, learner=make_learner(team_cfg.config, spec, seed=seed, device=device)
+        )
+    if isinstance(team_cfg, ScriptedTeam):
+        from envs.scripted import make_policy
+
+        return Controller(team, spec, policy=make_policy(team_cfg.name, team_cfg.strength))
+    return Controller(team, spec, actor=load_frozen(team_cfg, spec, device))

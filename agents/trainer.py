@@ -1,0 +1,286 @@
+"""The single-process trainer: B battles stepped together, both teams' learners, one replay.
+
+    trainer = LocalTrainer(run_config, out_dir)
+    result = trainer.train()
+
+Each loop iteration: both teams act on their observations (learners with exploration),
+the batched core steps every battle, the joint transitions of the step go to the replay
+(with a one-step delay, so that each carries the joint action of the next step for critics
+that condition on the opponents' next actions), finished episodes are recorded, and each
+learner runs its learning rounds when its cadence says so.  No Ray: the distributed system
+wraps the same pieces.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents import checkpoint
+from agents.learner import TrainingDiverged
+from agents.metrics import EpisodeRecord, MetricsWriter, window_rates
+from agents.replay import ReplayBuffer
+from agents.run_config import RunConfig
+from agents.teams import Controller, build_controller
+from envs import core
+
+TEAMS = ("red", "blue")
+
+
+@dataclass
+class TrainResult:
+    episodes: int
+    env_steps: int
+    updates: dict[str, int]
+    win_rates: dict[str, float]
+    stopped_reason: str | None = None
+    history: list[EpisodeRecord] = field(default_factory=list)
+
+
+class LocalTrainer:
+    def __init__(
+        self, run: RunConfig, out_dir: str | Path | None = None, *, device: Any = None
+    ) -> None:
+        self.run = run
+        self.cfg = run.scenario
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        tb = core.tables(self.cfg)
+        self.rng = np.random.default_rng(run.seed)
+        self.state = core.reset(self.cfg, np.random.default_rng([run.seed, 1]), run.n_battles)
+        self.obs = core.observations(self.state, self.cfg)
+        self.gstate = core.global_states(self.state, self.cfg)
+        self.buffer = ReplayBuffer(
+            run.replay.capacity,
+            self.cfg.n_agents,
+            tb.obs_dim,
+            tb.state_dim,
+            prioritized=run.replay.prioritized,
+            alpha=run.replay.alpha,
+            beta=run.replay.beta,
+            seed=run.seed + 2,
+        )
+        self.teams: dict[str, Controller] = {
+            team: build_controller(
+                run.team(team), self.cfg, team, seed=run.seed + 10 + k, device=device
+            )
+            for k, team in enumerate(TEAMS)
+        }
+        self.red = tb.red
+        self.pending: dict[str, np.ndarray] | None = None
+        self.returns = np.zeros((run.n_battles, self.cfg.n_agents))
+        self.episodes = 0
+        self.env_steps = 0
+        self.since_round = {t: 0 for t in TEAMS}
+        self.history: list[EpisodeRecord] = []
+        self.recent: deque[tuple[int, int]] = deque(maxlen=run.metrics_window)
+        self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
+        self.stopped_reason: str | None = None
+        self.writer = MetricsWriter(self.out_dir) if self.out_dir is not None else None
+
+    # -- the loop ---------------------------------------------------------------------
+    def train(
+        self,
+        *,
+        on_episode: Callable[[LocalTrainer], None] | None = None,
+        stop_at: int | None = None,
+    ) -> TrainResult:
+        """Run until ``run.episodes`` (or ``stop_at``) episodes have finished."""
+        target = self.run.episodes if stop_at is None else min(stop_at, self.run.episodes)
+        if self.out_dir is not None:
+            self._write_config()
+        next_ckpt = self._next_checkpoint()
+        while self.episodes < target and self.stopped_reason is None:
+            finished = self.collect()
+            try:
+                self.learn()
+            except TrainingDiverged as exc:
+                self.stopped_reason = f"diverged: {exc}"
+            if finished and on_episode is not None:
+                on_episode(self)
+            if next_ckpt is not None and self.episodes >= next_ckpt and self.out_dir:
+                self.save_checkpoint()
+                next_ckpt = self._next_checkpoint()
+        if self.out_dir is not None:
+            self.save_checkpoint()
+        return self.result()
+
+    def _next_checkpoint(self) -> int | None:
+        every = self.run.checkpoint_every
+        return None if every == 0 else (self.episodes // every + 1) * every
+
+    def collect(self) -> int:
+        """Step every battle once; returns how many episodes finished."""
+        cfg = self.cfg
+        actions = np.concatenate(
+            [self.teams[t].act(self.obs, self.state, cfg, self.rng, explore=True) for t in TEAMS],
+            axis=1,
+        )
+        actions = np.where(self.state.alive[..., None], actions, 0.0).astype(np.float32)
+        if self.pending is not None:
+            self.pending["next_actions"] = actions
+            self.buffer.add(self.pending)
+        self.state, res = core.step(self.state, actions, cfg)
+        ended = res.ended if res.ended is not None else self.state
+        final_g = core.global_states(ended, cfg)
+        self.pending = {
+            "obs": self.obs,
+            "actions": actions,
+            "rewards": res.reward,
+            "next_obs": res.final_obs,
+            "done": res.terminated | res.truncated,
+            "active": res.active,
+            "state": self.gstate,
+            "next_state": final_g,
+        }
+        self.obs = res.obs
+        self.gstate = core.global_states(self.state, cfg) if res.ended is not None else final_g
+        self.env_steps += self.run.n_battles
+        for c in self.teams.values():
+            if c.learner is not None:
+                c.learner.observe_env_steps(self.run.n_battles)
+        self.returns += res.reward
+        return self._record(res)
+
+    def _record(self, res: core.StepResult) -> int:
+        done = np.flatnonzero(res.done)
+        for b in done:
+            if self.episodes >= self.run.episodes:
+                break
+            red_out, blue_out = (int(x) for x in res.outcome[b])
+            self.recent.append((red_out, blue_out))
+            rates = window_rates(self.recent)
+            ret = self.returns[b]
+            ended = res.ended
+            kills = ended.kills[b] if ended is not None else self.state.kills[b]
+            self.episodes += 1
+            rec = EpisodeRecord(
+                episode=self.episodes,
+                env_steps=self.env_steps,
+                length=int(res.length[b]),
+                red_outcome=red_out,
+                blue_outcome=blue_out,
+                red_return=float(ret[self.red].sum()),
+                blue_return=float(ret[~self.red].sum()),
+                red_kills=int(kills[self.red].sum()),
+                blue_kills=int(kills[~self.red].sum()),
+                red_win_rate=rates["red"],
+                blue_win_rate=rates["blue"],
+                draw_rate=rates["draw"],
+                **{f"{t}_{k}": v for t in TEAMS for k, v in self._learner_stats(t).items()},
+            )
+            self.history.append(rec)
+            if self.writer is not None:
+                self.writer.write(rec)
+        self.returns[done] = 0.0
+        return len(done)
+
+    def _learner_stats(self, team: str) -> dict[str, float]:
+        m = self.last_metrics[team]
+        return {k: m.get(k, math.nan) for k in ("critic_loss", "actor_loss", "alpha", "noise_std")}
+
+    def learn(self) -> None:
+        for team, c in self.teams.items():
+            if c.learner is None:
+                continue
+            lc = c.learner.config
+            self.since_round[team] += self.run.n_battles
+            while (
+                self.since_round[team] >= lc.update_every
+                and self.env_steps >= lc.warmup_steps
+                and len(self.buffer) >= lc.batch_size
+            ):
+                self.since_round[team] -= lc.update_every
+                for _ in range(lc.updates_per_round):
+                    sample = self.buffer.sample(lc.batch_size)
+                    self.last_metrics[team] = c.learner.update(sample)
+            if self.env_steps < lc.warmup_steps:
+                self.since_round[team] = 0
+
+    # -- results, files, checkpoints ----------------------------------------------------
+    def result(self) -> TrainResult:
+        rates = window_rates(self.recent)
+        return TrainResult(
+            episodes=self.episodes,
+            env_steps=self.env_steps,
+            updates={t: c.learner.updates for t, c in self.teams.items() if c.learner},
+            win_rates=rates,
+            stopped_reason=self.stopped_reason,
+            history=self.history,
+        )
+
+    def _write_config(self) -> None:
+        assert self.out_dir is not None
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        path = self.out_dir / "config.json"
+        path.write_text(json.dumps(self.run.model_dump(mode="json"), indent=2))
+
+    def checkpoint_payload(self) -> dict[str, Any]:
+        payload: dict[str, Any] = {
+            "run_config": json.dumps(self.run.model_dump(mode="json")),
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "teams": {
+                t: (c.learner.state_dict() if c.learner else None) for t, c in self.teams.items()
+            },
+            "rng": checkpoint.pack_rng(self.rng),
+            "battles": checkpoint.pack_state(self.state),
+            "returns": checkpoint.pack_array(self.returns),
+            "pending": checkpoint.pack_arrays(self.pending) if self.pending else None,
+            "since_round": dict(self.since_round),
+            "recent": [list(x) for x in self.recent],
+            "history": json.dumps([asdict(r) for r in self.history]),
+            "last_metrics": json.dumps(self.last_metrics),
+        }
+        if self.run.checkpoint_replay:
+            payload["replay"] = checkpoint.pack_arrays(_replay_arrays(self.buffer))
+            payload["replay_meta"] = json.dumps(_replay_meta(self.buffer))
+        return payload
+
+    def save_checkpoint(self) -> Path:
+        assert self.out_dir is not None
+        path = self.out_dir / "checkpoints" / f"ckpt-{self.episodes:08d}.pt"
+        return checkpoint.save(self.checkpoint_payload(), path)
+
+    def restore(self, payload: dict[str, Any]) -> None:
+        """Continue exactly where a checkpoint of the same run left off."""
+        saved = json.loads(payload["run_config"])
+        mine = self.run.model_dump(mode="json")
+        if saved != mine:
+            diff = sorted(k for k in mine if saved.get(k) != mine[k])
+            raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
+        for t, c in self.teams.items():
+            if c.learner is not None:
+                c.learner.load_state_dict(payload["teams"][t])
+        self.episodes = int(payload["episodes"])
+        self.env_steps = int(payload["env_steps"])
+        self.rng = checkpoint.unpack_rng(payload["rng"])
+        self.state = checkpoint.unpack_state(payload["battles"])
+        self.obs = core.observations(self.state, self.cfg)
+        self.gstate = core.global_states(self.state, self.cfg)
+        self.returns = checkpoint.unpack_array(payload["returns"])
+        pending = payload["pending"]
+        self.pending = checkpoint.unpack_arrays(pending) if pending else None
+        self.since_round = dict(payload["since_round"])
+        self.recent = deque((tuple(x) for x in payload["recent"]), maxlen=self.run.metrics_window)
+        self.history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
+        self.last_metrics = json.loads(payload["last_metrics"])
+        if "replay" in payload:
+            state = checkpoint.unpack_arrays(payload["replay"])
+            state.update({k: np.array(v) for k, v in json.loads(payload["replay_meta"]).items()})
+            self.buffer.load_state_dict(state)
+
+
+def _replay_arrays(buffer: ReplayBuffer) -> dict[str, np.ndarray]:
+    return {k: v for k, v in buffer.state_dict().items() if v.dtype.kind != "U"}
+
+
+def _replay_meta(buffer: ReplayBuffer) -> dict[str, str]:
+    """The buffer's string entries (its generator state), which tensors cannot carry."""
+    return {k: str(v) for k, v in buffer.state_dict().items() if v.dtype.kind == "U"}
