@@ -23,9 +23,9 @@ FORMAT = 1
 
 
 def pack_array(a: np.ndarray) -> dict[str, Any]:
-    a = np.ascontiguousarray(a)
+    a = np.array(a, order="C")  # a copy; unlike ascontiguousarray it keeps 0-d arrays 0-d
     data = a.view(np.int64) if a.dtype == np.uint64 else a
-    return {"dtype": str(a.dtype), "data": torch.from_numpy(data.copy())}
+    return {"dtype": str(a.dtype), "data": torch.from_numpy(data)}
 
 
 def unpack_array(d: dict[str, Any]) -> np.ndarray:

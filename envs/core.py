@@ -389,6 +389,7 @@ def _observe(s: BattleState, pw: Pairwise, tb: Tables) -> np.ndarray:
         missiles=cfg.missiles,
         max_steps=cfg.max_steps,
         lock_steps=cfg.lock_steps,
+        radar_range=cfg.radar_range,
     )
 
 

@@ -3,11 +3,13 @@
 Every UAV gets the same fixed-size vector (K = max(N, M) slots per side):
   own      (10)        x/h, y/h, sin psi, cos psi, roll/roll_max, speed (scaled to [-1, 1]),
                        jammer on, jammed, missiles left / missiles, time left / max_steps
-  allies   (K-1) x 7   mask, forward/D, right/D, range/D, sin dpsi, cos dpsi, speed
-  enemies  K x 9       mask, forward/D, right/D, measured range/D, sin dpsi, cos dpsi,
-                       cos attack angle, cos defend angle, lock progress
-h is half the arena side, D its diagonal, (forward, right) the body frame of the observer and
-dpsi the other UAV's heading relative to the observer's.  An ally slot is filled when the ally
+  allies   (K-1) x 7   mask, cos bearing, sin bearing, range/D, sin dpsi, cos dpsi, speed
+  enemies  K x 9       mask, cos bearing, sin bearing, measured range/D, sin dpsi, cos dpsi,
+                       min(measured range / d_r, 1), cos defend angle, lock progress
+h is half the arena side, D its diagonal, the bearing is measured off the observer's nose
+(positive to the right; its cosine is the cosine of the attack angle) and dpsi is the other
+UAV's heading relative to the observer's.  Ranges appear twice for enemies: over the whole
+arena (range/D) and finely inside radar range, where fights happen.  An ally slot is filled when the ally
 is alive and in the observer's communication component, an enemy slot when the enemy is in the
 team picture; a jammed observer sees enemies at its corrupted range (bearings stay true).
 Empty slots and down UAVs are all zeros.  Every entry lies in [-1, 1].
@@ -29,15 +31,17 @@ OWN_FEATURES = (
     "missiles",
     "time_left",
 )
-ALLY_FEATURES = ("mask", "forward", "right", "range", "sin_rel_heading", "cos_rel_heading", "speed")
+ALLY_FEATURES = (
+    "mask", "bearing_cos", "bearing_sin", "range", "sin_rel_heading", "cos_rel_heading", "speed",
+)
 ENEMY_FEATURES = (
     "mask",
-    "forward",
-    "right",
+    "bearing_cos",
+    "bearing_sin",
     "range",
     "sin_rel_heading",
     "cos_rel_heading",
-    "cos_attack",
+    "near_range",
     "cos_defend",
     "lock",
 )
@@ -105,6 +109,7 @@ def observe(
     missiles: int,
     max_steps: int,
     lock_steps: int,
+    radar_range: float,
 ) -> np.ndarray:
     """Observations (B, A, obs_dim) float32 of every UAV; zeros for UAVs that are down.
 
@@ -125,9 +130,10 @@ def observe(
     # Both are empty for a down observer (its reach and picture rows are).  Masks are float
     # so that no ufunc below mixes bool and float (numpy's casting loop is slow).
     mask = np.where(ally[None], s.reach & alive[:, None, :], s.picture).astype(np.float64)
-    # Allies report their own position; a jammed observer mis-measures enemy ranges only.
-    enemy_scale = s.range_meas / np.maximum(pw.dist, 1e-9)
-    scale = np.where(ally[None], inv_diag, enemy_scale * inv_diag) * mask
+    # Bearings are true (from the geometry); ranges are measured: a jammed observer
+    # mis-measures enemy ranges, allies report their own positions.
+    rng = np.where(ally[None], pw.dist, s.range_meas)
+    inv_dist = mask / np.maximum(pw.dist, 1e-9)
     si, ci = sin_h[:, :, None], cos_h[:, :, None]
     sj, cj = sin_h[:, None, :], cos_h[:, None, :]
     # One spare all-zero pair at flat index A*A: padding slots gather it.
@@ -135,12 +141,13 @@ def observe(
     flat_pairs[:, -1] = 0.0
     pair = flat_pairs[:, :-1].reshape(b, a, a, n_pair)
     pair[..., 0] = mask
-    pair[..., 1] = _clip1((si * pw.dx + ci * pw.dy) * scale)  # forward
-    pair[..., 2] = _clip1((ci * pw.dx - si * pw.dy) * scale)  # right
-    pair[..., 3] = _clip1(pw.dist * scale)  # range (measured, for enemies)
+    pair[..., 1] = pw.cos_ac * mask  # bearing off the nose: cos (= cos of the attack angle)
+    pair[..., 2] = (ci * pw.dx - si * pw.dy) * inv_dist  # and sin, positive to the right
+    pair[..., 3] = _clip1(rng * (inv_diag * mask))
     pair[..., 4] = (sj * ci - cj * si) * mask  # sin(psi_j - psi_i)
     pair[..., 5] = (cj * ci + sj * si) * mask  # cos(psi_j - psi_i)
-    pair[..., 6] = np.where(ally[None], speed_n[:, None, :], pw.cos_ac) * mask
+    near = np.minimum(s.range_meas * (1.0 / radar_range), 1.0)  # fine range where it matters
+    pair[..., 6] = np.where(ally[None], speed_n[:, None, :], near) * mask
     # picture and lock are only ever set on enemy pairs, so these stay 0 for allies.
     pair[..., 7] = pw.cos_de * s.picture
     pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0)

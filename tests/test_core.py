@@ -196,3 +196,16 @@ def test_config_is_frozen_and_refuses_unknown_fields():
         CFG.n_red = 3  # type: ignore[misc]
     with pytest.raises(ValidationError, match="attack_range must be at most radar_range"):
         ScenarioConfig(attack_range=900.0)
+
+
+def test_enemy_bearing_in_the_observation_is_off_the_nose_positive_right():
+    cfg = ScenarioConfig(n_red=1, n_blue=1)
+    s = one_battle(cfg, [(0, 0), (300, 300)], [0.0, 0.0])  # blue ahead and to the right
+    obs = core.observations(s, cfg)[0, 0]
+    enemy = obs[10 : 10 + 9]
+    assert enemy[0] == 1.0
+    assert enemy[1] == pytest.approx(np.sqrt(0.5), abs=1e-6)
+    assert enemy[2] == pytest.approx(np.sqrt(0.5), abs=1e-6)
+    assert enemy[6] == pytest.approx(np.hypot(300, 300) / cfg.radar_range, abs=1e-6)
+    left = core.observations(one_battle(cfg, [(0, 0), (-300, 300)], [0.0, 0.0]), cfg)[0, 0]
+    assert left[10 + 2] == pytest.approx(-np.sqrt(0.5), abs=1e-6)

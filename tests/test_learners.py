@@ -1,0 +1,178 @@
+"""MADDPG and MASAC updates: what moves, what must not, and what is refused."""
+
+import numpy as np
+import pytest
+import torch
+
+from agents.batch import TeamSpec, critic_input, with_own_actions
+from agents.config import MADDPGConfig, MASACConfig
+from agents.learner import TrainingDiverged
+from agents.maddpg import MADDPG
+from agents.masac import MASAC
+
+A, O, S = 6, 12, 20
+SPEC = TeamSpec("red", 0, 3, 3, O, S)
+SMALL = dict(hidden=(16, 16), batch_size=32)
+
+
+def sample(n: int = 32, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    f = np.float32
+    return {
+        "obs": rng.uniform(-1, 1, (n, A, O)).astype(f),
+        "actions": rng.uniform(-1, 1, (n, A, 3)).astype(f),
+        "rewards": rng.normal(size=(n, A)).astype(f),
+        "next_obs": rng.uniform(-1, 1, (n, A, O)).astype(f),
+        "next_actions": rng.uniform(-1, 1, (n, A, 3)).astype(f),
+        "done": rng.random((n, A)) < 0.1,
+        "active": rng.random((n, A)) < 0.9,
+        "state": rng.uniform(-1, 1, (n, S)).astype(f),
+        "next_state": rng.uniform(-1, 1, (n, S)).astype(f),
+    }
+
+
+def params(module: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+LEARNERS = [
+    pytest.param(MADDPG, MADDPGConfig, id="maddpg"),
+    pytest.param(MASAC, MASACConfig, id="masac"),
+]
+MODES = ["team", "team_obs_opponent_obs", "all", "state"]
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("shared", [False, True])
+def test_update_runs_for_every_critic_input(cls, cfg_cls, mode, shared):
+    learner = cls(cfg_cls(critic_input=mode, share_parameters=shared, **SMALL), SPEC,
+                  device="cpu")
+    metrics = learner.update(sample())
+    assert np.isfinite(metrics["critic_loss"]) and np.isfinite(metrics["actor_loss"])
+    actions = learner.act(sample()["obs"][:, :3], True, np.random.default_rng(0))
+    assert actions.shape == (32, 3, 3) and np.all(np.abs(actions) <= 1)
+
+
+def test_own_action_replacement_touches_only_the_agents_own_slot():
+    taken = torch.zeros(2, 3, 3)
+    policy = torch.ones(3, 2, 3)
+    joint = with_own_actions(taken, policy)
+    assert joint.shape == (3, 2, 3, 3)
+    for i in range(3):
+        assert joint[i, :, i].eq(1).all()
+        others = [j for j in range(3) if j != i]
+        assert joint[i, :, others].eq(0).all()
+    ctx = torch.zeros(2, 5)
+    assert critic_input(ctx, joint).shape == (3, 2, 5 + 9)
+    assert critic_input(ctx, taken).shape == (2, 5 + 9)
+
+
+def test_maddpg_actor_step_leaves_critic_alone_and_critic_step_leaves_actor_alone():
+    learner = MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu")
+    batch = sample()
+    from agents.batch import team_batch
+
+    b = team_batch(batch, SPEC, "all", torch.device("cpu"))
+    critic_before, actor_before = params(learner.critic), params(learner.actor)
+    # A critic-only step (what _update does first) must not move the actor.
+    q = learner.critic(critic_input(b.context, b.actions)).squeeze(-1)
+    learner._step((q**2).sum(), learner.critic_opt, learner.critic, "critic")
+    assert same(actor_before, params(learner.actor))
+    assert not same(critic_before, params(learner.critic))
+    # The actor step must not move the critic.
+    critic_mid = params(learner.critic)
+    mu = torch.tanh(learner.actor(b.obs))
+    with learner._frozen(learner.critic):
+        q_pi = learner.critic(critic_input(b.context, with_own_actions(b.actions, mu)))
+    learner._step(-q_pi.mean(), learner.actor_opt, learner.actor, "actor")
+    assert same(critic_mid, params(learner.critic))
+    assert not same(actor_before, params(learner.actor))
+
+
+def test_targets_move_by_tau_only_on_their_cadence():
+    cfg = MADDPGConfig(tau=0.5, target_update_interval=2, **SMALL)
+    learner = MADDPG(cfg, SPEC, device="cpu")
+    t0 = params(learner.critic_target)
+    learner.update(sample())
+    assert same(t0, params(learner.critic_target))
+    learner.update(sample(seed=1))
+    expected = [0.5 * a + 0.5 * b for a, b in zip(t0, params(learner.critic), strict=True)]
+    for e, p in zip(expected, params(learner.critic_target), strict=True):
+        torch.testing.assert_close(p, e)
+
+
+def test_masac_temperature_is_per_agent_and_logged():
+    learner = MASAC(MASACConfig(**SMALL), SPEC, device="cpu")
+    assert learner.log_alpha.shape == (3, 1)
+    assert learner.target_entropy == -3.0
+    before = learner.log_alpha.detach().clone()
+    m = learner.update(sample())
+    assert "alpha" in m and not torch.equal(before, learner.log_alpha.detach())
+
+
+def test_exploration_noise_decays_linearly():
+    learner = MADDPG(MADDPGConfig(noise_std_start=0.4, noise_std_end=0.1,
+                                  noise_decay_steps=100, **SMALL), SPEC, device="cpu")
+    assert learner.noise_std() == pytest.approx(0.4)
+    learner.observe_env_steps(50)
+    assert learner.noise_std() == pytest.approx(0.25)
+    learner.observe_env_steps(500)
+    assert learner.noise_std() == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_nan_loss_stops_with_a_reason_and_changes_nothing(cls, cfg_cls):
+    learner = cls(cfg_cls(**SMALL), SPEC, device="cpu")
+    bad = sample()
+    bad["rewards"][:, :3] = np.nan
+    before = params(learner.critic if cls is MADDPG else learner.critic1)
+    with pytest.raises(TrainingDiverged, match="critic loss is nan"):
+        learner.update(bad)
+    assert same(before, params(learner.critic if cls is MADDPG else learner.critic1))
+
+
+def test_nan_actions_of_down_uavs_are_ignored():
+    learner = MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu")
+    s = sample()
+    s["actions"][~s["active"]] = np.nan
+    s["next_actions"][~s["active"] | s["done"]] = np.nan
+    assert np.isfinite(learner.update(s)["critic_loss"])
+
+
+def test_state_dict_round_trip_and_refusals():
+    a = MASAC(MASACConfig(**SMALL), SPEC, device="cpu")
+    a.update(sample())
+    b = MASAC(MASACConfig(**SMALL), SPEC, seed=9, device="cpu")
+    b.load_state_dict(a.state_dict())
+    assert same(params(a.actor), params(b.actor)) and b.updates == 1
+    torch.testing.assert_close(a.log_alpha, b.log_alpha)
+    maddpg = MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu")
+    with pytest.raises(ValueError, match="algorithm 'masac'"):
+        maddpg.load_state_dict(a.state_dict())
+    other = MASAC(MASACConfig(**SMALL), TeamSpec("red", 0, 4, 2, O, S), device="cpu")
+    with pytest.raises(ValueError, match="made for team"):
+        other.load_state_dict(a.state_dict())
+    wider = MASAC(MASACConfig(hidden=(32, 32), batch_size=32), SPEC, device="cpu")
+    with pytest.raises(ValueError, match="hidden"):
+        wider.load_state_dict(a.state_dict())
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"gamma": 1.5}, "gamma must be between 0 and 1"),
+        ({"tau": 0.0}, "tau must be > 0 and <= 1"),
+        ({"batch_size": 0}, "batch_size must be between 1 and 1000000"),
+        ({"hidden": (0, 8)}, "hidden widths must be between 1 and 8192"),
+        ({"critic_input": "everything"}, "critic_input"),
+        ({"actor_lr": -1}, "actor_lr must be > 0"),
+    ],
+)
+def test_out_of_range_hyperparameters_are_refused(kw, message):
+    with pytest.raises(ValueError, match=message):
+        MADDPGConfig(**kw)

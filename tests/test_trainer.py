@@ -1,0 +1,138 @@
+"""The single-process trainer: runs, records, checkpoints and resumes exactly."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agents import checkpoint
+from agents.config import MADDPGConfig, MASACConfig
+from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam, preset
+from agents.trainer import LocalTrainer
+from envs.config import ScenarioConfig
+
+SMALL = dict(hidden=(16, 16), batch_size=64, update_every=8, warmup_steps=64)
+SCEN = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
+
+
+def small_run(**kw) -> RunConfig:
+    base = dict(
+        scenario=SCEN,
+        red=MASACTeam(config=MASACConfig(**SMALL)),
+        blue=MADDPGTeam(config=MADDPGConfig(**SMALL)),
+        episodes=24,
+        n_battles=8,
+        replay={"capacity": 5000},
+        checkpoint_every=8,
+        checkpoint_replay=True,
+        seed=3,
+    )
+    return RunConfig(**{**base, **kw})
+
+
+def weights(trainer: LocalTrainer, team: str) -> list[torch.Tensor]:
+    learner = trainer.teams[team].learner
+    return [p.detach().clone() for p in learner.actor.parameters()]
+
+
+def test_a_run_writes_config_metrics_and_checkpoints(tmp_path):
+    run = small_run()
+    result = LocalTrainer(run, tmp_path).train()
+    assert result.episodes == 24 and result.updates["red"] > 0 and result.updates["blue"] > 0
+    assert json.loads((tmp_path / "config.json").read_text()) == run.model_dump(mode="json")
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 24
+    ckpts = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert ckpts == ["ckpt-00000008.pt", "ckpt-00000016.pt", "ckpt-00000024.pt"]
+    outcomes = [(r.red_outcome, r.blue_outcome) for r in result.history]
+    assert all(a == -b for a, b in outcomes)
+
+
+def test_resume_from_a_checkpoint_continues_exactly(tmp_path):
+    run = small_run()
+    straight = LocalTrainer(run, tmp_path / "a").train()
+    first = LocalTrainer(run, tmp_path / "b")
+    first.train(stop_at=8)
+    payload = checkpoint.load(tmp_path / "b" / "checkpoints" / "ckpt-00000008.pt")
+    resumed = LocalTrainer(run, tmp_path / "c")
+    resumed.restore(payload)
+    again = resumed.train()
+    a = [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in straight.history]
+    b = [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in again.history]
+    assert a == b
+
+
+def test_restore_refuses_a_checkpoint_of_another_run(tmp_path):
+    LocalTrainer(small_run(), tmp_path).train(stop_at=8)
+    payload = checkpoint.load(tmp_path / "checkpoints" / "ckpt-00000008.pt")
+    other = LocalTrainer(small_run(seed=4), tmp_path / "x")
+    with pytest.raises(ValueError, match="another run configuration.*seed"):
+        other.restore(payload)
+
+
+def test_scripted_and_frozen_teams_never_change(tmp_path):
+    LocalTrainer(small_run(episodes=8, checkpoint_every=0), tmp_path / "src").train()
+    ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000008.pt"
+    run = small_run(
+        red=FrozenTeam(checkpoint=str(ckpt), team="red"),
+        blue=ScriptedTeam(name="greedy"),
+        episodes=8,
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, tmp_path / "frozen")
+    frozen = trainer.teams["red"].actor
+    before = [p.detach().clone() for p in frozen.actor.parameters()]
+    result = trainer.train()
+    assert result.episodes == 8 and result.updates == {}
+    after = list(frozen.actor.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def test_frozen_checkpoint_of_the_wrong_size_is_refused(tmp_path):
+    LocalTrainer(small_run(episodes=8, checkpoint_every=0), tmp_path / "src").train()
+    ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000008.pt"
+    run = small_run(scenario=ScenarioConfig(n_red=3, n_blue=2, max_steps=30),
+                    red=FrozenTeam(checkpoint=str(ckpt)), episodes=8)
+    with pytest.raises(ValueError, match="holds a 2-UAV team"):
+        LocalTrainer(run)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        LocalTrainer(small_run(red=FrozenTeam(checkpoint=str(tmp_path / "nope.pt"))))
+
+
+def test_a_checkpoint_file_that_is_not_ours_is_refused(tmp_path):
+    bogus = tmp_path / "bogus.pt"
+    bogus.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        checkpoint.load(bogus)
+
+
+def test_diverging_run_stops_with_the_reason(tmp_path):
+    run = small_run(red=MADDPGTeam(config=MADDPGConfig(actor_lr=1.0, critic_lr=1.0,
+                                                        grad_clip=0.0, **SMALL)),
+                    episodes=200, checkpoint_every=0)
+    trainer = LocalTrainer(run, tmp_path)
+    original = trainer.buffer.sample
+
+    def poisoned(n, rng=None):
+        s = original(n, rng)
+        s["rewards"] = np.full_like(s["rewards"], np.inf)
+        return s
+
+    trainer.buffer.sample = poisoned  # type: ignore[method-assign]
+    result = trainer.train()
+    assert result.stopped_reason is not None and "diverged" in result.stopped_reason
+    assert result.episodes < 200
+
+
+def test_presets_reproduce_table_1():
+    run = preset("paper-maddpg")
+    c = run.red.config
+    assert (c.actor_lr, c.critic_lr, c.gamma, c.tau, c.batch_size, c.hidden) == (
+        0.01, 0.001, 0.95, 0.01, 512, (128, 128))
+    assert run.episodes == 6000 and run.replay.capacity == 1_000_000
+    assert run.scenario.max_steps == 100 and run.checkpoint_every == 500
+    assert preset("masac-vs-maddpg").red.kind == "masac"
+    assert preset("masac-vs-maddpg").blue.kind == "maddpg"
+    with pytest.raises(ValueError, match="preset must be one of"):
+        preset("paper-ppo")
