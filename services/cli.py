@@ -462,9 +462,11 @@ def battle(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import services.cli_train  # noqa: F401  (registers ``train``)
+
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="UAV swarm confrontation: scripted battles, replays and (soon) training.",
+        description="UAV swarm confrontation: scripted battles, replays and training.",
         epilog=f"Run '{PROG} <command> --help' for a command's options.",
     )
     subs = parser.add_subparsers(dest="command", metavar="<command>", title="commands")
