@@ -10,8 +10,8 @@ from agents.learner import TrainingDiverged
 from agents.maddpg import MADDPG
 from agents.masac import MASAC
 
-A, O, S = 6, 12, 20
-SPEC = TeamSpec("red", 0, 3, 3, O, S)
+A, OBS, S = 6, 12, 20
+SPEC = TeamSpec("red", 0, 3, 3, OBS, S)
 SMALL = dict(hidden=(16, 16), batch_size=32)
 
 
@@ -19,10 +19,10 @@ def sample(n: int = 32, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     f = np.float32
     return {
-        "obs": rng.uniform(-1, 1, (n, A, O)).astype(f),
+        "obs": rng.uniform(-1, 1, (n, A, OBS)).astype(f),
         "actions": rng.uniform(-1, 1, (n, A, 3)).astype(f),
         "rewards": rng.normal(size=(n, A)).astype(f),
-        "next_obs": rng.uniform(-1, 1, (n, A, O)).astype(f),
+        "next_obs": rng.uniform(-1, 1, (n, A, OBS)).astype(f),
         "next_actions": rng.uniform(-1, 1, (n, A, 3)).astype(f),
         "done": rng.random((n, A)) < 0.1,
         "active": rng.random((n, A)) < 0.9,
@@ -50,8 +50,7 @@ MODES = ["team", "team_obs_opponent_obs", "all", "state"]
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("shared", [False, True])
 def test_update_runs_for_every_critic_input(cls, cfg_cls, mode, shared):
-    learner = cls(cfg_cls(critic_input=mode, share_parameters=shared, **SMALL), SPEC,
-                  device="cpu")
+    learner = cls(cfg_cls(critic_input=mode, share_parameters=shared, **SMALL), SPEC, device="cpu")
     metrics = learner.update(sample())
     assert np.isfinite(metrics["critic_loss"]) and np.isfinite(metrics["actor_loss"])
     actions = learner.act(sample()["obs"][:, :3], True, np.random.default_rng(0))
@@ -116,8 +115,11 @@ def test_masac_temperature_is_per_agent_and_logged():
 
 
 def test_exploration_noise_decays_linearly():
-    learner = MADDPG(MADDPGConfig(noise_std_start=0.4, noise_std_end=0.1,
-                                  noise_decay_steps=100, **SMALL), SPEC, device="cpu")
+    learner = MADDPG(
+        MADDPGConfig(noise_std_start=0.4, noise_std_end=0.1, noise_decay_steps=100, **SMALL),
+        SPEC,
+        device="cpu",
+    )
     assert learner.noise_std() == pytest.approx(0.4)
     learner.observe_env_steps(50)
     assert learner.noise_std() == pytest.approx(0.25)
@@ -154,7 +156,7 @@ def test_state_dict_round_trip_and_refusals():
     maddpg = MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu")
     with pytest.raises(ValueError, match="algorithm 'masac'"):
         maddpg.load_state_dict(a.state_dict())
-    other = MASAC(MASACConfig(**SMALL), TeamSpec("red", 0, 4, 2, O, S), device="cpu")
+    other = MASAC(MASACConfig(**SMALL), TeamSpec("red", 0, 4, 2, OBS, S), device="cpu")
     with pytest.raises(ValueError, match="made for team"):
         other.load_state_dict(a.state_dict())
     wider = MASAC(MASACConfig(hidden=(32, 32), batch_size=32), SPEC, device="cpu")
