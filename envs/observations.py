@@ -9,9 +9,10 @@ Every UAV gets the same fixed-size vector (K = max(N, M) slots per side):
 h is half the arena side, D its diagonal, the bearing is measured off the observer's nose
 (positive to the right; its cosine is the cosine of the attack angle) and dpsi is the other
 UAV's heading relative to the observer's.  Ranges appear twice for enemies: over the whole
-arena (range/D) and finely inside radar range, where fights happen.  An ally slot is filled when the ally
-is alive and in the observer's communication component, an enemy slot when the enemy is in the
-team picture; a jammed observer sees enemies at its corrupted range (bearings stay true).
+arena (range/D) and finely inside radar range, where fights happen.  An ally slot is filled
+when the ally is alive and in the observer's communication component, an enemy slot when the
+enemy is in the team picture; a jammed observer sees enemies at its corrupted range (bearings
+stay true).
 Empty slots and down UAVs are all zeros.  Every entry lies in [-1, 1].
 """
 
@@ -32,7 +33,13 @@ OWN_FEATURES = (
     "time_left",
 )
 ALLY_FEATURES = (
-    "mask", "bearing_cos", "bearing_sin", "range", "sin_rel_heading", "cos_rel_heading", "speed",
+    "mask",
+    "bearing_cos",
+    "bearing_sin",
+    "range",
+    "sin_rel_heading",
+    "cos_rel_heading",
+    "speed",
 )
 ENEMY_FEATURES = (
     "mask",
