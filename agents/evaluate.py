@@ -35,8 +35,7 @@ class LearnerPolicy:
         n = cfg.n_red if team == "red" else cfg.n_blue
         if n != self.learner.spec.n_agents:
             raise ValueError(
-                f"this policy controls {self.learner.spec.n_agents} UAVs; the {team} team "
-                f"has {n}"
+                f"this policy controls {self.learner.spec.n_agents} UAVs; the {team} team has {n}"
             )
         obs = core.observations(state, cfg)
         own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, cfg.n_agents)
@@ -72,14 +71,17 @@ class Tally:
         return wilson(getattr(self, what), self.episodes)
 
     def __add__(self, other: Tally) -> Tally:
-        return Tally(self.wins + other.wins, self.draws + other.draws,
-                     self.losses + other.losses)
+        return Tally(self.wins + other.wins, self.draws + other.draws, self.losses + other.losses)
 
     def as_dict(self) -> dict[str, object]:
         return {
-            "wins": self.wins, "draws": self.draws, "losses": self.losses,
-            "episodes": self.episodes, "win_rate": self.win_rate,
-            "win_rate_ci95": self.interval("wins"), "loss_rate_ci95": self.interval("losses"),
+            "wins": self.wins,
+            "draws": self.draws,
+            "losses": self.losses,
+            "episodes": self.episodes,
+            "win_rate": self.win_rate,
+            "win_rate_ci95": self.interval("wins"),
+            "loss_rate_ci95": self.interval("losses"),
         }
 
 
@@ -100,9 +102,7 @@ class EvalResult:
         }
 
 
-def play(
-    red: Policy, blue: Policy, cfg: ScenarioConfig, episodes: int, seed: int
-) -> np.ndarray:
+def play(red: Policy, blue: Policy, cfg: ScenarioConfig, episodes: int, seed: int) -> np.ndarray:
     """Outcomes (episodes, 2) of ``episodes`` battles played at once to their end."""
     rng = np.random.default_rng(seed)
     state = core.reset(cfg, np.random.default_rng([seed, 7]), episodes)
@@ -118,8 +118,9 @@ def play(
 
 
 def _tally(outcomes: np.ndarray) -> Tally:
-    return Tally(int((outcomes == 1).sum()), int((outcomes == 0).sum()),
-                 int((outcomes == -1).sum()))
+    return Tally(
+        int((outcomes == 1).sum()), int((outcomes == 0).sum()), int((outcomes == -1).sum())
+    )
 
 
 def evaluate(
@@ -135,9 +136,7 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     if both_sides and cfg.n_red != cfg.n_blue:
-        raise ValueError(
-            f"both_sides needs equal teams, got {cfg.n_red} red vs {cfg.n_blue} blue"
-        )
+        raise ValueError(f"both_sides needs equal teams, got {cfg.n_red} red vs {cfg.n_blue} blue")
     as_red = Tally(0, 0, 0)
     as_blue = Tally(0, 0, 0) if both_sides else None
     for seed in seeds:

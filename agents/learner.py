@@ -72,6 +72,7 @@ class TeamLearner:
         self.spec = spec
         self.device = torch.device(device) if device is not None else default_device()
         self.updates = 0  # gradient updates done
+        self.last_td_errors: np.ndarray | None = None  # (B,) of the last update, for priorities
         self.env_steps = 0  # environment steps the trainer reported (for schedules)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)

@@ -16,10 +16,21 @@ from torch import Tensor
 Metrics = dict[str, float]
 
 
-def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
-    """Per-agent mean over the batch of ``x`` (N, B) where ``mask`` is 1, summed over agents."""
+def masked_mean(x: Tensor, mask: Tensor, weights: Tensor | None = None) -> Tensor:
+    """Per-agent mean over the batch of ``x`` (N, B) where ``mask`` is 1, summed over agents.
+
+    ``weights`` (B,) are importance weights (prioritized replay): they scale each sample's
+    term without changing the count it is averaged over.
+    """
     count = mask.sum(dim=1).clamp_min(1.0)
-    return ((x * mask).sum(dim=1) / count).sum()
+    w = mask if weights is None else mask * weights
+    return ((x * w).sum(dim=1) / count).sum()
+
+
+def td_errors(q: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Mean |TD error| over a sample's active agents (B,): its replay priority."""
+    err = (q - target).abs().detach() * mask
+    return err.sum(dim=0) / mask.sum(dim=0).clamp_min(1.0)
 
 
 def td_target(reward: Tensor, done: Tensor, next_value: Tensor, gamma: float) -> Tensor:
@@ -32,9 +43,11 @@ def soft_value(next_q_min: Tensor, next_log_prob: Tensor, alpha: Tensor) -> Tens
     return next_q_min - alpha * next_log_prob
 
 
-def maddpg_critic_loss(q: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Metrics]:
+def maddpg_critic_loss(
+    q: Tensor, target: Tensor, mask: Tensor, weights: Tensor | None = None
+) -> tuple[Tensor, Metrics]:
     """Squared TD error of eq. 7."""
-    loss = masked_mean((q - target) ** 2, mask)
+    loss = masked_mean((q - target) ** 2, mask, weights)
     n = q.shape[0]
     return loss, {"critic_loss": loss.item() / n, "q_mean": masked_mean(q, mask).item() / n}
 
@@ -46,10 +59,12 @@ def maddpg_actor_loss(q_of_policy: Tensor, mask: Tensor) -> tuple[Tensor, Metric
 
 
 def masac_critic_loss(
-    q1: Tensor, q2: Tensor, target: Tensor, mask: Tensor
+    q1: Tensor, q2: Tensor, target: Tensor, mask: Tensor, weights: Tensor | None = None
 ) -> tuple[Tensor, Metrics]:
     """Both critics regress on the same soft target (paper section 3.3, j = 1, 2)."""
-    loss = masked_mean((q1 - target) ** 2, mask) + masked_mean((q2 - target) ** 2, mask)
+    loss = masked_mean((q1 - target) ** 2, mask, weights) + masked_mean(
+        (q2 - target) ** 2, mask, weights
+    )
     n = q1.shape[0]
     return loss, {
         "critic_loss": loss.item() / (2 * n),

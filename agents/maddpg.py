@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from agents.batch import TeamBatch, critic_input, with_own_actions
 from agents.config import MADDPGConfig
 from agents.learner import TeamLearner
-from agents.losses import maddpg_actor_loss, maddpg_critic_loss, td_target
+from agents.losses import maddpg_actor_loss, maddpg_critic_loss, td_errors, td_target
 
 
 class MADDPG(TeamLearner):
@@ -64,7 +64,8 @@ class MADDPG(TeamLearner):
             next_q = self.critic_target(critic_input(b.next_context, next_a)).squeeze(-1)
             y = td_target(b.reward, b.done, next_q, c.gamma)
         q = self.critic(critic_input(b.context, b.actions)).squeeze(-1)
-        critic_loss, metrics = maddpg_critic_loss(q, y, b.mask)
+        critic_loss, metrics = maddpg_critic_loss(q, y, b.mask, b.weights)
+        self.last_td_errors = td_errors(q, y, b.mask).cpu().numpy()
         metrics["critic_grad_norm"] = self._step(
             critic_loss, self.critic_opt, self.critic, "critic"
         )

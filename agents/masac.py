@@ -26,6 +26,7 @@ from agents.losses import (
     masac_critic_loss,
     soft_value,
     squashed_gaussian_log_prob,
+    td_errors,
     td_target,
 )
 
@@ -75,14 +76,12 @@ class MASAC(TeamLearner):
         mean, log_std = self.actor(obs).chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def _sample(self, obs: Tensor, eps: Tensor) -> tuple[Tensor, Tensor]:
+    def _sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised actions (n, B, 3) and their log-probabilities (n, B)."""
         mean, log_std = self._dist(obs)
+        eps = torch.randn(mean.shape, generator=self.generator, device=mean.device)
         u = mean + log_std.exp() * eps
         return torch.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
-
-    def _noise(self, like: Tensor) -> Tensor:
-        return torch.randn(like.shape, generator=self.generator, device=like.device)
 
     def _act(self, obs: Tensor, explore: bool, rng: np.random.Generator) -> Tensor:
         mean, log_std = self._dist(obs)
@@ -97,8 +96,7 @@ class MASAC(TeamLearner):
         c = self.config
         alpha = self.alpha.detach()
         with torch.no_grad():
-            next_mean, _ = self._dist(b.next_obs)
-            next_a, next_logp = self._sample(b.next_obs, self._noise(next_mean))
+            next_a, next_logp = self._sample(b.next_obs)
             x_next = critic_input(b.next_context, next_a.transpose(0, 1))
             next_q = torch.minimum(self.critic1_target(x_next), self.critic2_target(x_next))
             y = td_target(
@@ -106,13 +104,13 @@ class MASAC(TeamLearner):
             )
         x = critic_input(b.context, b.actions)
         q1, q2 = self.critic1(x).squeeze(-1), self.critic2(x).squeeze(-1)
-        critic_loss, metrics = masac_critic_loss(q1, q2, y, b.mask)
+        critic_loss, metrics = masac_critic_loss(q1, q2, y, b.mask, b.weights)
+        self.last_td_errors = td_errors(torch.minimum(q1, q2), y, b.mask).cpu().numpy()
         metrics["critic_grad_norm"] = self._step(
             critic_loss, self.critic_opt, self._critics, "critic"
         )
 
-        mean, _ = self._dist(b.obs)
-        a, logp = self._sample(b.obs, self._noise(mean))
+        a, logp = self._sample(b.obs)
         with self._frozen(self.critic1, self.critic2):
             x_pi = critic_input(b.context, with_own_actions(b.actions, a))
             q_pi = torch.minimum(self.critic1(x_pi), self.critic2(x_pi)).squeeze(-1)

@@ -26,6 +26,7 @@ import numpy as np
 from agents import checkpoint
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeRecord, MetricsWriter, window_rates
+from agents.plots import run_figures
 from agents.replay import ReplayBuffer
 from agents.run_config import RunConfig
 from agents.teams import Controller, build_controller
@@ -109,6 +110,8 @@ class LocalTrainer:
                 next_ckpt = self._next_checkpoint()
         if self.out_dir is not None:
             self.save_checkpoint()
+            if self.history:
+                run_figures(self.out_dir, title=self.run.name)
         return self.result()
 
     def _next_checkpoint(self) -> int | None:
@@ -200,6 +203,10 @@ class LocalTrainer:
                 for _ in range(lc.updates_per_round):
                     sample = self.buffer.sample(lc.batch_size)
                     self.last_metrics[team] = c.learner.update(sample)
+                    if self.buffer.prioritized and c.learner.last_td_errors is not None:
+                        self.buffer.update_priorities(
+                            sample["indices"], c.learner.last_td_errors + 1e-6
+                        )
             if self.env_steps < lc.warmup_steps:
                 self.since_round[team] = 0
 

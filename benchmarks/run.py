@@ -15,7 +15,12 @@ from typing import Any
 
 from benchmarks.bench_env import MISSING_HINT, add_torch_threads, write_json
 
-BENCHMARKS = {"env": "benchmarks.bench_env"}  # name -> module with run() and format_report()
+# name -> module with run(seconds, warmup, progress=, torch_threads=) and format_report()
+BENCHMARKS = {
+    "env": "benchmarks.bench_env",
+    "networks": "benchmarks.bench_networks",
+    "learner": "benchmarks.bench_learner",
+}
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -23,6 +28,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--seconds", type=float, default=5.0, help="timed budget per row (s)")
     ap.add_argument("--warmup", type=float, default=1.0, help="warm-up per row (s)")
     ap.add_argument("--json", type=Path, default=None, help="write {name: report} here")
+    ap.add_argument(
+        "--only",
+        choices=sorted(BENCHMARKS),
+        action="append",
+        help="run only this benchmark (repeatable; default: all)",
+    )
     add_torch_threads(ap)
     return ap.parse_args(argv)
 
@@ -35,6 +46,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     reports: dict[str, Any] = {}
     for name, module_name in BENCHMARKS.items():
+        if args.only and name not in args.only:
+            continue
         module = importlib.import_module(module_name)
         print(f"== {name} ==", file=sys.stderr, flush=True)
         reports[name] = module.run(

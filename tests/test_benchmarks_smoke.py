@@ -50,7 +50,10 @@ def test_missing_peers_message(monkeypatch, capsys, tmp_path) -> None:
     monkeypatch.setitem(sys.modules, "mpe2", None)  # makes `import mpe2` fail
     monkeypatch.setitem(sys.modules, "vmas", None)
     out = tmp_path / "bench.json"
-    assert bench_run.main(["--seconds", "0.05", "--warmup", "0", "--json", str(out)]) == 0
+    assert (
+        bench_run.main(["--seconds", "0.05", "--warmup", "0", "--only", "env", "--json", str(out)])
+        == 0
+    )
     captured = capsys.readouterr()
     assert "make bench" in captured.err
     report = json.loads(out.read_text())["env"]

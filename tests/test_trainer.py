@@ -45,6 +45,8 @@ def test_a_run_writes_config_metrics_and_checkpoints(tmp_path):
     assert len(rows) == 1 + 24
     ckpts = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
     assert ckpts == ["ckpt-00000008.pt", "ckpt-00000016.pt", "ckpt-00000024.pt"]
+    for figure in ("reward.png", "win_rate.png"):
+        assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     outcomes = [(r.red_outcome, r.blue_outcome) for r in result.history]
     assert all(a == -b for a, b in outcomes)
 
@@ -92,8 +94,11 @@ def test_scripted_and_frozen_teams_never_change(tmp_path):
 def test_frozen_checkpoint_of_the_wrong_size_is_refused(tmp_path):
     LocalTrainer(small_run(episodes=8, checkpoint_every=0), tmp_path / "src").train()
     ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000008.pt"
-    run = small_run(scenario=ScenarioConfig(n_red=3, n_blue=2, max_steps=30),
-                    red=FrozenTeam(checkpoint=str(ckpt)), episodes=8)
+    run = small_run(
+        scenario=ScenarioConfig(n_red=3, n_blue=2, max_steps=30),
+        red=FrozenTeam(checkpoint=str(ckpt)),
+        episodes=8,
+    )
     with pytest.raises(ValueError, match="holds a 2-UAV team"):
         LocalTrainer(run)
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
@@ -108,9 +113,11 @@ def test_a_checkpoint_file_that_is_not_ours_is_refused(tmp_path):
 
 
 def test_diverging_run_stops_with_the_reason(tmp_path):
-    run = small_run(red=MADDPGTeam(config=MADDPGConfig(actor_lr=1.0, critic_lr=1.0,
-                                                        grad_clip=0.0, **SMALL)),
-                    episodes=200, checkpoint_every=0)
+    run = small_run(
+        red=MADDPGTeam(config=MADDPGConfig(actor_lr=1.0, critic_lr=1.0, grad_clip=0.0, **SMALL)),
+        episodes=200,
+        checkpoint_every=0,
+    )
     trainer = LocalTrainer(run, tmp_path)
     original = trainer.buffer.sample
 
@@ -129,10 +136,33 @@ def test_presets_reproduce_table_1():
     run = preset("paper-maddpg")
     c = run.red.config
     assert (c.actor_lr, c.critic_lr, c.gamma, c.tau, c.batch_size, c.hidden) == (
-        0.01, 0.001, 0.95, 0.01, 512, (128, 128))
+        0.01,
+        0.001,
+        0.95,
+        0.01,
+        512,
+        (128, 128),
+    )
     assert run.episodes == 6000 and run.replay.capacity == 1_000_000
     assert run.scenario.max_steps == 100 and run.checkpoint_every == 500
     assert preset("masac-vs-maddpg").red.kind == "masac"
     assert preset("masac-vs-maddpg").blue.kind == "maddpg"
     with pytest.raises(ValueError, match="preset must be one of"):
         preset("paper-ppo")
+
+
+def test_prioritized_replay_gets_td_error_priorities(tmp_path):
+    run = small_run(replay={"capacity": 5000, "prioritized": True}, episodes=8, checkpoint_every=0)
+    trainer = LocalTrainer(run)
+    trainer.train()
+    p = trainer.buffer.priorities()
+    assert len(p) == len(trainer.buffer) and np.unique(np.round(p, 6)).size > 10
+
+
+def test_importance_weights_scale_the_critic_loss():
+    from agents.losses import maddpg_critic_loss
+
+    q, y, mask = torch.ones(1, 2), torch.zeros(1, 2), torch.ones(1, 2)
+    plain, _ = maddpg_critic_loss(q, y, mask)
+    weighted, _ = maddpg_critic_loss(q, y, mask, torch.tensor([1.0, 0.0]))
+    assert plain.item() == 1.0 and weighted.item() == 0.5

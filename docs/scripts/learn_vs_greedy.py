@@ -1,0 +1,78 @@
+"""Train a 5 vs 5 team against greedy pursuit for the paper's episode budget and report it.
+
+    .venv/bin/python docs/scripts/learn_vs_greedy.py --algorithm masac --out runs/vs-greedy
+
+Trains red (MADDPG or MASAC, the paper's network sizes and learning rates, with a learning
+cadence that fits a CPU) against the scripted ``greedy`` rung for 6000 episodes (Table 1's
+budget), then evaluates the final team greedily against greedy pursuit on 200 battles per
+seed and writes ``docs/figures/vs-greedy-<algorithm>-{reward,win_rate}.png`` and a JSON
+summary next to them, which ``docs/learning.md`` quotes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from agents.config import PAPER_TABLE_1, MADDPGConfig, MASACConfig
+from agents.evaluate import LearnerPolicy, evaluate
+from agents.metrics import read_metrics
+from agents.plots import reward_figure, win_rate_figure
+from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
+from agents.trainer import LocalTrainer
+from envs.scripted import make_policy
+
+FIGURES = Path(__file__).resolve().parents[1] / "figures"
+
+
+def run_config(algorithm: str, episodes: int, seed: int) -> RunConfig:
+    # Table 1's networks, learning rates, discount, tau and batch; a denser learning cadence
+    # (the paper's one update per 200 steps gives 3000 updates in 6000 episodes).
+    table = {**PAPER_TABLE_1, "update_every": 32, "updates_per_round": 2,
+             "warmup_steps": 5000, "critic_input": "team", "share_parameters": True}
+    team = (MADDPGTeam(config=MADDPGConfig(**table)) if algorithm == "maddpg"
+            else MASACTeam(config=MASACConfig(**table)))
+    return RunConfig(name=f"vs-greedy-{algorithm}", red=team, blue=ScriptedTeam(name="greedy"),
+                     episodes=episodes, n_battles=32, seed=seed, checkpoint_every=1000,
+                     replay={"capacity": 1_000_000})
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--algorithm", choices=("maddpg", "masac"), default="masac")
+    ap.add_argument("--episodes", type=int, default=6000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    run = run_config(args.algorithm, args.episodes, args.seed)
+    out = args.out / args.algorithm
+    t0 = time.perf_counter()
+    trainer = LocalTrainer(run, out)
+    result = trainer.train()
+    wall = time.perf_counter() - t0
+    learner = trainer.teams["red"].learner
+    assert learner is not None
+    ev = evaluate(LearnerPolicy(learner), make_policy("greedy"), run.scenario, episodes=200,
+                  seeds=(1001, 1002), both_sides=False)
+    rows = read_metrics(out / "metrics.csv")
+    name = f"vs-greedy-{args.algorithm}"
+    title = f"{args.algorithm.upper()} red vs greedy blue, 5 vs 5"
+    reward_figure(rows, FIGURES / f"{name}-reward.png", title=title)
+    win_rate_figure(rows, FIGURES / f"{name}-win_rate.png", title=title)
+    summary = {
+        "algorithm": args.algorithm, "episodes": result.episodes, "env_steps": result.env_steps,
+        "updates": result.updates, "wall_seconds": round(wall, 1),
+        "final_training_window": result.win_rates, "evaluation_vs_greedy": ev.as_dict(),
+        "run_config": run.model_dump(mode="json"),
+    }
+    (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k != "run_config"}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
