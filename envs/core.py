@@ -36,6 +36,7 @@ class Tables:
     cfg: ScenarioConfig
     red: np.ndarray  # (A,) bool
     team_onehot: np.ndarray  # (A, 2) float, columns (red, blue)
+    far_diagonal: np.ndarray  # (A, A) float, 1e12 on the diagonal: masks self-distances
     ally: np.ndarray  # (A, A) bool, same team and i != j
     enemy: np.ndarray  # (A, A) bool
     allies_flat: np.ndarray  # (A, K-1) flat pair index i * A + j, A * A pads
@@ -60,6 +61,7 @@ def tables(cfg: ScenarioConfig) -> Tables:
         cfg=cfg,
         red=red,
         team_onehot=np.stack([red, ~red], axis=1).astype(np.float64),
+        far_diagonal=np.eye(n + m) * 1e12,
         ally=same & ~np.eye(n + m, dtype=bool),
         enemy=~same,
         allies_flat=allies_flat,
@@ -254,40 +256,24 @@ def step(
 
     # Crashes first: leaving the arena or colliding takes a UAV out before it can fire.
     boundary = combat.out_of_arena(pos, active, tb.half)
-    x0, y0 = state.pos[..., 0], state.pos[..., 1]
-    min_dist = combat.closest_approach(
-        x0[:, None, :] - x0[:, :, None], y0[:, None, :] - y0[:, :, None], pw.dx, pw.dy
-    )
-    crash = combat.collided(min_dist, active, cfg.collision_radius) & ~boundary
+    # Swept collision check, only where some pair ended the step close enough to have met.
+    reach_in_step = cfg.collision_radius + 2.0 * cfg.v_max * cfg.dt
+    if (pw.dist + tb.far_diagonal < reach_in_step).any():
+        x0, y0 = state.pos[..., 0], state.pos[..., 1]
+        min_dist = combat.closest_approach(
+            x0[:, None, :] - x0[:, :, None], y0[:, None, :] - y0[:, :, None], pw.dx, pw.dy
+        )
+        crash = combat.collided(min_dist, active, cfg.collision_radius) & ~boundary
+    else:
+        crash = np.zeros_like(active)
     flying = active & ~boundary & ~crash
 
     t = state.t + 1
-    a = tb.red.shape[0]
-    draws = prng.uniform(state.key, t, prng.STEP, (a + 1, a))
-    noise, rolls = draws[:, :a], draws[:, a]
-    jammed = sensing.jammed_by(pw.dist, tb.enemy, flying, jam_on, cfg.jam_range)
-    range_meas = sensing.measured_range(pw.dist, jammed, noise, cfg.jam_range_error)
-
-    # Lock and fire (a jamming UAV cannot hold a lock).
-    both = flying[:, :, None] & flying[:, None, :] & tb.enemy[None] & ~jam_on[:, :, None]
-    zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
-    lock = combat.update_locks(state.lock, zone & both)
-    fired, target = combat.choose_shots(
-        lock, pw.cos_ac, flying & (state.missiles > 0), cfg.lock_steps
+    jammed, range_meas = _jamming(state.key, t, pw, flying, jam_on, tb)
+    lock, fired, target, hit, shot_down = _fight(
+        state, t, pw, flying, jam_on, jammed, range_meas, tb
     )
-    tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
-    pick = (np.arange(len(t))[:, None], np.arange(a), target)
-    # A jammed fire control may fire beyond the missile's reach: such a shot always misses.
-    reachable = pw.dist[pick] <= cfg.attack_range
-    p = (
-        np.where(tail[pick], cfg.p_hit_tail, cfg.p_hit)
-        * np.where(jammed, cfg.jam_hit_factor, 1.0)
-        * reachable
-    )
-    hit, shot_down, shot_at = combat.resolve_shots(fired, target, p, rolls)
     alive = flying & ~shot_down
-    # A shot spends the lock; locks on or by a downed UAV are gone.
-    lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
 
     died = active & ~alive
     cause = np.where(boundary, BOUNDARY, np.where(crash, COLLISION, MISSILE))
@@ -361,6 +347,63 @@ def step(
         died=died,
         ended=ended,
     )
+
+
+def _jamming(
+    key: np.ndarray,
+    t: np.ndarray,
+    pw: Pairwise,
+    flying: np.ndarray,
+    jam_on: np.ndarray,
+    tb: Tables,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Who is jammed this step and the ranges everyone measures (true where not jammed)."""
+    cfg = tb.cfg
+    jammed = sensing.jammed_by(pw.dist, tb.enemy, flying, jam_on, cfg.jam_range)
+    if not jammed.any():  # nothing to corrupt: skip the draws (they are counter-based)
+        return jammed, pw.dist
+    noise = prng.uniform(key, t, prng.JAM_NOISE, pw.dist.shape[1:])
+    return jammed, sensing.measured_range(pw.dist, jammed, noise, cfg.jam_range_error)
+
+
+def _fight(
+    state: BattleState,
+    t: np.ndarray,
+    pw: Pairwise,
+    flying: np.ndarray,
+    jam_on: np.ndarray,
+    jammed: np.ndarray,
+    range_meas: np.ndarray,
+    tb: Tables,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Locks, shots and hits: (lock, fired, target, hit, shot_down)."""
+    cfg = tb.cfg
+    # A jamming UAV cannot hold a lock.
+    tracking = flying[:, :, None] & flying[:, None, :] & tb.enemy[None] & ~jam_on[:, :, None]
+    zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
+    lock = combat.update_locks(state.lock, zone & tracking)
+    fired, target = combat.choose_shots(
+        lock, pw.cos_ac, flying & (state.missiles > 0), cfg.lock_steps
+    )
+    if not fired.any():
+        none = np.zeros_like(fired)
+        return lock, fired, target, none, none
+    pick = (np.arange(len(t))[:, None], np.arange(fired.shape[1]), target)
+    tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
+    # A jammed fire control may fire beyond the missile's reach: such a shot always misses.
+    reachable = pw.dist[pick] <= cfg.attack_range
+    p = (
+        np.where(tail[pick], cfg.p_hit_tail, cfg.p_hit)
+        * np.where(jammed, cfg.jam_hit_factor, 1.0)
+        * reachable
+    )
+    rolls = prng.uniform(state.key, t, prng.HIT_ROLL, fired.shape[1:])
+    hit, shot_down, shot_at = combat.resolve_shots(fired, target, p, rolls)
+    shot_down &= flying
+    # A shot spends the lock; locks on or by a downed UAV are gone.
+    alive = flying & ~shot_down
+    lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
+    return lock, fired, target, hit, shot_down
 
 
 def _reset_done(

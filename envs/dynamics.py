@@ -45,10 +45,13 @@ def integrate(
     accel = (u_thrust + 1.0) * (0.5 * max_thrust / mass) - drag_coef * speed * speed
     new_speed = np.maximum(np.minimum(speed + accel * dt, v_max), v_min)
     new_heading = wrap_angle(heading + gravity * np.tan(new_roll) / new_speed * dt)
-    new_roll = np.where(moving, new_roll, roll)
-    new_speed = np.where(moving, new_speed, speed)
-    new_heading = np.where(moving, new_heading, heading)
-    ds = new_speed * dt * moving
+    if moving.all():  # the usual case: skip the masking
+        ds = new_speed * dt
+    else:
+        new_roll = np.where(moving, new_roll, roll)
+        new_speed = np.where(moving, new_speed, speed)
+        new_heading = np.where(moving, new_heading, heading)
+        ds = new_speed * dt * moving
     new_pos = np.empty_like(pos)
     new_pos[..., 0] = pos[..., 0] + ds * np.sin(new_heading)
     new_pos[..., 1] = pos[..., 1] + ds * np.cos(new_heading)

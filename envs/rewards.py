@@ -79,12 +79,16 @@ def reward_terms(
     red: np.ndarray,
 ) -> dict[str, np.ndarray]:
     """All reward terms, each (B, A) float64 and zero for UAVs that were already down."""
-    final = done[:, None] & active
-    win = np.where(agent_result == WIN, w.win, np.where(agent_result == LOSS, -w.loss, w.draw))
+    if done.any():
+        final = done[:, None] & active
+        win = np.where(agent_result == WIN, w.win, np.where(agent_result == LOSS, -w.loss, w.draw))
+        end = np.where(final, win, 0.0)
+    else:
+        end = np.zeros(active.shape)
     terms = {
         "kill": w.kill * kills,
         "death": -w.death * died,
-        "outcome": np.where(final, win, 0.0),
+        "outcome": end,
         "advantage": w.advantage * (advantage - threat),
         "closing": w.closing * closing,
     }

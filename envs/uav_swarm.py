@@ -92,7 +92,8 @@ class UAVSwarmParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._last_shots = []
         obs = core.observations(self._state, self.config)[0]
-        infos = {a: self._base_info(i) for a, i in self._index.items()}
+        base = self._base_infos()
+        infos = {a: base[i] for a, i in self._index.items()}
         if self.render_mode == "human":
             self.render()
         return {a: obs[i] for a, i in self._index.items()}, infos
@@ -125,10 +126,11 @@ class UAVSwarmParallelEnv(ParallelEnv):
         outcome = res.outcome[0].tolist() if res.done[0] else None
         kills = self._state.kills[0].tolist()
         n_red = self.config.n_red
+        base = self._base_infos()
         infos = {}
         for name in acting:
             i = self._index[name]
-            info = self._base_info(i)
+            info = base[i]
             info["reward_terms"] = {k: v[i] for k, v in terms.items()}
             info["kills"] = kills[i]
             if outcome is not None:
@@ -149,15 +151,21 @@ class UAVSwarmParallelEnv(ParallelEnv):
             infos,
         )
 
-    def _base_info(self, i: int) -> dict[str, Any]:
+    def _base_infos(self) -> list[dict[str, Any]]:
+        """Every agent's info fields that do not depend on the step's rewards."""
         s = self.battle_state
-        return {
-            "team": "red" if i < self.config.n_red else "blue",
-            "outcome": None,
-            "death_cause": DEATH_CAUSES[int(s.death_cause[0, i])],
-            "jammed": bool(s.jammed[0, i]),
-            "adjacency": s.adjacency[0],
-        }
+        causes, jammed, adjacency = s.death_cause[0].tolist(), s.jammed[0].tolist(), s.adjacency[0]
+        n_red = self.config.n_red
+        return [
+            {
+                "team": "red" if i < n_red else "blue",
+                "outcome": None,
+                "death_cause": DEATH_CAUSES[causes[i]],
+                "jammed": jammed[i],
+                "adjacency": adjacency,
+            }
+            for i in range(len(causes))
+        ]
 
     def state(self) -> np.ndarray:
         return core.global_states(self.battle_state, self.config)[0]
