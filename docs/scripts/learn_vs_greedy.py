@@ -6,7 +6,7 @@ Trains red (MADDPG or MASAC, the paper's network sizes and learning rates, with 
 cadence that fits a CPU) against the scripted ``greedy`` rung for 6000 episodes (Table 1's
 budget), then evaluates the final team greedily against greedy pursuit on 200 battles per
 seed and writes ``docs/figures/vs-greedy-<algorithm>-{reward,win_rate}.png`` and a JSON
-summary next to them, which ``docs/learning.md`` quotes.
+summary next to them (``--figures`` elsewhere for a trial run).
 """
 
 from __future__ import annotations
@@ -32,13 +32,29 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"
 def run_config(algorithm: str, episodes: int, seed: int) -> RunConfig:
     # Table 1's networks, learning rates, discount, tau and batch; a denser learning cadence
     # (the paper's one update per 200 steps gives 3000 updates in 6000 episodes).
-    table = {**PAPER_TABLE_1, "update_every": 32, "updates_per_round": 2,
-             "warmup_steps": 5000, "critic_input": "team", "share_parameters": True}
-    team = (MADDPGTeam(config=MADDPGConfig(**table)) if algorithm == "maddpg"
-            else MASACTeam(config=MASACConfig(**table)))
-    return RunConfig(name=f"vs-greedy-{algorithm}", red=team, blue=ScriptedTeam(name="greedy"),
-                     episodes=episodes, n_battles=32, seed=seed, checkpoint_every=1000,
-                     replay={"capacity": 1_000_000})
+    table = {
+        **PAPER_TABLE_1,
+        "update_every": 32,
+        "updates_per_round": 2,
+        "warmup_steps": 5000,
+        "critic_input": "team",
+        "share_parameters": True,
+    }
+    team = (
+        MADDPGTeam(config=MADDPGConfig(**table))
+        if algorithm == "maddpg"
+        else MASACTeam(config=MASACConfig(**table))
+    )
+    return RunConfig(
+        name=f"vs-greedy-{algorithm}",
+        red=team,
+        blue=ScriptedTeam(name="greedy"),
+        episodes=episodes,
+        n_battles=32,
+        seed=seed,
+        checkpoint_every=1000,
+        replay={"capacity": 1_000_000},
+    )
 
 
 def main() -> None:
@@ -47,6 +63,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=6000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
+    ap.add_argument("--figures", type=Path, default=FIGURES, help="where figures go")
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = run_config(args.algorithm, args.episodes, args.seed)
@@ -57,20 +74,30 @@ def main() -> None:
     wall = time.perf_counter() - t0
     learner = trainer.teams["red"].learner
     assert learner is not None
-    ev = evaluate(LearnerPolicy(learner), make_policy("greedy"), run.scenario, episodes=200,
-                  seeds=(1001, 1002), both_sides=False)
+    ev = evaluate(
+        LearnerPolicy(learner),
+        make_policy("greedy"),
+        run.scenario,
+        episodes=200,
+        seeds=(1001, 1002),
+        both_sides=False,
+    )
     rows = read_metrics(out / "metrics.csv")
     name = f"vs-greedy-{args.algorithm}"
     title = f"{args.algorithm.upper()} red vs greedy blue, 5 vs 5"
-    reward_figure(rows, FIGURES / f"{name}-reward.png", title=title)
-    win_rate_figure(rows, FIGURES / f"{name}-win_rate.png", title=title)
+    reward_figure(rows, args.figures / f"{name}-reward.png", title=title)
+    win_rate_figure(rows, args.figures / f"{name}-win_rate.png", title=title)
     summary = {
-        "algorithm": args.algorithm, "episodes": result.episodes, "env_steps": result.env_steps,
-        "updates": result.updates, "wall_seconds": round(wall, 1),
-        "final_training_window": result.win_rates, "evaluation_vs_greedy": ev.as_dict(),
+        "algorithm": args.algorithm,
+        "episodes": result.episodes,
+        "env_steps": result.env_steps,
+        "updates": result.updates,
+        "wall_seconds": round(wall, 1),
+        "final_training_window": result.win_rates,
+        "evaluation_vs_greedy": ev.as_dict(),
         "run_config": run.model_dump(mode="json"),
     }
-    (FIGURES / f"{name}.json").write_text(json.dumps(summary, indent=2))
+    (args.figures / f"{name}.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "run_config"}, indent=2))
 
 
