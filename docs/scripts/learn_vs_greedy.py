@@ -31,11 +31,12 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"
 
 def run_config(algorithm: str, episodes: int, seed: int) -> RunConfig:
     # Table 1's networks, learning rates, discount, tau and batch; a denser learning cadence
-    # (the paper's one update per 200 steps gives 3000 updates in 6000 episodes).
+    # (the paper's one update per 200 steps gives 3000 updates in 6000 episodes; one per 64
+    # gives about 9400, which a 2-core CPU runs in well under an hour).
     table = {
         **PAPER_TABLE_1,
-        "update_every": 32,
-        "updates_per_round": 2,
+        "update_every": 64,
+        "updates_per_round": 1,
         "warmup_steps": 5000,
         "critic_input": "team",
         "share_parameters": True,
@@ -64,8 +65,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
     ap.add_argument("--figures", type=Path, default=FIGURES, help="where figures go")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads")
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     run = run_config(args.algorithm, args.episodes, args.seed)
     out = args.out / args.algorithm
     t0 = time.perf_counter()
