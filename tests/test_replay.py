@@ -170,13 +170,15 @@ def circle(state, cfg, team, rng):
 
 
 def test_leaving_the_arena_loses(tmp_path) -> None:
-    r = record_battle(CFG, circle, flee, 3)
+    # Turning round and flying out takes about 80 steps from the spawn strips: give it time.
+    cfg = CFG.model_copy(update={"max_steps": 200})
+    r = record_battle(cfg, circle, flee, 3)
     s = r.summary()
     assert s["outcome"] == {"red": "win", "blue": "loss"} and s["winner"] == "red"
     assert s["survivors"] == {"red": CFG.n_red, "blue": 0}
     assert s["losses"]["blue"] == {"missile": 0, "collision": 0, "boundary": CFG.n_blue}
     assert s["kills"] == {"red": 0, "blue": 0}
-    assert r.steps < CFG.max_steps
+    assert r.steps < cfg.max_steps
     acmi = _parse_acmi(write_acmi(r, tmp_path / "flee.acmi").read_text(encoding="utf-8"))
     destroyed = [e for _, e in acmi["events"] if e.startswith("Destroyed|")]
     assert len(destroyed) == len(acmi["removals"]) == CFG.n_blue
