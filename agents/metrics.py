@@ -66,6 +66,14 @@ class MetricsWriter:
                 w.writeheader()
             w.writerow(asdict(record))
 
+    def rewrite(self, records: Iterable[EpisodeRecord]) -> None:
+        """Replace the file with exactly ``records`` (after a resume: rows past the checkpoint
+        were written by the interrupted run and are dropped)."""
+        if self.path.exists():
+            self.path.unlink()
+        for record in records:
+            self.write(record)
+
 
 def read_metrics(path: Path) -> list[dict[str, float]]:
     with path.open(newline="") as f:

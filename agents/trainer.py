@@ -256,11 +256,15 @@ class LocalTrainer:
         return checkpoint.save(self.checkpoint_payload(), path)
 
     def restore(self, payload: dict[str, Any]) -> None:
-        """Continue exactly where a checkpoint of the same run left off."""
+        """Continue exactly where a checkpoint of the same run left off.
+
+        The run configuration must be the checkpoint's, except ``episodes``, which may grow.
+        """
         saved = json.loads(payload["run_config"])
         mine = self.run.model_dump(mode="json")
-        if saved != mine:
-            diff = sorted(k for k in mine if saved.get(k) != mine[k])
+        # Only the episode budget may change: a run can be extended past its original end.
+        diff = sorted(k for k in mine if k != "episodes" and saved.get(k) != mine[k])
+        if diff:
             raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
         for t, c in self.teams.items():
             if c.learner is not None:
@@ -277,6 +281,8 @@ class LocalTrainer:
         self.since_round = dict(payload["since_round"])
         self.recent = deque((tuple(x) for x in payload["recent"]), maxlen=self.run.metrics_window)
         self.history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
+        if self.writer is not None:
+            self.writer.rewrite(self.history)
         self.last_metrics = json.loads(payload["last_metrics"])
         if "replay" in payload:
             state = checkpoint.unpack_arrays(payload["replay"])

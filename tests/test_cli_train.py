@@ -43,23 +43,15 @@ def test_train_local_writes_a_run_folder_and_resumes(tmp_path, capsys):
     code = main(
         ["train", "--local", "--config", str(more), "--out", str(out), "--resume", "--quiet"]
     )
-    assert code == 2  # another run configuration (12 episodes) than the checkpoint's
-    assert "another run configuration" in capsys.readouterr().err
+    assert code == 0  # extending a run: only the episode budget may differ
+    assert "resumed from" in capsys.readouterr().out
+    assert len((out / "metrics.csv").read_text().strip().splitlines()) == 1 + 12
+    other = write(tmp_path, {**SMALL_RUN, "seed": 5})
     code = main(
-        [
-            "train",
-            "--local",
-            "--config",
-            str(cfg),
-            "--out",
-            str(out),
-            "--resume",
-            "--episodes",
-            "8",
-            "--quiet",
-        ]
+        ["train", "--local", "--config", str(other), "--out", str(out), "--resume", "--quiet"]
     )
-    assert code == 0
+    assert code == 2
+    assert "another run configuration" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -166,3 +166,16 @@ def test_importance_weights_scale_the_critic_loss():
     plain, _ = maddpg_critic_loss(q, y, mask)
     weighted, _ = maddpg_critic_loss(q, y, mask, torch.tensor([1.0, 0.0]))
     assert plain.item() == 1.0 and weighted.item() == 0.5
+
+
+def test_resume_drops_metrics_rows_written_after_the_checkpoint(tmp_path):
+    run = small_run()
+    LocalTrainer(run, tmp_path).train(stop_at=16)  # checkpoints at 8 and 16, 16 rows
+    payload = checkpoint.load(tmp_path / "checkpoints" / "ckpt-00000008.pt")
+    resumed = LocalTrainer(run, tmp_path)
+    resumed.restore(payload)
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 8
+    resumed.train()
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(1, 25))
