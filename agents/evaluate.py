@@ -18,16 +18,24 @@ import numpy as np
 from agents.learner import TeamLearner
 from envs import core
 from envs.config import ScenarioConfig
+from envs.observations import ACTION_MIRROR, mirror_signs
 from envs.policy import Policy, joint_actions
 from envs.state import BattleState
 
 
 class LearnerPolicy:
-    """A trained team as a Policy: it acts on its observations, greedily unless ``explore``."""
+    """A trained team as a Policy: it acts on its observations, greedily unless ``explore``.
 
-    def __init__(self, learner: TeamLearner, *, explore: bool = False) -> None:
+    Playing the side it did not train on (red spawns west, blue east), it sees the battle
+    mirrored east-west and its roll commands are mirrored back, so a side swap tests the
+    policy rather than its unfamiliarity with the other half of the map (``mirror=False``
+    turns that off).
+    """
+
+    def __init__(self, learner: TeamLearner, *, explore: bool = False, mirror: bool = True) -> None:
         self.learner = learner
         self.explore = explore
+        self.mirror = mirror
 
     def __call__(
         self, state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
@@ -39,7 +47,10 @@ class LearnerPolicy:
             )
         obs = core.observations(state, cfg)
         own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, cfg.n_agents)
-        return self.learner.act(obs[:, own], self.explore, rng)
+        if not (self.mirror and team != self.learner.spec.team):
+            return self.learner.act(obs[:, own], self.explore, rng)
+        signs = mirror_signs(cfg.max_team)
+        return self.learner.act(obs[:, own] * signs, self.explore, rng) * ACTION_MIRROR
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -70,6 +70,29 @@ def obs_dim(max_team: int) -> int:
     return len(OWN_FEATURES) + (max_team - 1) * len(ALLY_FEATURES) + max_team * len(ENEMY_FEATURES)
 
 
+# Features that change sign under the mirror x -> -x (headings psi -> -psi, roll -> -roll):
+# east-west positions, sines of headings and of bearings.
+_MIRRORED = {"x", "sin_heading", "roll", "bearing_sin", "sin_rel_heading"}
+
+
+def mirror_signs(max_team: int) -> np.ndarray:
+    """(obs_dim,) of +/-1: multiplying an observation by it mirrors the battle east-west.
+
+    A team trained on the west side sees a battle from the east side, mirrored, as the one it
+    knows; its roll-rate command must then be negated too (``ACTION_MIRROR``).
+    """
+
+    def block(names: tuple[str, ...]) -> list[float]:
+        return [-1.0 if n in _MIRRORED else 1.0 for n in names]
+
+    signs = block(OWN_FEATURES) + block(ALLY_FEATURES) * (max_team - 1)
+    signs += block(ENEMY_FEATURES) * max_team
+    return np.asarray(signs, dtype=np.float32)
+
+
+ACTION_MIRROR = np.array([-1.0, 1.0, 1.0], dtype=np.float32)  # roll rate, thrust, jammer
+
+
 def state_dim(n_agents: int) -> int:
     return n_agents * len(STATE_FEATURES) + 1
 

@@ -209,3 +209,19 @@ def test_enemy_bearing_in_the_observation_is_off_the_nose_positive_right():
     assert enemy[6] == pytest.approx(np.hypot(300, 300) / cfg.radar_range, abs=1e-6)
     left = core.observations(one_battle(cfg, [(0, 0), (-300, 300)], [0.0, 0.0]), cfg)[0, 0]
     assert left[10 + 2] == pytest.approx(-np.sqrt(0.5), abs=1e-6)
+
+
+def test_mirror_signs_turn_an_observation_into_that_of_the_mirrored_battle():
+    from envs.observations import mirror_signs
+
+    cfg = ScenarioConfig(n_red=3, n_blue=4)
+    rng = np.random.default_rng(8)
+    pos = rng.uniform(-600, 600, (1, 7, 2))
+    heading = rng.uniform(-np.pi, np.pi, (1, 7))
+    roll = rng.uniform(-0.4, 0.4, (1, 7))
+    s = core.build_state(cfg, pos, heading, roll=roll)
+    mirrored = core.build_state(cfg, pos * [-1.0, 1.0], -heading, roll=-roll)
+    signs = mirror_signs(cfg.max_team)
+    np.testing.assert_allclose(
+        core.observations(mirrored, cfg), core.observations(s, cfg) * signs, atol=1e-6
+    )
