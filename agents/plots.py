@@ -38,6 +38,19 @@ def _figure():  # type: ignore[no-untyped-def]
     return plt.subplots(figsize=(6.4, 3.8), dpi=110)
 
 
+def _save(fig, ax, path: Path) -> Path:  # type: ignore[no-untyped-def]
+    """Grid, legend, layout; write the PNG and free the figure (pyplot keeps it otherwise)."""
+    import matplotlib.pyplot as plt
+
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def reward_figure(
     rows: list[dict[str, float]], path: Path, *, window: int = 100, title: str = ""
 ) -> Path:
@@ -49,12 +62,7 @@ def reward_figure(
     mean = [(r["red_return"] + r["blue_return"]) / 2 for r in rows]
     ax.plot(ep, smooth(mean, window), color=GREY, ls="--", label="mean of both teams")
     ax.set(xlabel="episode", ylabel=f"team reward ({window}-episode mean)", title=title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, ax, path)
 
 
 def win_rate_figure(rows: list[dict[str, float]], path: Path, *, title: str = "") -> Path:
@@ -65,12 +73,7 @@ def win_rate_figure(rows: list[dict[str, float]], path: Path, *, title: str = ""
     ax.plot(ep, [r["blue_win_rate"] for r in rows], color=BLUE, label="blue wins")
     ax.plot(ep, [r["draw_rate"] for r in rows], color=GREY, ls="--", label="draws")
     ax.set(xlabel="episode", ylabel="rate over the window", ylim=(0, 1), title=title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, ax, path)
 
 
 def run_figures(run_dir: Path, *, title: str = "") -> list[Path]:

@@ -318,34 +318,6 @@ def sample_pool(spec: TeamSpec, batch: int, pool: int = POOL, seed: int = 0) -> 
     return [buf.sample(batch, rng) for _ in range(pool)]
 
 
-def maddpg_pair(
-    mode: CriticInput,
-    spec: TeamSpec,
-    batch: int = BATCH,
-    hidden: Sequence[int] = HIDDEN,
-    device: torch.device | str = "cpu",
-    seed: int = 0,
-) -> tuple[MADDPG, LoopMADDPG]:
-    """Our MADDPG and the loop peer holding the same initial weights."""
-    cfg = MADDPGConfig(critic_input=mode, batch_size=batch, hidden=tuple(hidden))
-    ours = MADDPG(cfg, spec, seed=seed, device=device)
-    return ours, LoopMADDPG(ours)
-
-
-def masac_pair(
-    mode: CriticInput,
-    spec: TeamSpec,
-    batch: int = BATCH,
-    hidden: Sequence[int] = HIDDEN,
-    device: torch.device | str = "cpu",
-    seed: int = 0,
-) -> tuple[MASAC, LoopMASAC]:
-    """Our MASAC and the loop peer holding the same initial weights and noise generator."""
-    cfg = MASACConfig(critic_input=mode, batch_size=batch, hidden=tuple(hidden))
-    ours = MASAC(cfg, spec, seed=seed, device=device)
-    return ours, LoopMASAC(ours)
-
-
 def make_pair(
     algorithm: str,
     mode: CriticInput,
@@ -355,12 +327,18 @@ def make_pair(
     device: torch.device | str = "cpu",
     seed: int = 0,
 ) -> tuple[TeamLearner, Learner]:
-    """Our learner of ``algorithm`` ("maddpg" / "masac") and its loop peer."""
-    if algorithm == "maddpg":
-        return maddpg_pair(mode, spec, batch, hidden, device, seed)
-    if algorithm == "masac":
-        return masac_pair(mode, spec, batch, hidden, device, seed)
-    raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    """Our learner of ``algorithm`` ("maddpg" / "masac") and its loop peer, holding the same
+    initial weights (and, for MASAC, the same noise generator)."""
+    kinds: dict[str, tuple[Any, Any, Any]] = {
+        "maddpg": (MADDPGConfig, MADDPG, LoopMADDPG),
+        "masac": (MASACConfig, MASAC, LoopMASAC),
+    }
+    if algorithm not in kinds:
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    cfg_cls, cls, loop_cls = kinds[algorithm]
+    cfg = cfg_cls(critic_input=mode, batch_size=batch, hidden=tuple(hidden))
+    ours = cls(cfg, spec, seed=seed, device=device)
+    return ours, loop_cls(ours)
 
 
 # ------------------------------------------------------------------ flops

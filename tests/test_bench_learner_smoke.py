@@ -84,7 +84,7 @@ def test_flop_count_of_one_layer() -> None:
 
 
 def test_loop_starts_from_our_weights(spec) -> None:
-    ours, loop = bl.maddpg_pair("all", spec, BATCH, HIDDEN)
+    ours, loop = bl.make_pair("maddpg", "all", spec, BATCH, HIDDEN)
     for mine, theirs in zip(per_agent(ours.critic), loop.critics, strict=True):
         for a, b in zip(mine.parameters(), theirs.parameters(), strict=True):
             assert torch.equal(a, b)
@@ -94,8 +94,8 @@ def test_loop_starts_from_our_weights(spec) -> None:
 @pytest.mark.parametrize("mode", ["team", "all"])
 def test_maddpg_loop_computes_our_losses(spec, pool, mode) -> None:
     """Same batch, same initial weights: the same losses and the same weights after."""
-    ours, loop = bl.maddpg_pair(mode, spec, BATCH, HIDDEN)
-    loop.actors = per_agent(ours.actor)  # copied again here, not trusted from maddpg_pair
+    ours, loop = bl.make_pair("maddpg", mode, spec, BATCH, HIDDEN)
+    loop.actors = per_agent(ours.actor)  # copied again here, not trusted from make_pair
     loop.critics = per_agent(ours.critic)
     loop.actor_opts = [bl._adam([m], ours.config.actor_lr) for m in loop.actors]
     loop.critic_opts = [bl._adam([m], ours.config.critic_lr) for m in loop.critics]
@@ -111,7 +111,7 @@ def test_maddpg_loop_computes_our_losses(spec, pool, mode) -> None:
 
 
 def test_masac_loop_computes_our_losses(spec, pool) -> None:
-    ours, loop = bl.masac_pair("team", spec, BATCH, HIDDEN)
+    ours, loop = bl.make_pair("masac", "team", spec, BATCH, HIDDEN)
     for sample in pool:
         mine, theirs = ours.update(sample), loop.update(sample)
         for key in ("critic_loss", "actor_loss", "alpha"):
