@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable
+from collections import deque
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from agents.rollout import EpisodeResult
+
+LEARNER_STATS = ("critic_loss", "actor_loss", "alpha", "noise_std")
 
 
 @dataclass(frozen=True)
@@ -73,6 +80,68 @@ class MetricsWriter:
             self.path.unlink()
         for record in records:
             self.write(record)
+
+
+class EpisodeLog:
+    """Numbers finished episodes, keeps the moving window and the history, writes the CSV.
+
+    ``add`` refuses episodes past ``limit``: a run ends at exactly its episode budget, however
+    many battles finish in its last step.
+    """
+
+    def __init__(self, limit: int, window: int, out_dir: Path | None = None) -> None:
+        self.limit = limit
+        self.window = window
+        self.episodes = 0
+        self.recent: deque[tuple[int, int]] = deque(maxlen=window)
+        self.history: list[EpisodeRecord] = []
+        self.writer = MetricsWriter(out_dir) if out_dir is not None else None
+
+    @property
+    def full(self) -> bool:
+        return self.episodes >= self.limit
+
+    def add(
+        self,
+        result: EpisodeResult,
+        env_steps: int,
+        stats: Mapping[str, Mapping[str, float]],
+    ) -> EpisodeRecord | None:
+        """Record one finished episode; ``stats[team]`` holds the team's last learner metrics."""
+        if self.full:
+            return None
+        self.recent.append((result.red_outcome, result.blue_outcome))
+        rates = window_rates(self.recent)
+        self.episodes += 1
+        learner = {
+            f"{team}_{k}": float(stats.get(team, {}).get(k, math.nan))
+            for team in ("red", "blue")
+            for k in LEARNER_STATS
+        }
+        rec = EpisodeRecord(
+            episode=self.episodes,
+            env_steps=env_steps,
+            red_win_rate=rates["red"],
+            blue_win_rate=rates["blue"],
+            draw_rate=rates["draw"],
+            **asdict(result),
+            **learner,  # type: ignore[arg-type]
+        )
+        self.history.append(rec)
+        if self.writer is not None:
+            self.writer.write(rec)
+        return rec
+
+    def rates(self) -> dict[str, float]:
+        return window_rates(self.recent)
+
+    def restore(self, history: Iterable[EpisodeRecord], recent: Iterable[tuple[int, int]]) -> None:
+        """Continue after a checkpoint: its history replaces the CSV's rows."""
+        self.history = list(history)
+        self.episodes = len(self.history)
+        self.recent = deque(recent, maxlen=self.window)
+        if self.writer is not None:
+            self.writer.rewrite(self.history)
 
 
 def read_metrics(path: Path) -> list[dict[str, float]]:

@@ -68,6 +68,47 @@ TeamConfig = Annotated[
 LEARNING_KINDS = ("maddpg", "masac")
 
 
+class DistributedConfig(FrozenModel):
+    """How a run is spread over Ray actors (ignored by the single-process trainer).
+
+    Each rollout worker steps ``RunConfig.n_battles`` battles and sends one chunk of
+    ``n_battles * steps_per_call`` joint transitions per call.  See ``docs/distributed.md``.
+    """
+
+    workers: int = Field(2, ge=1, le=1024, description="Rollout workers at the start of the run")
+    worker_cpus: float = Field(
+        0.5, ge=0.01, le=64.0, description="Ray CPUs reserved by each rollout worker"
+    )
+    learner_cpus: float = Field(
+        0.5, ge=0.0, le=64.0, description="Ray CPUs reserved by each learner actor"
+    )
+    learner_gpus: float | None = Field(
+        None,
+        ge=0.0,
+        le=8.0,
+        description="GPUs per learner actor; None: a share of one GPU when the cluster has GPUs",
+    )
+    steps_per_call: int = Field(
+        25, ge=1, le=100_000, description="Environment steps a worker runs per call (chunk length)"
+    )
+    replay_shards: int = Field(1, ge=1, le=64, description="Replay actors the buffer is split over")
+    prefetch: int = Field(
+        2, ge=1, le=64, description="Sample requests each learner keeps in flight per shard"
+    )
+    updates_per_call: int = Field(
+        10, ge=1, le=100_000, description="Gradient updates per learner call (one weight version)"
+    )
+    spi_error_buffer: float | None = Field(
+        None,
+        ge=1.0,
+        le=1e12,
+        description=(
+            "Samples a learner may run ahead of or behind its samples-per-insert ratio; None: "
+            "2 x the larger of one batch and one chunk's worth of samples"
+        ),
+    )
+
+
 class RunConfig(FrozenModel):
     """Everything a training run needs; written, fully resolved, into the run's folder."""
 
@@ -89,6 +130,9 @@ class RunConfig(FrozenModel):
     )
     metrics_window: int = Field(
         100, ge=1, le=100_000, description="Episodes in the moving win-rate window"
+    )
+    distributed: DistributedConfig = Field(
+        default_factory=DistributedConfig, description="Ray workers, replay shards, learners"
     )
 
     def team(self, name: str) -> MADDPGTeam | MASACTeam | ScriptedTeam | FrozenTeam:

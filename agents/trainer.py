@@ -14,8 +14,6 @@ wraps the same pieces.
 from __future__ import annotations
 
 import json
-import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,14 +23,13 @@ import numpy as np
 
 from agents import checkpoint
 from agents.learner import TrainingDiverged
-from agents.metrics import EpisodeRecord, MetricsWriter, window_rates
+from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.plots import run_figures
 from agents.replay import ReplayBuffer
+from agents.rollout import TEAMS, BattleRunner
 from agents.run_config import RunConfig
 from agents.teams import Controller, build_controller
 from envs import core
-
-TEAMS = ("red", "blue")
 
 
 @dataclass
@@ -45,6 +42,10 @@ class TrainResult:
     history: list[EpisodeRecord] = field(default_factory=list)
 
 
+# Fields a resumed run may change: a run can be extended, or resumed with more workers.
+RESUMABLE = ("episodes", "distributed")
+
+
 class LocalTrainer:
     def __init__(
         self, run: RunConfig, out_dir: str | Path | None = None, *, device: Any = None
@@ -53,10 +54,6 @@ class LocalTrainer:
         self.cfg = run.scenario
         self.out_dir = Path(out_dir) if out_dir is not None else None
         tb = core.tables(self.cfg)
-        self.rng = np.random.default_rng(run.seed)
-        self.state = core.reset(self.cfg, np.random.default_rng([run.seed, 1]), run.n_battles)
-        self.obs = core.observations(self.state, self.cfg)
-        self.gstate = core.global_states(self.state, self.cfg)
         self.buffer = ReplayBuffer(
             run.replay.capacity,
             self.cfg.n_agents,
@@ -73,17 +70,26 @@ class LocalTrainer:
             )
             for k, team in enumerate(TEAMS)
         }
-        self.red = tb.red
-        self.pending: dict[str, np.ndarray] | None = None
-        self.returns = np.zeros((run.n_battles, self.cfg.n_agents))
-        self.episodes = 0
+        self.runner = BattleRunner(
+            self.cfg,
+            self.teams,
+            run.n_battles,
+            reset_rng=np.random.default_rng([run.seed, 1]),
+            act_rng=np.random.default_rng(run.seed),
+        )
         self.env_steps = 0
         self.since_round = {t: 0 for t in TEAMS}
-        self.history: list[EpisodeRecord] = []
-        self.recent: deque[tuple[int, int]] = deque(maxlen=run.metrics_window)
+        self.log = EpisodeLog(run.episodes, run.metrics_window, self.out_dir)
         self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
         self.stopped_reason: str | None = None
-        self.writer = MetricsWriter(self.out_dir) if self.out_dir is not None else None
+
+    @property
+    def episodes(self) -> int:
+        return self.log.episodes
+
+    @property
+    def history(self) -> list[EpisodeRecord]:
+        return self.log.history
 
     # -- the loop ---------------------------------------------------------------------
     def train(
@@ -95,7 +101,7 @@ class LocalTrainer:
         """Run until ``run.episodes`` (or ``stop_at``) episodes have finished."""
         target = self.run.episodes if stop_at is None else min(stop_at, self.run.episodes)
         if self.out_dir is not None:
-            self._write_config()
+            write_config(self.out_dir, self.run)
         next_ckpt = self._next_checkpoint()
         while self.episodes < target and self.stopped_reason is None:
             finished = self.collect()
@@ -120,73 +126,15 @@ class LocalTrainer:
 
     def collect(self) -> int:
         """Step every battle once; returns how many episodes finished."""
-        cfg = self.cfg
-        actions = np.concatenate(
-            [self.teams[t].act(self.obs, self.state, cfg, self.rng, explore=True) for t in TEAMS],
-            axis=1,
-        )
-        actions = np.where(self.state.alive[..., None], actions, 0.0).astype(np.float32)
-        if self.pending is not None:
-            self.pending["next_actions"] = actions
-            self.buffer.add(self.pending)
-        self.state, res = core.step(self.state, actions, cfg)
-        ended = res.ended if res.ended is not None else self.state
-        final_g = core.global_states(ended, cfg)
-        self.pending = {
-            "obs": self.obs,
-            "actions": actions,
-            "rewards": res.reward,
-            "next_obs": res.final_obs,
-            "done": res.terminated | res.truncated,
-            "active": res.active,
-            "state": self.gstate,
-            "next_state": final_g,
-        }
-        self.obs = res.obs
-        self.gstate = core.global_states(self.state, cfg) if res.ended is not None else final_g
+        transitions, finished = self.runner.step(explore=True)
+        if transitions is not None:
+            self.buffer.add(transitions)
         self.env_steps += self.run.n_battles
         for c in self.teams.values():
             if c.learner is not None:
                 c.learner.observe_env_steps(self.run.n_battles)
-        self.returns += res.reward
-        return self._record(res)
-
-    def _record(self, res: core.StepResult) -> int:
-        done = np.flatnonzero(res.done)
-        for b in done:
-            if self.episodes >= self.run.episodes:
-                break
-            red_out, blue_out = (int(x) for x in res.outcome[b])
-            self.recent.append((red_out, blue_out))
-            rates = window_rates(self.recent)
-            ret = self.returns[b]
-            ended = res.ended
-            kills = ended.kills[b] if ended is not None else self.state.kills[b]
-            self.episodes += 1
-            rec = EpisodeRecord(
-                episode=self.episodes,
-                env_steps=self.env_steps,
-                length=int(res.length[b]),
-                red_outcome=red_out,
-                blue_outcome=blue_out,
-                red_return=float(ret[self.red].sum()),
-                blue_return=float(ret[~self.red].sum()),
-                red_kills=int(kills[self.red].sum()),
-                blue_kills=int(kills[~self.red].sum()),
-                red_win_rate=rates["red"],
-                blue_win_rate=rates["blue"],
-                draw_rate=rates["draw"],
-                **{f"{t}_{k}": v for t in TEAMS for k, v in self._learner_stats(t).items()},
-            )
-            self.history.append(rec)
-            if self.writer is not None:
-                self.writer.write(rec)
-        self.returns[done] = 0.0
-        return len(done)
-
-    def _learner_stats(self, team: str) -> dict[str, float]:
-        m = self.last_metrics[team]
-        return {k: m.get(k, math.nan) for k in ("critic_loss", "actor_loss", "alpha", "noise_std")}
+        recorded = [self.log.add(ep, self.env_steps, self.last_metrics) for ep in finished]
+        return sum(r is not None for r in recorded)
 
     def learn(self) -> None:
         for team, c in self.teams.items():
@@ -212,7 +160,7 @@ class LocalTrainer:
 
     # -- results, files, checkpoints ----------------------------------------------------
     def result(self) -> TrainResult:
-        rates = window_rates(self.recent)
+        rates = self.log.rates()
         return TrainResult(
             episodes=self.episodes,
             env_steps=self.env_steps,
@@ -222,12 +170,6 @@ class LocalTrainer:
             history=self.history,
         )
 
-    def _write_config(self) -> None:
-        assert self.out_dir is not None
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        path = self.out_dir / "config.json"
-        path.write_text(json.dumps(self.run.model_dump(mode="json"), indent=2))
-
     def checkpoint_payload(self) -> dict[str, Any]:
         payload: dict[str, Any] = {
             "run_config": json.dumps(self.run.model_dump(mode="json")),
@@ -236,12 +178,12 @@ class LocalTrainer:
             "teams": {
                 t: (c.learner.state_dict() if c.learner else None) for t, c in self.teams.items()
             },
-            "rng": checkpoint.pack_rng(self.rng),
-            "battles": checkpoint.pack_state(self.state),
-            "returns": checkpoint.pack_array(self.returns),
-            "pending": checkpoint.pack_arrays(self.pending) if self.pending else None,
+            "rng": checkpoint.pack_rng(self.runner.rng),
+            "battles": checkpoint.pack_state(self.runner.state),
+            "returns": checkpoint.pack_array(self.runner.returns),
+            "pending": checkpoint.pack_arrays(self.runner.pending) if self.runner.pending else None,
             "since_round": dict(self.since_round),
-            "recent": [list(x) for x in self.recent],
+            "recent": [list(x) for x in self.log.recent],
             "history": json.dumps([asdict(r) for r in self.history]),
             "last_metrics": json.dumps(self.last_metrics),
         }
@@ -262,32 +204,38 @@ class LocalTrainer:
         """
         saved = json.loads(payload["run_config"])
         mine = self.run.model_dump(mode="json")
-        # Only the episode budget may change: a run can be extended past its original end.
-        diff = sorted(k for k in mine if k != "episodes" and saved.get(k) != mine[k])
+        # Only the budget and the Ray layout may change: a run can be extended or rescaled.
+        diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
         if diff:
             raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
         for t, c in self.teams.items():
             if c.learner is not None:
                 c.learner.load_state_dict(payload["teams"][t])
-        self.episodes = int(payload["episodes"])
         self.env_steps = int(payload["env_steps"])
-        self.rng = checkpoint.unpack_rng(payload["rng"])
-        self.state = checkpoint.unpack_state(payload["battles"])
-        self.obs = core.observations(self.state, self.cfg)
-        self.gstate = core.global_states(self.state, self.cfg)
-        self.returns = checkpoint.unpack_array(payload["returns"])
+        runner = self.runner
+        runner.rng = checkpoint.unpack_rng(payload["rng"])
+        runner.state = checkpoint.unpack_state(payload["battles"])
+        runner.restore_observations()
+        runner.returns = checkpoint.unpack_array(payload["returns"])
         pending = payload["pending"]
-        self.pending = checkpoint.unpack_arrays(pending) if pending else None
+        runner.pending = checkpoint.unpack_arrays(pending) if pending else None
         self.since_round = dict(payload["since_round"])
-        self.recent = deque((tuple(x) for x in payload["recent"]), maxlen=self.run.metrics_window)
-        self.history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
-        if self.writer is not None:
-            self.writer.rewrite(self.history)
+        history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
+        assert len(history) == int(payload["episodes"])
+        self.log.restore(history, (tuple(x) for x in payload["recent"]))
         self.last_metrics = json.loads(payload["last_metrics"])
         if "replay" in payload:
             state = checkpoint.unpack_arrays(payload["replay"])
             state.update({k: np.array(v) for k, v in json.loads(payload["replay_meta"]).items()})
             self.buffer.load_state_dict(state)
+
+
+def write_config(out_dir: Path, run: RunConfig) -> Path:
+    """The fully resolved run configuration, ``config.json`` in the run folder."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "config.json"
+    path.write_text(json.dumps(run.model_dump(mode="json"), indent=2))
+    return path
 
 
 def _replay_arrays(buffer: ReplayBuffer) -> dict[str, np.ndarray]:

@@ -58,7 +58,7 @@ def test_train_local_writes_a_run_folder_and_resumes(tmp_path, capsys):
     ("args", "message"),
     [
         (["--preset", "paper-ppo"], "invalid choice: 'paper-ppo'"),
-        (["--preset", "paper-maddpg"], "pass --local"),
+        (["--preset", "paper-maddpg", "--workers", "0"], "between 1 and 1024"),
         (["--local", "--preset", "paper-maddpg", "--episodes", "0"], "between 1 and"),
     ],
 )

@@ -1,0 +1,643 @@
+"""The run coordinator: starts, watches, scales and stops one distributed training run.
+
+    coordinator = RunCoordinator(run_config, out_dir)
+    result = coordinator.run()            # blocks until the episode budget is reached
+
+It owns the run's actors: replay shards (``services.replay_actor``), one learner actor per
+learning team (``services.learner_actor``) and the rollout workers
+(``services.rollout_worker``).  Its loop keeps one call in flight on every worker and every
+learner and handles whichever finishes first:
+
+* a worker's result: its episodes are numbered into the run's log (exactly once: an episode
+  exists only when a worker's call returns it), its steps counted, its policy lag measured
+  (the learner's latest version minus the version the worker acted with); then it gets its
+  next call with the latest weight references;
+* a learner's result: a new weight version to hand to the workers, the learner's metrics, and
+  when a checkpoint is due the learner's full state.
+
+The samples-per-insert ratio is held by the replay shards' rate limiters, so the results do
+not depend on the number of workers.  ``scale(n)`` changes the number of workers while the
+run goes: new workers start at once; a retiring worker finishes its call (its episodes count)
+and is then stopped.  A worker that dies is replaced (lost: its in-flight call, i.e. at most
+one chunk and its unfinished battles); a learner that dies is restarted from the last
+checkpoint (lost: its updates since then).  Everything is checkpointed on a schedule and a
+run resumes from its folder's latest checkpoint.  See ``docs/distributed.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents import checkpoint
+from agents.learner import TrainingDiverged
+from agents.metrics import EpisodeLog, EpisodeRecord
+from agents.plots import run_figures
+from agents.rollout import TEAMS, EpisodeResult
+from agents.run_config import RunConfig
+from agents.trainer import RESUMABLE, write_config
+from envs import core
+from services.rate_limit import team_rates
+from services.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
+from services.replay_actor import shard_rates
+
+THROUGHPUT_COLUMNS = (
+    "time_s",
+    "episodes",
+    "env_steps",
+    "workers",
+    "env_steps_per_s",
+    "transitions_per_s",
+    "red_updates_per_s",
+    "blue_updates_per_s",
+    "policy_lag_p50",
+    "policy_lag_p95",
+    "red_samples_per_insert",
+    "blue_samples_per_insert",
+)
+
+
+@dataclass
+class WorkerSlot:
+    worker_id: int
+    handle: Any
+    node_id: str
+    pid: int
+    ref: Any = None  # the call in flight
+    retiring: bool = False
+
+
+@dataclass
+class DistributedResult:
+    episodes: int
+    env_steps: int
+    updates: dict[str, int]
+    win_rates: dict[str, float]
+    wall_s: float
+    stopped_reason: str | None
+    episodes_by_worker: dict[int, int]
+    worker_nodes: dict[int, str] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+    policy_lag: dict[str, float] = field(default_factory=dict)
+    samples_per_insert: dict[str, dict[str, float]] = field(default_factory=dict)
+    history: list[EpisodeRecord] = field(default_factory=list)
+
+
+class RunCoordinator:
+    report_every_s = 2.0
+
+    def __init__(
+        self,
+        run: RunConfig,
+        out_dir: str | Path | None = None,
+        *,
+        on_episode: Callable[[RunCoordinator], None] | None = None,
+    ) -> None:
+        self.run_config = run
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.on_episode = on_episode
+        self.dist = run.distributed
+        self.chunk = run.n_battles * self.dist.steps_per_call
+        self.rates = team_rates(run, self.chunk)
+        self.learning = list(self.rates)
+        self.log = EpisodeLog(run.episodes, run.metrics_window, self.out_dir)
+        self.env_steps = 0
+        self.target_workers = self.dist.workers
+        self.next_worker_id = 0
+        self.workers: dict[int, WorkerSlot] = {}
+        self.shards: list[Any] = []
+        self.learners: dict[str, Any] = {}
+        self.learner_refs: dict[str, Any] = {}
+        self.learner_pids: dict[str, int] = {}
+        self.weights: dict[str, tuple[int, list[Any]]] = {}
+        self.updates: dict[str, int] = {t: 0 for t in self.learning}
+        self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
+        self.team_states: dict[str, dict[str, Any]] = {}  # of the last checkpoint
+        self.want_state: set[str] = set()
+        self.pending_states: dict[str, dict[str, Any]] | None = None
+        self.next_checkpoint = self._next_checkpoint_at()
+        self.lags: deque[int] = deque(maxlen=20_000)
+        self.episodes_by_worker: dict[int, int] = {}
+        self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
+        self.events: list[str] = []
+        self.throughput: list[dict[str, float]] = []
+        self.stopped_reason: str | None = None
+        self._stop_requested = False
+        self._lock = threading.Lock()
+        self._t0 = time.perf_counter()
+        self._last_report = (self._t0, 0, 0, dict(self.updates))
+        self.started = False
+        self.finished = False
+
+    # -- control (safe to call from other threads) --------------------------------------
+    def max_workers(self) -> int:
+        """Workers the cluster can place beside this run's learners."""
+        free = cluster_cpus() - len(self.learning) * self.dist.learner_cpus
+        return max(0, int(math.floor(free / self.dist.worker_cpus + 1e-9)))
+
+    def scale(self, n: int) -> int:
+        """Set the number of rollout workers; refused beyond what the cluster can place."""
+        most = self.max_workers()
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= max(most, 1):
+            raise ValueError(
+                f"workers must be between 1 and {most} (the cluster's {cluster_cpus():g} CPUs "
+                f"at {self.dist.worker_cpus:g} per worker beside the learners), got {n!r}"
+            )
+        with self._lock:
+            self.target_workers = n
+            self.events.append(f"scale to {n} workers at episode {self.log.episodes}")
+        return n
+
+    def stop(self, reason: str = "stopped") -> None:
+        with self._lock:
+            self._stop_requested = True
+            self.stopped_reason = self.stopped_reason or reason
+
+    def worker_pids(self) -> dict[int, int]:
+        with self._lock:
+            return {w.worker_id: w.pid for w in self.workers.values() if not w.retiring}
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            rates = self.log.rates()
+            return {
+                "episodes": self.log.episodes,
+                "target_episodes": self.run_config.episodes,
+                "env_steps": self.env_steps,
+                "workers": len([w for w in self.workers.values() if not w.retiring]),
+                "target_workers": self.target_workers,
+                "updates": dict(self.updates),
+                "win_rates": rates,
+                "versions": {t: v for t, (v, _) in self.weights.items()},
+                "policy_lag": self._lag_stats(),
+                "events": list(self.events),
+                "stopped_reason": self.stopped_reason,
+                "finished": self.finished,
+                "throughput": self.throughput[-1] if self.throughput else None,
+            }
+
+    # -- start -------------------------------------------------------------------------
+    def start(self) -> None:
+        import ray
+
+        from services.replay_actor import ReplayShard
+
+        ensure_ray()
+        most = self.max_workers()
+        if self.target_workers > most:
+            raise ValueError(
+                f"workers must be between 1 and {most} on this cluster "
+                f"({cluster_cpus():g} CPUs, {self.dist.worker_cpus:g} per worker), "
+                f"got {self.target_workers}"
+            )
+        tb = core.tables(self.run_config.scenario)
+        dims = {"n_agents": self.run_config.scenario.n_agents, "obs_dim": tb.obs_dim}
+        dims["state_dim"] = tb.state_dim
+        n = self.dist.replay_shards
+        capacity = max(1, math.ceil(self.run_config.replay.capacity / n))
+        shard_cls = ray.remote(num_cpus=0)(ReplayShard)
+        rp = self.run_config.replay
+        self.shards = [
+            shard_cls.options(max_concurrency=1000).remote(
+                capacity,
+                dims,
+                shard_rates(self.rates, n),
+                prioritized=rp.prioritized,
+                alpha=rp.alpha,
+                beta=rp.beta,
+                seed=self.run_config.seed + 100 + k,
+            )
+            for k in range(n)
+        ]
+        # Learners and workers import torch in parallel processes: spawn all, then wait.
+        learners = self._spawn_learners(self.learning)
+        workers = self._spawn_workers(self.target_workers)
+        self._adopt_learners(learners)
+        self._adopt_workers(workers)
+        self.started = True
+
+    def _learner_resources(self) -> tuple[float, str]:
+        gpus = self.dist.learner_gpus
+        if gpus is None:
+            total = cluster_gpus()
+            gpus = min(1.0, total / max(1, len(self.learning))) if total >= 1 else 0.0
+        return gpus, ("cuda" if gpus > 0 else "cpu")
+
+    def _start_learners(self, teams: list[str]) -> None:
+        """Start learner actors for ``teams`` together (each imports torch: seconds in series)."""
+        self._adopt_learners(self._spawn_learners(teams))
+
+    def _spawn_learners(self, teams: list[str]) -> dict[str, Any]:
+        import ray
+
+        from services.learner_actor import LearnerActor
+
+        gpus, device = self._learner_resources()
+        cls = ray.remote(num_cpus=self.dist.learner_cpus, num_gpus=gpus)(LearnerActor)
+        handles = {
+            team: cls.remote(
+                self.run_config.model_dump_json(),
+                team,
+                self.shards,
+                state=self.team_states.get(team),
+                version=self.weights[team][0] if team in self.weights else 0,
+                device=device,
+                threads=max(1, math.ceil(self.dist.learner_cpus)),
+            )
+            for team in teams
+        }
+        return handles
+
+    def _adopt_learners(self, handles: dict[str, Any]) -> None:
+        import ray
+
+        where = ray.get([h.where.remote() for h in handles.values()], timeout=300)
+        for (team, handle), w in zip(handles.items(), where, strict=True):
+            self.learner_pids[team] = int(w["pid"])
+            self.learners[team] = handle
+            self._call_learner(team)
+
+    def _call_learner(self, team: str) -> None:
+        include = team in self.want_state
+        self.want_state.discard(team)
+        self.learner_refs[team] = self.learners[team].train.remote(
+            self.dist.updates_per_call, self.env_steps, include
+        )
+
+    def _start_workers(self, n: int) -> None:
+        """Start ``n`` rollout workers together and give each its first call."""
+        self._adopt_workers(self._spawn_workers(n))
+
+    def _spawn_workers(self, n: int) -> list[tuple[int, Any]]:
+        import ray
+
+        from services.rollout_worker import RolloutWorker
+
+        # SPREAD: rollout load goes to every node of a cluster rather than packing the first.
+        cls = ray.remote(num_cpus=self.dist.worker_cpus, scheduling_strategy="SPREAD")(
+            RolloutWorker
+        )
+        started = []
+        for _ in range(n):
+            wid = self.next_worker_id
+            self.next_worker_id += 1
+            shard = self.shards[wid % len(self.shards)]
+            started.append((wid, cls.remote(self.run_config.model_dump_json(), wid, shard)))
+        return started
+
+    def _adopt_workers(self, started: list[tuple[int, Any]]) -> None:
+        import ray
+
+        if not started:
+            return
+        where = ray.get([h.where.remote() for _, h in started], timeout=300)
+        for (wid, handle), w in zip(started, where, strict=True):
+            slot = WorkerSlot(wid, handle, w["node_id"], int(w["pid"]))
+            with self._lock:
+                self.workers[wid] = slot
+                self.worker_nodes_seen[wid] = slot.node_id
+                self.episodes_by_worker.setdefault(wid, 0)
+            self._call_worker(slot)
+
+    def _call_worker(self, slot: WorkerSlot) -> None:
+        slot.ref = slot.handle.rollout.remote(dict(self.weights), self.env_steps)
+
+    def _apply_scaling(self) -> None:
+        with self._lock:
+            target = self.target_workers
+        active = [w for w in self.workers.values() if not w.retiring]
+        self._start_workers(target - len(active))
+        for slot in sorted(active, key=lambda w: -w.worker_id)[: max(0, len(active) - target)]:
+            slot.retiring = True  # stopped when its call in flight returns
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self) -> DistributedResult:
+        if not self.started:
+            self.start()
+        if self.out_dir is not None:
+            write_config(self.out_dir, self.run_config)
+        try:
+            while not self.log.full:
+                with self._lock:
+                    if self._stop_requested:
+                        break
+                self._apply_scaling()
+                self._poll(timeout=0.5)
+                self._maybe_checkpoint()
+                self._maybe_report()
+        finally:
+            self._finish()
+        return self.result()
+
+    def _poll(self, timeout: float) -> None:
+        import ray
+
+        owners: dict[Any, tuple[str, Any]] = {}
+        for slot in self.workers.values():
+            if slot.ref is not None:
+                owners[slot.ref] = ("worker", slot)
+        for team, ref in self.learner_refs.items():
+            owners[ref] = ("learner", team)
+        if not owners:
+            time.sleep(timeout)
+            return
+        ready, _ = ray.wait(list(owners), num_returns=len(owners), timeout=timeout)
+        for ref in ready:
+            kind, who = owners[ref]
+            if kind == "worker":
+                self._worker_done(who, ref)
+            else:
+                self._learner_done(who, ref)
+
+    def _worker_done(self, slot: WorkerSlot, ref: Any) -> None:
+        import ray
+
+        slot.ref = None
+        try:
+            out = ray.get(ref)
+        except ray.exceptions.RayActorError as exc:
+            with self._lock:
+                del self.workers[slot.worker_id]
+                self.events.append(
+                    f"worker {slot.worker_id} died at episode {self.log.episodes} "
+                    f"({type(exc).__name__}); lost its call in flight"
+                )
+            return  # _apply_scaling starts a replacement
+        self._record(out)
+        if slot.retiring:
+            with self._lock:
+                del self.workers[slot.worker_id]
+                self.events.append(f"worker {slot.worker_id} retired")
+            ray.kill(slot.handle)
+        elif not self.log.full:
+            self._call_worker(slot)
+
+    def _record(self, out: dict[str, Any]) -> None:
+        with self._lock:
+            self.env_steps += int(out["steps"])
+            for team, version in out["versions"].items():
+                if team in self.weights:
+                    self.lags.append(self.weights[team][0] - int(version))
+            accepted = 0
+            for ep in out["episodes"]:
+                ep = ep if isinstance(ep, EpisodeResult) else EpisodeResult(**ep)
+                if self.log.add(ep, self.env_steps, self.last_metrics) is not None:
+                    accepted += 1
+            self.episodes_by_worker[out["worker"]] = (
+                self.episodes_by_worker.get(out["worker"], 0) + accepted
+            )
+        if accepted and self.on_episode is not None:
+            self.on_episode(self)
+
+    def _learner_done(self, team: str, ref: Any) -> None:
+        import ray
+
+        del self.learner_refs[team]
+        try:
+            out = ray.get(ref)
+        except TrainingDiverged as exc:
+            self.stop(f"diverged: {team} {exc}")
+            return
+        except ray.exceptions.RayActorError as exc:
+            with self._lock:
+                self.events.append(
+                    f"learner {team} died at episode {self.log.episodes} "
+                    f"({type(exc).__name__}); restarted from "
+                    + ("the last checkpoint" if team in self.team_states else "scratch")
+                )
+            if self.pending_states is not None and team not in self.pending_states:
+                self.want_state.add(team)
+            self._start_learners([team])
+            return
+        with self._lock:
+            self.updates[team] = int(out["updates"])
+            if out["metrics"]:
+                self.last_metrics[team] = dict(out["metrics"])
+            if "version" in out:
+                self.weights[team] = (int(out["version"]), out["weights"])
+        if "state" in out and self.pending_states is not None:
+            self.pending_states[team] = out["state"]
+        if not out["closed"] and not self._stop_requested:
+            self._call_learner(team)
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def _next_checkpoint_at(self) -> int | None:
+        every = self.run_config.checkpoint_every
+        return None if every == 0 else (self.log.episodes // every + 1) * every
+
+    def _maybe_checkpoint(self) -> None:
+        if self.out_dir is None:
+            return
+        due = self.next_checkpoint is not None and self.log.episodes >= self.next_checkpoint
+        if due and self.pending_states is None:
+            self.pending_states = {}
+            self.want_state = set(self.learning)
+        if self.pending_states is not None and set(self.pending_states) >= set(self.learning):
+            self.team_states = self.pending_states
+            self.pending_states = None
+            self.save_checkpoint()
+            self.next_checkpoint = self._next_checkpoint_at()
+
+    def checkpoint_payload(self) -> dict[str, Any]:
+        with self._lock:
+            history = list(self.log.history)
+            return {
+                "run_config": json.dumps(self.run_config.model_dump(mode="json")),
+                "episodes": len(history),
+                "env_steps": self.env_steps,
+                "teams": {t: self.team_states.get(t) for t in TEAMS},
+                "recent": [list(x) for x in self.log.recent],
+                "history": json.dumps([asdict(r) for r in history]),
+                "last_metrics": json.dumps(self.last_metrics),
+                "distributed": json.dumps(
+                    {
+                        "next_worker_id": self.next_worker_id,
+                        "versions": {t: v for t, (v, _) in self.weights.items()},
+                        "episodes_by_worker": self.episodes_by_worker,
+                        "events": self.events,
+                    }
+                ),
+            }
+
+    def save_checkpoint(self) -> Path:
+        assert self.out_dir is not None
+        payload = self.checkpoint_payload()
+        path = self.out_dir / "checkpoints" / f"ckpt-{payload['episodes']:08d}.pt"
+        return checkpoint.save(payload, path)
+
+    def restore(self, payload: dict[str, Any]) -> None:
+        """Continue a run from one of its checkpoints (before ``run``).
+
+        Learners resume their exact state; the workers start fresh battles (worker ids, and so
+        their random streams, continue from where the run left off).
+        """
+        saved = json.loads(payload["run_config"])
+        mine = self.run_config.model_dump(mode="json")
+        diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
+        if diff:
+            raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
+        self.env_steps = int(payload["env_steps"])
+        self.team_states = {t: s for t, s in payload["teams"].items() if s is not None}
+        history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
+        self.log.restore(history, (tuple(x) for x in payload["recent"]))
+        self.last_metrics = json.loads(payload["last_metrics"])
+        extra = json.loads(payload.get("distributed", "{}"))
+        self.next_worker_id = int(extra.get("next_worker_id", 0))
+        # Workers hold the initial weights; versions continue so that they take the resumed ones.
+        self.weights = {t: (int(v), []) for t, v in extra.get("versions", {}).items()}
+        self.episodes_by_worker = {
+            int(k): int(v) for k, v in extra.get("episodes_by_worker", {}).items()
+        }
+        self.events = list(extra.get("events", [])) + [f"resumed at episode {len(history)}"]
+        self.updates = {
+            t: int(s["updates"]) for t, s in self.team_states.items() if t in self.learning
+        }
+        self.next_checkpoint = self._next_checkpoint_at()
+
+    # -- metrics ----------------------------------------------------------------------------
+    def _lag_stats(self) -> dict[str, float]:
+        if not self.lags:
+            return {"p50": math.nan, "p95": math.nan, "max": math.nan}
+        a = np.asarray(self.lags)
+        return {
+            "p50": float(np.percentile(a, 50)),
+            "p95": float(np.percentile(a, 95)),
+            "max": float(a.max()),
+        }
+
+    def replay_stats(self) -> list[dict[str, Any]]:
+        import ray
+
+        return list(ray.get([s.stats.remote() for s in self.shards], timeout=30))
+
+    def samples_per_insert(self) -> dict[str, dict[str, float]]:
+        """Per team: the target ratio, the ratio held (samples / inserts after warm-up), lag."""
+        stats = self.replay_stats()
+        out = {}
+        for team, rate in self.rates.items():
+            sampled = sum(s["sampled"][team] for s in stats)
+            after = sum(max(0, s["inserted"] - shard_min(rate, len(stats))) for s in stats)
+            out[team] = {
+                "target": rate.spi,
+                "held": sampled / after if after else 0.0,
+                "sampled": float(sampled),
+                "inserted": float(sum(s["inserted"] for s in stats)),
+                "max_abs_lag": float(max(abs(s["lag"][team]) for s in stats)),
+                "error_buffer": rate.error_buffer,
+            }
+        return out
+
+    def _maybe_report(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        t_last, steps_last, trans_last, upd_last = self._last_report
+        if not force and now - t_last < self.report_every_s:
+            return
+        dt = max(now - t_last, 1e-9)
+        try:
+            spi = self.samples_per_insert() if self.shards else {}
+        except Exception:  # a shard that is shutting down: report without the ratio
+            spi = {}
+        inserted = int(sum(v["inserted"] for v in spi.values()) / max(1, len(spi)))
+        with self._lock:
+            lag = self._lag_stats()
+            row = {
+                "time_s": now - self._t0,
+                "episodes": self.log.episodes,
+                "env_steps": self.env_steps,
+                "workers": len([w for w in self.workers.values() if not w.retiring]),
+                "env_steps_per_s": (self.env_steps - steps_last) / dt,
+                "transitions_per_s": (inserted - trans_last) / dt if spi else math.nan,
+                "red_updates_per_s": (self.updates.get("red", 0) - upd_last.get("red", 0)) / dt,
+                "blue_updates_per_s": (self.updates.get("blue", 0) - upd_last.get("blue", 0)) / dt,
+                "policy_lag_p50": lag["p50"],
+                "policy_lag_p95": lag["p95"],
+                "red_samples_per_insert": spi.get("red", {}).get("held", math.nan),
+                "blue_samples_per_insert": spi.get("blue", {}).get("held", math.nan),
+            }
+            self.throughput.append(row)
+            self._last_report = (now, self.env_steps, inserted, dict(self.updates))
+        if self.out_dir is not None:
+            path = self.out_dir / "throughput.csv"
+            new = not path.exists()
+            with path.open("a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=THROUGHPUT_COLUMNS)
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+
+    # -- the end -----------------------------------------------------------------------------
+    def _finish(self) -> None:
+        import ray
+
+        self._maybe_report(force=True)
+        self.spi_final = self.samples_per_insert() if self.shards else {}
+        ray.get([s.close.remote() for s in self.shards], timeout=60)
+        # Calls in flight return promptly now: inserts and samples are refused.
+        for slot in list(self.workers.values()):
+            if slot.ref is not None:
+                ready, _ = ray.wait([slot.ref], timeout=60)
+                if ready:
+                    self._worker_done_final(slot, ready[0])
+        states: dict[str, dict[str, Any]] = {}
+        for team, ref in list(self.learner_refs.items()):
+            try:
+                out = ray.get(ref, timeout=60)
+                self.updates[team] = int(out["updates"])
+                states[team] = ray.get(self.learners[team].state_dict.remote(), timeout=60)
+            except (ray.exceptions.RayError, TrainingDiverged) as exc:
+                self.events.append(f"learner {team} gave no final state ({type(exc).__name__})")
+        self.learner_refs.clear()
+        if states or not self.learning:
+            self.team_states = {**self.team_states, **states}
+        if self.out_dir is not None:
+            self.save_checkpoint()
+            if self.log.history:
+                run_figures(self.out_dir, title=self.run_config.name)
+            summary = asdict(self.result())
+            summary.pop("history")
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        for handle in [w.handle for w in self.workers.values()] + list(self.learners.values()):
+            ray.kill(handle)
+        for shard in self.shards:
+            ray.kill(shard)
+        self.workers.clear()
+        with self._lock:
+            self.finished = True
+
+    def _worker_done_final(self, slot: WorkerSlot, ref: Any) -> None:
+        import ray
+
+        try:
+            self._record(ray.get(ref))
+        except ray.exceptions.RayActorError:
+            pass
+
+    def result(self) -> DistributedResult:
+        return DistributedResult(
+            episodes=self.log.episodes,
+            env_steps=self.env_steps,
+            updates=dict(self.updates),
+            win_rates=self.log.rates(),
+            wall_s=time.perf_counter() - self._t0,
+            stopped_reason=self.stopped_reason,
+            episodes_by_worker=dict(self.episodes_by_worker),
+            worker_nodes=dict(self.worker_nodes_seen),
+            events=list(self.events),
+            policy_lag=self._lag_stats(),
+            samples_per_insert=getattr(self, "spi_final", {}),
+            history=list(self.log.history),
+        )
+
+
+def shard_min(rate: Any, shards: int) -> int:
+    return max(math.ceil(rate.min_size / shards), 1)

@@ -1,0 +1,139 @@
+"""A learner actor: one team's MADDPG or MASAC learner, fed by the replay shards with prefetching.
+
+``train(n, env_steps)`` runs ``n`` gradient updates and publishes the actors' weights once,
+as a new version (one ``ray.put``; workers fetch it by reference).  Sampling never stalls an
+update while data is flowing: ``prefetch`` sample requests per shard stay in flight, so the
+next batch is already on its way while the current one trains, and each update takes the
+batch of whichever shard answered first.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from agents.run_config import RunConfig
+from agents.teams import make_learner, team_spec
+
+
+class LearnerActor:
+    def __init__(
+        self,
+        run_json: str,
+        team: str,
+        shards: list[Any],
+        *,
+        state: dict[str, Any] | None = None,
+        version: int = 0,
+        device: str = "cpu",
+        threads: int = 1,
+    ) -> None:
+        import torch
+
+        torch.set_num_threads(max(1, threads))
+        run = RunConfig.model_validate_json(run_json)
+        tc = run.team(team)
+        cfg = tc.config  # type: ignore[union-attr]
+        self.team = team
+        self.learner = make_learner(
+            cfg,
+            team_spec(run.scenario, team),
+            seed=run.seed + 10 + (0 if team == "red" else 1),
+            device=device,
+        )
+        if state is not None:
+            self.learner.load_state_dict(state)
+        self.batch_size = cfg.batch_size
+        self.prioritized = run.replay.prioritized
+        self.shards = shards
+        self.prefetch = run.distributed.prefetch
+        self.version = version
+        self.inflight: deque[tuple[int, Any]] = deque()
+        self.closed = False
+        self.wait_s = 0.0
+        self.update_s = 0.0
+
+    def _request(self, shard: int) -> None:
+        ref = self.shards[shard].sample.remote(self.team, self.batch_size)
+        self.inflight.append((shard, ref))
+
+    def _next_sample(self) -> tuple[int, dict[str, np.ndarray] | None]:
+        import ray
+
+        if not self.inflight:
+            for shard in range(len(self.shards)):
+                for _ in range(self.prefetch):
+                    self._request(shard)
+        refs = [r for _, r in self.inflight]
+        t0 = time.perf_counter()
+        ready, _ = ray.wait(refs, num_returns=1)
+        self.wait_s += time.perf_counter() - t0
+        k = refs.index(ready[0])
+        shard, ref = self.inflight[k]
+        del self.inflight[k]
+        sample = ray.get(ref)
+        if sample is not None:
+            self._request(shard)
+        return shard, sample
+
+    def train(self, n_updates: int, env_steps: int, include_state: bool = False) -> dict[str, Any]:
+        """``n_updates`` updates, then one new weight version; stops early if the replay closed."""
+        import ray
+
+        self.learner.env_steps = env_steps
+        metrics: dict[str, float] = {}
+        done = 0
+        for _ in range(n_updates):
+            shard, sample = self._next_sample()
+            if sample is None:
+                self.closed = True
+                break
+            t0 = time.perf_counter()
+            metrics = self.learner.update(sample)  # TrainingDiverged reaches the coordinator
+            self.update_s += time.perf_counter() - t0
+            done += 1
+            td = self.learner.last_td_errors
+            if self.prioritized and td is not None:
+                self.shards[shard].update_priorities.remote(sample["indices"], td + 1e-6)
+        out: dict[str, Any] = {
+            "team": self.team,
+            "updates": self.learner.updates,
+            "done": done,
+            "metrics": metrics,
+            "wait_s": self.wait_s,
+            "update_s": self.update_s,
+            "closed": self.closed,
+        }
+        if done:
+            self.version += 1
+            out["version"] = self.version
+            out["weights"] = [ray.put(self.learner.get_weights())]
+        if include_state:
+            out["state"] = self.state_dict()
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """The learner's full state, every tensor on the CPU (the coordinator may have no GPU)."""
+        return _to_cpu(self.learner.state_dict())
+
+    def where(self) -> dict[str, Any]:
+        import os
+
+        import ray
+
+        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+
+
+def _to_cpu(obj: Any) -> Any:
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_to_cpu(v) for v in obj)
+    return obj

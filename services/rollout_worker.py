@@ -1,0 +1,107 @@
+"""A rollout worker: B battles on the batched core, both teams' actors, chunks to the replay.
+
+The coordinator calls ``rollout(weights, env_steps)`` over and over.  Each call
+
+1. takes any newer weights: ``weights[team] = (version, [ref])`` names the learner's latest
+   ``ray.put`` of its actors (the ref travels inside a list, so Ray passes the reference and
+   the worker fetches the object only when the version is new to it);
+2. steps its battles ``steps_per_call`` times with exploration;
+3. sends the completed joint transitions as one chunk to its replay shard (waiting there while
+   the learners are behind the samples-per-insert ratio);
+4. returns the finished episodes, the steps taken and the weight versions it acted with.
+
+A worker that dies loses its in-flight call: at most one chunk, and the battles it was in the
+middle of (never a reported episode).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from agents.rollout import TEAMS, BattleRunner
+from agents.run_config import RunConfig
+from agents.teams import build_controller
+
+
+def _concat(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+
+
+class RolloutWorker:
+    def __init__(self, run_json: str, worker_id: int, replay: Any) -> None:
+        import torch
+
+        from envs.perf import tune_allocator
+
+        tune_allocator()
+        torch.set_num_threads(1)
+        run = RunConfig.model_validate_json(run_json)
+        self.run = run
+        self.worker_id = worker_id
+        self.replay = replay
+        cfg = run.scenario
+        self.teams = {
+            t: build_controller(run.team(t), cfg, t, seed=run.seed + 10 + k, device="cpu")
+            for k, t in enumerate(TEAMS)
+        }
+        self.runner = BattleRunner(
+            cfg,
+            self.teams,
+            run.n_battles,
+            reset_rng=np.random.default_rng([run.seed, 1, worker_id]),
+            act_rng=np.random.default_rng([run.seed, 2, worker_id]),
+        )
+        self.versions = {t: 0 for t in TEAMS}
+
+    def where(self) -> dict[str, Any]:
+        """The node and process this worker runs in."""
+        import ray
+
+        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+
+    def _take_weights(self, weights: dict[str, tuple[int, list[Any]]]) -> None:
+        import ray
+
+        for team, (version, refs) in weights.items():
+            learner = self.teams[team].learner
+            if learner is None or not refs or version <= self.versions[team]:
+                continue
+            try:
+                learner.set_weights(ray.get(refs[0]))
+            except ray.exceptions.RayError:
+                continue  # its learner died before we fetched it; a newer version will come
+            self.versions[team] = version
+
+    def rollout(self, weights: dict[str, tuple[int, list[Any]]], env_steps: int) -> dict[str, Any]:
+        import ray
+
+        self._take_weights(weights)
+        for c in self.teams.values():
+            if c.learner is not None:
+                c.learner.env_steps = env_steps  # the exploration schedule follows the run
+        t0 = time.perf_counter()
+        chunks, episodes = [], []
+        for _ in range(self.run.distributed.steps_per_call):
+            transitions, finished = self.runner.step(explore=True)
+            if transitions is not None:
+                chunks.append(transitions)
+            episodes.extend(finished)
+        step_s = time.perf_counter() - t0
+        sent = 0
+        if chunks:
+            chunk = _concat(chunks)
+            if ray.get(self.replay.insert.remote(chunk)):
+                sent = len(chunk["obs"])
+        return {
+            "worker": self.worker_id,
+            "episodes": episodes,
+            "steps": self.run.distributed.steps_per_call * self.run.n_battles,
+            "transitions": sent,
+            "versions": dict(self.versions),
+            "step_s": step_s,
+            "call_s": time.perf_counter() - t0,
+        }

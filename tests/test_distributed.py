@@ -1,0 +1,196 @@
+"""The Ray pipeline on a real local Ray: exact episode counts, the held ratio, scaling, failures.
+
+Every run here is small (2 vs 2, 30-step battles, 16x16 networks) so that the pipeline's
+plumbing, not the learning, is what takes the time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from agents import checkpoint
+from agents.config import MADDPGConfig, MASACConfig
+from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
+from envs.config import ScenarioConfig
+from services.coordinator import RunCoordinator
+
+SMALL = dict(hidden=(16, 16), batch_size=64, update_every=32, warmup_steps=128)
+SCEN = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
+
+
+def small_run(**kw) -> RunConfig:
+    dist = dict(workers=1, steps_per_call=10, worker_cpus=0.25, learner_cpus=0.25)
+    dist.update(kw.pop("distributed", {}))
+    base = dict(
+        scenario=SCEN,
+        red=MASACTeam(config=MASACConfig(**SMALL)),
+        blue=MADDPGTeam(config=MADDPGConfig(**SMALL)),
+        episodes=120,
+        n_battles=8,
+        replay={"capacity": 20_000},
+        checkpoint_every=0,
+        seed=5,
+        distributed=dist,
+    )
+    return RunConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    import ray
+
+    from services.ray_runtime import ensure_ray
+
+    ensure_ray()
+    yield
+    ray.shutdown()
+
+
+def rows(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def exact_count(result, run, out):
+    """The run ends at its budget, and every counted episode came from exactly one report."""
+    assert result.episodes == run.episodes
+    assert sum(result.episodes_by_worker.values()) == run.episodes
+    numbers = [int(r["episode"]) for r in rows(out / "metrics.csv")]
+    assert numbers == list(range(1, run.episodes + 1))
+
+
+@contextlib.contextmanager
+def in_background(coordinator):
+    """Run the coordinator in a thread; a failing test stops it instead of leaving it running."""
+    box = {}
+    thread = threading.Thread(target=lambda: box.setdefault("result", coordinator.run()))
+    thread.start()
+    try:
+        yield thread, box
+    finally:
+        if thread.is_alive() and "result" not in box:
+            coordinator.stop("test ended")
+        thread.join(timeout=300)
+
+
+def wait_for(predicate, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_a_run_holds_samples_per_insert_with_any_number_of_workers(tmp_path, workers):
+    run = small_run(distributed={"workers": workers})
+    result = RunCoordinator(run, tmp_path).run()
+    exact_count(result, run, tmp_path)
+    assert len(result.episodes_by_worker) == workers
+    assert all(n > 0 for n in result.episodes_by_worker.values())
+    for team, spi in result.samples_per_insert.items():
+        assert spi["target"] == pytest.approx(64 / 32)
+        # Within the limiter's bound at every moment, and close to the target at the end.
+        assert spi["max_abs_lag"] <= spi["error_buffer"] + 80 * spi["target"] + 64, team
+        assert spi["held"] == pytest.approx(spi["target"], rel=0.25), team
+        assert result.updates[team] > 0
+    for name in ("config.json", "metrics.csv", "throughput.csv", "summary.json"):
+        assert (tmp_path / name).exists(), name
+    assert (tmp_path / "win_rate.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "checkpoints" / f"ckpt-{run.episodes:08d}.pt").exists()
+    assert result.policy_lag["p50"] >= 0
+
+
+def test_scale_up_and_down_and_a_killed_worker_keep_the_count_exact(tmp_path):
+    run = small_run(episodes=400, red=ScriptedTeam(name="greedy"))
+    coordinator = RunCoordinator(run, tmp_path)
+    with in_background(coordinator) as (thread, box):
+        wait_for(lambda: coordinator.log.episodes >= 40)
+        coordinator.scale(3)
+        wait_for(lambda: len(coordinator.worker_pids()) == 3)
+        wait_for(lambda: coordinator.log.episodes >= 120)
+        victim, pid = max(coordinator.worker_pids().items())
+        os.kill(pid, signal.SIGKILL)
+        wait_for(lambda: any(f"worker {victim} died" in e for e in coordinator.events))
+        wait_for(lambda: len(coordinator.worker_pids()) == 3)  # replaced
+        wait_for(lambda: coordinator.log.episodes >= 250)
+        coordinator.scale(1)
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path)
+    assert len(result.episodes_by_worker) >= 4  # the first, two added, one replacement
+    assert any("retired" in e for e in result.events)
+    assert result.stopped_reason is None
+
+
+def test_a_killed_learner_restarts_from_the_last_checkpoint(tmp_path):
+    run = small_run(episodes=300, checkpoint_every=60)
+    coordinator = RunCoordinator(run, tmp_path)
+    ckpts = tmp_path / "checkpoints"
+    with in_background(coordinator) as (thread, box):
+        # ckpt-*.pt only: a checkpoint being written is a .pt.tmp until it is complete.
+        wait_for(lambda: ckpts.exists() and any(ckpts.glob("ckpt-*.pt")))
+        first = sorted(ckpts.glob("ckpt-*.pt"))[0]
+        saved_updates = checkpoint.load(first)["teams"]["red"]["updates"]
+        os.kill(coordinator.learner_pids["red"], signal.SIGKILL)
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path)
+    died = [e for e in result.events if e.startswith("learner red died")]
+    assert died and "restarted from the last checkpoint" in died[0]
+    assert result.updates["red"] > saved_updates
+    assert result.stopped_reason is None
+
+
+def test_stop_then_resume_from_the_folder(tmp_path):
+    run = small_run(episodes=200, checkpoint_every=40)
+    coordinator = RunCoordinator(run, tmp_path)
+    with in_background(coordinator) as (thread, _):
+        wait_for(lambda: coordinator.log.episodes >= 90)
+        coordinator.stop()
+        thread.join(timeout=300)
+    assert coordinator.stopped_reason == "stopped"
+    latest = sorted((tmp_path / "checkpoints").glob("ckpt-*.pt"))[-1]
+    payload = checkpoint.load(latest)
+    stopped_at = payload["episodes"]
+    assert 90 <= stopped_at < 200
+
+    bigger = small_run(episodes=200, checkpoint_every=40, distributed={"workers": 2})
+    resumed = RunCoordinator(bigger, tmp_path)
+    resumed.restore(payload)
+    result = resumed.run()
+    assert result.episodes == 200
+    numbers = [int(r["episode"]) for r in rows(tmp_path / "metrics.csv")]
+    assert numbers == list(range(1, 201))
+    assert result.updates["red"] > payload["teams"]["red"]["updates"]
+    # New workers after the resume: fresh ids, so fresh battles.
+    assert min(k for k in result.worker_nodes) >= payload_next_worker(payload)
+
+
+def payload_next_worker(payload) -> int:
+    import json
+
+    return json.loads(payload["distributed"])["next_worker_id"]
+
+
+def test_refusals_name_the_range(tmp_path):
+    run = small_run()
+    coordinator = RunCoordinator(run, tmp_path)
+    with pytest.raises(ValueError, match=r"workers must be between 1 and \d+"):
+        coordinator.scale(10_000)
+    with pytest.raises(ValueError, match="workers must be between"):
+        coordinator.scale(0)
+    too_many = small_run(distributed={"workers": 1000})
+    with pytest.raises(ValueError, match="workers must be between 1 and"):
+        RunCoordinator(too_many, tmp_path / "x").start()
+    other = small_run(seed=99)
+    with pytest.raises(ValueError, match="another run configuration.*seed"):
+        RunCoordinator(other).restore(
+            {"run_config": run.model_dump_json(), "episodes": 0}  # only the config is read
+        )

@@ -1,0 +1,105 @@
+"""A real two-node Ray cluster on this machine: `ray start --head` plus a second `ray start`.
+
+`swarm train` joins it through RAY_ADDRESS and its rollout workers land on both nodes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+RUN = {
+    "name": "two-node",
+    "scenario": {"n_red": 2, "n_blue": 2, "max_steps": 30},
+    "red": {"kind": "scripted", "name": "greedy"},
+    "blue": {
+        "kind": "maddpg",
+        "config": {"hidden": [16, 16], "batch_size": 64, "update_every": 32, "warmup_steps": 128},
+    },
+    "episodes": 100,
+    "n_battles": 8,
+    "replay": {"capacity": 20000},
+    "checkpoint_every": 0,
+    "distributed": {"workers": 4, "worker_cpus": 0.5, "learner_cpus": 0.5, "steps_per_call": 10},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ray_cli(*args: str, env: dict[str, str]) -> None:
+    subprocess.run([str(BIN / "ray"), *args], check=True, env=env, capture_output=True, timeout=180)
+
+
+@pytest.fixture(scope="module")
+def two_nodes(tmp_path_factory):
+    import ray
+
+    ray.shutdown()  # this process must not hold an embedded Ray of its own
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("RAY_ADDRESS", None)
+    port = free_port()
+    address = f"127.0.0.1:{port}"
+    common = ["--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
+    try:
+        ray_cli(
+            "start",
+            "--head",
+            "--port",
+            str(port),
+            "--num-cpus",
+            "1",
+            "--include-dashboard",
+            "false",
+            "--resources",
+            '{"head_node": 1}',
+            *common,
+            env=env,
+        )
+        ray_cli(
+            "start",
+            "--address",
+            address,
+            "--num-cpus",
+            "2",
+            "--resources",
+            '{"second_node": 1}',
+            *common,
+            env=env,
+        )
+        yield address, env
+    finally:
+        subprocess.run([str(BIN / "ray"), "stop", "--force"], env=env, capture_output=True)
+
+
+def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_nodes, tmp_path):
+    address, env = two_nodes
+    cfg = tmp_path / "run.json"
+    cfg.write_text(json.dumps(RUN))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [str(BIN / "swarm"), "train", "--config", str(cfg), "--out", str(out), "--quiet"],
+        env={**env, "RAY_ADDRESS": address},
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Connected to Ray cluster" in proc.stderr  # joined, did not start its own
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 100
+    assert sum(summary["episodes_by_worker"].values()) == 100
+    nodes = set(summary["worker_nodes"].values())
+    assert len(nodes) == 2, summary["worker_nodes"]
+    throughput = (out / "throughput.csv").read_text().splitlines()
+    assert len(throughput) >= 2
