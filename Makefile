@@ -28,9 +28,14 @@ $(BENCH_STAMP): $(STAMP)
 
 install-bench: $(BENCH_STAMP)
 
-# Until the training service exists, `make run` flies a scripted 5v5 battle and writes its
-# replay (Tacview ACMI and GIF) under replays/.
+# The main job on the embedded default: a short MASAC-vs-MADDPG run through the Ray pipeline
+# (an embedded local Ray starts by itself), in a new folder under runs/ each time.
 run: install
+	$(VENV)/bin/swarm train --preset masac-vs-maddpg --episodes 200 \
+		--out runs/demo-$$(date +%Y%m%d-%H%M%S)
+
+# A scripted 5v5 battle's replay (Tacview ACMI and GIF) under replays/.
+replay: install
 	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 3 --out replays
 
 test: install
@@ -45,4 +50,4 @@ bench: install-bench
 	$(PY) -m benchmarks.run
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache replays
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache replays runs

@@ -104,7 +104,7 @@ class DistributedConfig(FrozenModel):
         le=1e12,
         description=(
             "Samples a learner may run ahead of or behind its samples-per-insert ratio; None: "
-            "2 x the larger of one batch and one chunk's worth of samples"
+            "two learning rounds (2 x batch_size x updates_per_round)"
         ),
     )
 

@@ -89,6 +89,8 @@ class DistributedResult:
     worker_nodes: dict[int, str] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
     policy_lag: dict[str, float] = field(default_factory=dict)
+    learner_time: dict[str, dict[str, float]] = field(default_factory=dict)
+    worker_time: dict[str, float] = field(default_factory=dict)
     samples_per_insert: dict[str, dict[str, float]] = field(default_factory=dict)
     history: list[EpisodeRecord] = field(default_factory=list)
 
@@ -108,7 +110,7 @@ class RunCoordinator:
         self.on_episode = on_episode
         self.dist = run.distributed
         self.chunk = run.n_battles * self.dist.steps_per_call
-        self.rates = team_rates(run, self.chunk)
+        self.rates = team_rates(run)
         self.learning = list(self.rates)
         self.log = EpisodeLog(run.episodes, run.metrics_window, self.out_dir)
         self.env_steps = 0
@@ -121,6 +123,10 @@ class RunCoordinator:
         self.learner_pids: dict[str, int] = {}
         self.weights: dict[str, tuple[int, list[Any]]] = {}
         self.updates: dict[str, int] = {t: 0 for t in self.learning}
+        # Seconds each learner spent waiting for samples and updating (is it starved?).
+        self.learner_time: dict[str, dict[str, float]] = {}
+        # Seconds workers spent stepping battles and in whole calls (the rest is waiting).
+        self.worker_time = {"step_s": 0.0, "call_s": 0.0}
         self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
         self.team_states: dict[str, dict[str, Any]] = {}  # of the last checkpoint
         self.want_state: set[str] = set()
@@ -351,7 +357,11 @@ class RunCoordinator:
         if not owners:
             time.sleep(timeout)
             return
-        ready, _ = ray.wait(list(owners), num_returns=len(owners), timeout=timeout)
+        # The first result to arrive, then every other one already there (never wait for all).
+        ready, rest = ray.wait(list(owners), num_returns=1, timeout=timeout)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
         for ref in ready:
             kind, who = owners[ref]
             if kind == "worker":
@@ -385,6 +395,8 @@ class RunCoordinator:
     def _record(self, out: dict[str, Any]) -> None:
         with self._lock:
             self.env_steps += int(out["steps"])
+            self.worker_time["step_s"] += float(out["step_s"])
+            self.worker_time["call_s"] += float(out["call_s"])
             for team, version in out["versions"].items():
                 if team in self.weights:
                     self.lags.append(self.weights[team][0] - int(version))
@@ -425,6 +437,7 @@ class RunCoordinator:
                 self.last_metrics[team] = dict(out["metrics"])
             if "version" in out:
                 self.weights[team] = (int(out["version"]), out["weights"])
+            self.learner_time[team] = {"wait_s": out["wait_s"], "update_s": out["update_s"]}
         if "state" in out and self.pending_states is not None:
             self.pending_states[team] = out["state"]
         if not out["closed"] and not self._stop_requested:
@@ -634,6 +647,8 @@ class RunCoordinator:
             worker_nodes=dict(self.worker_nodes_seen),
             events=list(self.events),
             policy_lag=self._lag_stats(),
+            learner_time=dict(self.learner_time),
+            worker_time=dict(self.worker_time),
             samples_per_insert=getattr(self, "spi_final", {}),
             history=list(self.log.history),
         )

@@ -76,8 +76,8 @@ class RateLimiter:
         return self.sampled[team] / after if after > 0 else 0.0
 
 
-def team_rates(run: object, chunk: int) -> dict[str, TeamRate]:
-    """The rate of every learning team of a ``RunConfig``, for chunks of ``chunk`` transitions."""
+def team_rates(run: object) -> dict[str, TeamRate]:
+    """The rate of every learning team of a ``RunConfig``."""
     from agents.run_config import LEARNING_KINDS, RunConfig
 
     assert isinstance(run, RunConfig)
@@ -88,7 +88,10 @@ def team_rates(run: object, chunk: int) -> dict[str, TeamRate]:
             continue
         lc = tc.config  # type: ignore[union-attr]
         spi = lc.batch_size * lc.updates_per_round / lc.update_every
-        auto = 2.0 * max(lc.batch_size, chunk * spi)
+        # Two learning rounds: the learner never runs more than that ahead of its data (a
+        # burst of updates on a little data is what the single-process trainer never does),
+        # and workers wait once the learner is that far behind the chunks already in.
+        auto = 2.0 * lc.batch_size * lc.updates_per_round
         error = run.distributed.spi_error_buffer
         rates[team] = TeamRate(
             spi=spi,

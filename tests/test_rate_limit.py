@@ -45,11 +45,11 @@ def test_random_interleaving_holds_the_ratio_in_both_directions(chunk):
 def test_rates_come_from_the_learner_cadence_and_skip_fixed_teams():
     lc = MADDPGConfig(batch_size=512, update_every=200, updates_per_round=2, warmup_steps=100)
     run = RunConfig(red=MADDPGTeam(config=lc), blue=ScriptedTeam(name="greedy"))
-    rates = team_rates(run, chunk=400)
+    rates = team_rates(run)
     assert list(rates) == ["red"]
     assert rates["red"].spi == pytest.approx(512 * 2 / 200)
     assert rates["red"].min_size == 512  # at least one batch
-    assert rates["red"].error_buffer == pytest.approx(2 * 400 * 512 * 2 / 200)
+    assert rates["red"].error_buffer == pytest.approx(2 * 512 * 2)  # two learning rounds
 
 
 def test_bad_rates_are_refused():
