@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -52,6 +53,14 @@ def against_greedy(run: RunConfig, ckpt: Path, episodes: int) -> dict[str, objec
     return out
 
 
+def copy_figures(run_dir: Path, figures: Path, prefix: str) -> None:
+    figures.mkdir(parents=True, exist_ok=True)
+    for name in ("reward.png", "win_rate.png", "bench_paper_budget.json"):
+        target = figures / f"{prefix}-{name.replace('bench_paper_budget', 'report')}"
+        shutil.copyfile(run_dir / name, target)
+        print(f"wrote {target}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", choices=sorted(PRESETS), default="paper-maddpg")
@@ -59,6 +68,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument(
+        "--figures",
+        type=Path,
+        default=None,
+        help="also copy the run's reward and win-rate figures and the report here "
+        "(as ray-<preset>-*.png / .json; docs/figures for the docs)",
+    )
     args = ap.parse_args(argv)
     from services.ray_runtime import ensure_ray
 
@@ -99,6 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps(report))
     (args.out / "bench_paper_budget.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out}/bench_paper_budget.json", file=sys.stderr)
+    if args.figures is not None:
+        copy_figures(args.out, args.figures, f"ray-{args.preset}")
     return 0
 
 

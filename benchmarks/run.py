@@ -20,6 +20,7 @@ BENCHMARKS = {
     "env": "benchmarks.bench_env",
     "networks": "benchmarks.bench_networks",
     "learner": "benchmarks.bench_learner",
+    "ray": "benchmarks.bench_ray",
 }
 
 

@@ -1,0 +1,103 @@
+"""The Ray pipeline and the single-process trainer give statistically equivalent results.
+
+Same code, different plumbing: one process stepping battles and updating in turn, against
+Ray workers, a rate-limited replay actor and a learner actor.
+
+* With fixed policies (tactical red against greedy blue) both must produce the same
+  distribution of episodes: outcomes, lengths, returns and kills, compared with two-sample
+  z-tests over independent battles (each Ray worker plays its own battles).
+* With a learning team (MADDPG red against random blue on the learning tests' small
+  scenario) the rate limiter must reproduce the single-process cadence: the same number of
+  gradient updates for the same episode budget, and the same samples per inserted transition.
+
+Whether the *learned* policies are equally strong is measured across seeds, not in one CI
+run: one training run's outcome varies too much from seed to seed (see docs/distributed.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from agents.run_config import RunConfig, ScriptedTeam
+from agents.trainer import LocalTrainer
+from envs.config import ScenarioConfig
+from services.coordinator import RunCoordinator
+from tests.test_learning import SCENARIO, TEAMS
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    import ray
+
+    from services.ray_runtime import ensure_ray
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    ensure_ray()
+    yield
+    ray.shutdown()
+    torch.set_num_threads(threads)
+
+
+def z(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sample z statistic of the means of independent samples."""
+    se = math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+    return abs(a.mean() - b.mean()) / max(se, 1e-12)
+
+
+def column(history, name: str) -> np.ndarray:
+    return np.array([getattr(r, name) for r in history], dtype=float)
+
+
+def test_fixed_policies_give_the_same_episodes_through_ray_and_in_process(tmp_path):
+    run = RunConfig(
+        scenario=ScenarioConfig(),
+        red=ScriptedTeam(name="tactical"),
+        blue=ScriptedTeam(name="greedy"),
+        episodes=400,
+        n_battles=32,
+        checkpoint_every=0,
+        seed=1,
+        distributed={"workers": 2, "steps_per_call": 20},
+    )
+    local = LocalTrainer(run).train().history
+    ray_run = RunCoordinator(run, tmp_path).run()
+    remote = ray_run.history
+    assert len(local) == len(remote) == 400
+    assert len(ray_run.episodes_by_worker) == 2
+    for name in ("red_outcome", "length", "red_return", "blue_return", "red_kills", "blue_kills"):
+        a, b = column(local, name), column(remote, name)
+        assert z(a, b) < 3.5, f"{name}: local {a.mean():.3f}, ray {b.mean():.3f}"
+    # Not the same battles: the workers play their own (a shared stream would make the
+    # z-tests above meaningless).
+    assert column(local, "length").tolist() != column(remote, "length").tolist()
+
+
+@pytest.mark.slow
+def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
+    run = RunConfig(
+        scenario=SCENARIO,
+        red=TEAMS["maddpg"][0],
+        blue=ScriptedTeam(name="random"),
+        episodes=100,
+        n_battles=32,
+        replay={"capacity": 100_000},
+        checkpoint_every=0,
+        seed=0,
+        distributed={"workers": 1, "steps_per_call": 4},
+    )
+    local = LocalTrainer(run).train()
+    remote = RunCoordinator(run, tmp_path).run()
+    # Updates per environment step are what the learner config says, through either path.
+    cadence = TEAMS["maddpg"][0].config
+    per_step = cadence.updates_per_round / cadence.update_every
+    for result in (local, remote):
+        expected = (result.env_steps - cadence.warmup_steps) * per_step
+        assert result.updates["red"] == pytest.approx(expected, rel=0.05)
+    spi = remote.samples_per_insert["red"]
+    assert spi["held"] == pytest.approx(spi["target"], rel=0.05)
+    assert np.isfinite(remote.history[-1].red_critic_loss)  # it trained, and did not diverge
