@@ -77,6 +77,8 @@ class LearnerActor:
         sample = ray.get(ref)
         if sample is not None:
             self._request(shard)
+            # Arrays from the object store are read-only; torch wants to own writable memory.
+            sample = {k: np.require(v, requirements="W") for k, v in sample.items()}
         return shard, sample
 
     def train(self, n_updates: int, env_steps: int, include_state: bool = False) -> dict[str, Any]:
