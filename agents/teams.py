@@ -38,6 +38,13 @@ def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
     )
 
 
+def team_seed(run_seed: int, team: str) -> int:
+    """The seed of a team's networks. Every copy of a team (the trainer's learner, a Ray
+    learner actor, each rollout worker's acting copy) uses it, so all start from the same
+    weights."""
+    return run_seed + 10 + (0 if team == "red" else 1)
+
+
 def make_learner(
     algorithm_config: MADDPGConfig | MASACConfig,
     spec: TeamSpec,

@@ -28,7 +28,7 @@ from agents.plots import run_figures
 from agents.replay import ReplayBuffer
 from agents.rollout import TEAMS, BattleRunner
 from agents.run_config import RunConfig
-from agents.teams import Controller, build_controller
+from agents.teams import Controller, build_controller, team_seed
 from envs import core
 
 
@@ -66,9 +66,9 @@ class LocalTrainer:
         )
         self.teams: dict[str, Controller] = {
             team: build_controller(
-                run.team(team), self.cfg, team, seed=run.seed + 10 + k, device=device
+                run.team(team), self.cfg, team, seed=team_seed(run.seed, team), device=device
             )
-            for k, team in enumerate(TEAMS)
+            for team in TEAMS
         }
         self.runner = BattleRunner(
             self.cfg,
@@ -202,12 +202,7 @@ class LocalTrainer:
 
         The run configuration must be the checkpoint's, except ``episodes``, which may grow.
         """
-        saved = json.loads(payload["run_config"])
-        mine = self.run.model_dump(mode="json")
-        # Only the budget and the Ray layout may change: a run can be extended or rescaled.
-        diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
-        if diff:
-            raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
+        check_resumable(payload, self.run)
         for t, c in self.teams.items():
             if c.learner is not None:
                 c.learner.load_state_dict(payload["teams"][t])
@@ -228,6 +223,15 @@ class LocalTrainer:
             state = checkpoint.unpack_arrays(payload["replay"])
             state.update({k: np.array(v) for k, v in json.loads(payload["replay_meta"]).items()})
             self.buffer.load_state_dict(state)
+
+
+def check_resumable(payload: dict[str, Any], run: RunConfig) -> None:
+    """Refuse a checkpoint of another run; only ``RESUMABLE`` fields may differ."""
+    saved = json.loads(payload["run_config"])
+    mine = run.model_dump(mode="json")
+    diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
+    if diff:
+        raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
 
 
 def write_config(out_dir: Path, run: RunConfig) -> Path:

@@ -45,7 +45,7 @@ from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.plots import run_figures
 from agents.rollout import TEAMS, EpisodeResult
 from agents.run_config import RunConfig
-from agents.trainer import RESUMABLE, write_config
+from agents.trainer import check_resumable, write_config
 from envs import core
 from services.rate_limit import team_rates
 from services.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
@@ -137,6 +137,7 @@ class RunCoordinator:
         self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
         self.events: list[str] = []
         self.throughput: list[dict[str, float]] = []
+        self.spi_final: dict[str, dict[str, float]] = {}  # the ratio held, taken at the end
         self.stopped_reason: str | None = None
         self._stop_requested = False
         self._lock = threading.Lock()
@@ -494,11 +495,7 @@ class RunCoordinator:
         Learners resume their exact state; the workers start fresh battles (worker ids, and so
         their random streams, continue from where the run left off).
         """
-        saved = json.loads(payload["run_config"])
-        mine = self.run_config.model_dump(mode="json")
-        diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
-        if diff:
-            raise ValueError(f"checkpoint is for another run configuration (differs in {diff})")
+        check_resumable(payload, self.run_config)
         self.env_steps = int(payload["env_steps"])
         self.team_states = {t: s for t, s in payload["teams"].items() if s is not None}
         history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
@@ -537,9 +534,10 @@ class RunCoordinator:
         """Per team: the target ratio, the ratio held (samples / inserts after warm-up), lag."""
         stats = self.replay_stats()
         out = {}
+        per_shard = shard_rates(self.rates, len(stats))
         for team, rate in self.rates.items():
             sampled = sum(s["sampled"][team] for s in stats)
-            after = sum(max(0, s["inserted"] - shard_min(rate, len(stats))) for s in stats)
+            after = sum(max(0, s["inserted"] - per_shard[team].min_size) for s in stats)
             out[team] = {
                 "target": rate.spi,
                 "held": sampled / after if after else 0.0,
@@ -649,10 +647,6 @@ class RunCoordinator:
             policy_lag=self._lag_stats(),
             learner_time=dict(self.learner_time),
             worker_time=dict(self.worker_time),
-            samples_per_insert=getattr(self, "spi_final", {}),
+            samples_per_insert=dict(self.spi_final),
             history=list(self.log.history),
         )
-
-
-def shard_min(rate: Any, shards: int) -> int:
-    return max(math.ceil(rate.min_size / shards), 1)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from agents.run_config import RunConfig
-from agents.teams import make_learner, team_spec
+from agents.teams import make_learner, team_seed, team_spec
 
 
 class LearnerActor:
@@ -41,7 +41,7 @@ class LearnerActor:
         self.learner = make_learner(
             cfg,
             team_spec(run.scenario, team),
-            seed=run.seed + 10 + (0 if team == "red" else 1),
+            seed=team_seed(run.seed, team),
             device=device,
         )
         if state is not None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from agents.rollout import TEAMS, BattleRunner
 from agents.run_config import RunConfig
-from agents.teams import build_controller
+from agents.teams import build_controller, team_seed
 
 
 def _concat(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -45,8 +45,8 @@ class RolloutWorker:
         self.replay = replay
         cfg = run.scenario
         self.teams = {
-            t: build_controller(run.team(t), cfg, t, seed=run.seed + 10 + k, device="cpu")
-            for k, t in enumerate(TEAMS)
+            t: build_controller(run.team(t), cfg, t, seed=team_seed(run.seed, t), device="cpu")
+            for t in TEAMS
         }
         self.runner = BattleRunner(
             cfg,
