@@ -462,6 +462,8 @@ def battle(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import services.cli_client  # noqa: F401  (registers submit, runs, status, watch, ...)
+    import services.cli_serve  # noqa: F401  (registers ``serve``)
     import services.cli_train  # noqa: F401  (registers ``train``)
 
     parser = argparse.ArgumentParser(
@@ -517,4 +519,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # ``python -m services.cli``: run the imported module's main, where subcommands register.
+    from services.cli import main as _main
+
+    sys.exit(_main())

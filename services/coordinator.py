@@ -67,6 +67,23 @@ THROUGHPUT_COLUMNS = (
 )
 
 
+def learner_cpus_needed(run: RunConfig) -> float:
+    """Ray CPUs a run's learner actors reserve (one per learning team)."""
+    return len(team_rates(run)) * run.distributed.learner_cpus
+
+
+def placeable_workers(run: RunConfig, cpus: float) -> int:
+    """Rollout workers that fit in ``cpus`` Ray CPUs beside the run's learners."""
+    free = cpus - learner_cpus_needed(run)
+    return max(0, int(math.floor(free / run.distributed.worker_cpus + 1e-9)))
+
+
+def cpus_needed(run: RunConfig, workers: int | None = None) -> float:
+    """Ray CPUs a run reserves with ``workers`` rollout workers (default: its configured ones)."""
+    n = run.distributed.workers if workers is None else workers
+    return learner_cpus_needed(run) + n * run.distributed.worker_cpus
+
+
 @dataclass
 class WorkerSlot:
     worker_id: int
@@ -149,8 +166,7 @@ class RunCoordinator:
     # -- control (safe to call from other threads) --------------------------------------
     def max_workers(self) -> int:
         """Workers the cluster can place beside this run's learners."""
-        free = cluster_cpus() - len(self.learning) * self.dist.learner_cpus
-        return max(0, int(math.floor(free / self.dist.worker_cpus + 1e-9)))
+        return placeable_workers(self.run_config, cluster_cpus())
 
     def scale(self, n: int) -> int:
         """Set the number of rollout workers; refused beyond what the cluster can place."""
@@ -192,6 +208,17 @@ class RunCoordinator:
                 "finished": self.finished,
                 "throughput": self.throughput[-1] if self.throughput else None,
             }
+
+    def since(
+        self, episodes: int, throughput: int, events: int
+    ) -> tuple[list[EpisodeRecord], list[dict[str, float]], list[str]]:
+        """Episode records, throughput rows and events past the given counts (for observers)."""
+        with self._lock:
+            return (
+                self.log.history[episodes:],
+                self.throughput[throughput:],
+                self.events[events:],
+            )
 
     # -- start -------------------------------------------------------------------------
     def start(self) -> None:

@@ -1,0 +1,82 @@
+"""``GET /metrics`` in the Prometheus text format, built from the runs' latest progress.
+
+Win rates are 0-1 ratios over each run's window, counters end in ``_total``, and labels
+name runs and teams only (never episodes), so the number of series stays bounded by the
+runs on record.  prometheus_client writes the format (escaping, TYPE/HELP lines).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+from prometheus_client import CollectorRegistry, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+if TYPE_CHECKING:
+    from services.manager import RunManager
+
+
+class RunsCollector:
+    def __init__(self, manager: RunManager) -> None:
+        self.manager = manager
+
+    def collect(self) -> Iterator[Metric]:
+        m = self.manager
+        states = GaugeMetricFamily("swarm_runs", "Runs on record by state", labels=["state"])
+        for state, n in m.counts().items():
+            states.add_metric([state], n)
+        yield states
+        rows, _ = m.store.runs(states=["running"], limit=1000)
+        win = GaugeMetricFamily(
+            "swarm_run_win_rate", "Win rate over the run's window (0-1)", labels=["run", "team"]
+        )
+        reward = GaugeMetricFamily(
+            "swarm_run_mean_reward",
+            "Team reward per episode over the window",
+            labels=["run", "team"],
+        )
+        episodes = CounterMetricFamily("swarm_run_episodes", "Episodes finished", labels=["run"])
+        steps = CounterMetricFamily("swarm_run_env_steps", "Environment steps", labels=["run"])
+        updates = CounterMetricFamily(
+            "swarm_run_updates", "Gradient updates of a team's learner", labels=["run", "team"]
+        )
+        workers = GaugeMetricFamily("swarm_run_workers", "Rollout workers", labels=["run"])
+        speed = GaugeMetricFamily(
+            "swarm_run_env_steps_per_second", "Environment steps per second", labels=["run"]
+        )
+        lag = GaugeMetricFamily(
+            "swarm_run_policy_lag_versions",
+            "Weight versions the workers act behind the learners",
+            labels=["run", "quantile"],
+        )
+        for row in rows:
+            rid, p = row["id"], row["progress"]
+            latest: dict[str, Any] = m.latest(rid)
+            for team, rate in (p.get("win_rates") or {}).items():
+                win.add_metric([rid, team], float(rate))
+            ep = latest.get("episode") or {}
+            for team in ("red", "blue"):
+                value = ep.get(f"{team}_mean_reward")
+                if value is not None:
+                    reward.add_metric([rid, team], float(value))
+            for team, n in (p.get("updates") or {}).items():
+                updates.add_metric([rid, team], float(n))
+            episodes.add_metric([rid], float(p.get("episodes", 0)))
+            steps.add_metric([rid], float(p.get("env_steps", 0)))
+            workers.add_metric([rid], float(p.get("workers", 0)))
+            tp = latest.get("throughput") or {}
+            if tp.get("env_steps_per_s") is not None:
+                speed.add_metric([rid], float(tp["env_steps_per_s"]))
+            for q, key in (("0.5", "p50"), ("0.95", "p95")):
+                v = (p.get("policy_lag") or {}).get(key)
+                if v is not None:
+                    lag.add_metric([rid, q], float(v))
+        yield from (win, reward, episodes, steps, updates, workers, speed, lag)
+
+
+def exposition(manager: RunManager) -> tuple[bytes, str]:
+    registry = CollectorRegistry(auto_describe=False)
+    registry.register(RunsCollector(manager))  # type: ignore[arg-type]
+    return generate_latest(registry), CONTENT_TYPE_LATEST

@@ -1,0 +1,180 @@
+"""One training run's home on Ray: its coordinator, running in a thread of a detached actor.
+
+The control plane (``services.manager``) never runs a coordinator in its own process: it
+starts a :class:`RunHost` as a detached, named Ray actor (``run-<id>``), so that the run goes
+on training while the control plane restarts, and a new control plane finds it again by name.
+
+The host turns what the coordinator records into a feed of numbered items that the control
+plane pulls with :meth:`RunHost.poll`::
+
+    (seq, "episode", EpisodeRecord fields)      one per finished episode, in order
+    (seq, "throughput", throughput row)         every ``report_every_s`` seconds
+    (seq, "log", {"text": ...})                 scaling, worker and learner deaths, resumes
+
+``poll(after)`` also acknowledges: items up to ``after`` are stored by the caller and are
+dropped here, so a host's memory does not grow with a long run.  Host states:
+``starting``, ``running``, then ``succeeded`` (episode budget reached), ``stopped`` (asked
+to), ``suspended`` (the control plane shut down and asked for a final checkpoint: resumed
+when it comes back) or ``failed`` (with the reason).
+
+Like the other actors this is a plain class; ``services.manager`` wraps it with ``ray.remote``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from agents.run_config import RunConfig
+
+TERMINAL = ("succeeded", "stopped", "failed", "suspended")
+
+
+def latest_checkpoint(out_dir: Path) -> Path | None:
+    ckpts = sorted((out_dir / "checkpoints").glob("ckpt-*.pt"))
+    return ckpts[-1] if ckpts else None
+
+
+class RunHost:
+    def __init__(self, run_json: str, out_dir: str, resume: bool = False) -> None:
+        from services.coordinator import RunCoordinator
+
+        self.run = RunConfig.model_validate_json(run_json)
+        self.out_dir = Path(out_dir)
+        self.coordinator = RunCoordinator(self.run, self.out_dir)
+        self.resume = resume
+        self.state = "starting"
+        self.reason: str | None = None
+        self.resumed_at = 0  # episodes restored from a checkpoint
+        self._feed: list[tuple[int, str, dict[str, Any]]] = []
+        self._seq = 0
+        self._cursors = [0, 0, 0]  # episodes, throughput rows, events taken from the coordinator
+        self._asked: str | None = None  # "stop" or "suspend"
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._main, name="run-host", daemon=True)
+        self._thread.start()
+
+    # -- the run ---------------------------------------------------------------------------
+    def _main(self) -> None:
+        from agents import checkpoint
+
+        try:
+            if self.resume:
+                latest = latest_checkpoint(self.out_dir)
+                if latest is not None:
+                    self.coordinator.restore(checkpoint.load(latest))
+                    self.resumed_at = self.coordinator.log.episodes
+                # The restored history is already stored by the control plane.
+                self._cursors = [self.resumed_at, 0, max(0, len(self.coordinator.events) - 1)]
+            self.coordinator.start()
+            with self._lock:
+                if self.state == "starting":
+                    self.state = "running"
+            result = self.coordinator.run()
+            with self._lock:
+                if self._asked == "suspend":
+                    self.state = "suspended"
+                elif self._asked == "stop":
+                    self.state = "stopped"
+                elif result.stopped_reason:
+                    self.state, self.reason = "failed", result.stopped_reason
+                else:
+                    self.state = "succeeded"
+        except Exception as exc:  # noqa: BLE001 - whatever ends the run is its reason
+            with self._lock:
+                self.state = "failed"
+                self.reason = f"{type(exc).__name__}: {exc}"
+                self._detail = traceback.format_exc()
+        finally:
+            self._collect()
+
+    # -- what the control plane calls ------------------------------------------------------
+    def poll(self, after: int, limit: int = 10_000) -> dict[str, Any]:
+        """Feed items past ``after`` (items up to it are dropped: the caller has them)."""
+        self._collect()
+        with self._lock:
+            self._feed = [item for item in self._feed if item[0] > after]
+            items = self._feed[:limit]
+            done = self.state in TERMINAL and len(items) == len(self._feed)
+            return {
+                "state": self.state,
+                "reason": self.reason,
+                "items": items,
+                "done": done,  # terminal and nothing left to send
+                "status": self._status(),
+            }
+
+    def _status(self) -> dict[str, Any]:
+        s = self.coordinator.status()
+        return {
+            "episodes": s["episodes"],
+            "target_episodes": s["target_episodes"],
+            "env_steps": s["env_steps"],
+            "workers": s["workers"],
+            "target_workers": s["target_workers"],
+            "updates": s["updates"],
+            "win_rates": s["win_rates"],
+            "versions": s["versions"],
+            "policy_lag": s["policy_lag"],
+            "resumed_at": self.resumed_at,
+        }
+
+    def _collect(self) -> None:
+        episodes, rows, events = self.coordinator.since(*self._cursors)
+        with self._lock:
+            self._cursors[0] += len(episodes)
+            self._cursors[1] += len(rows)
+            self._cursors[2] += len(events)
+            for kind, payloads in (
+                ("episode", [asdict(r) for r in episodes]),
+                ("throughput", rows),
+                ("log", [{"text": e} for e in events]),
+            ):
+                for payload in payloads:
+                    self._seq += 1
+                    self._feed.append((self._seq, kind, payload))
+
+    def scale(self, workers: int) -> dict[str, Any]:
+        """Ask for ``workers`` rollout workers; ``{"error": ...}`` when it cannot be placed."""
+        if self.state not in ("starting", "running"):
+            return {"error": f"the run is {self.state}; only a running run can be scaled"}
+        try:
+            return {"workers": self.coordinator.scale(workers)}
+        except ValueError as exc:
+            return {"error": str(exc)}
+
+    def max_workers(self) -> int:
+        return self.coordinator.max_workers()
+
+    def stop(self) -> str:
+        return self._ask("stop", "stopped by request")
+
+    def suspend(self) -> str:
+        """Stop with a final checkpoint so that a later host resumes where this one ended."""
+        return self._ask("suspend", "suspended: the control plane shut down")
+
+    def _ask(self, what: str, reason: str) -> str:
+        with self._lock:
+            if self.state in TERMINAL:
+                return self.state
+            self._asked = self._asked or what
+        self.coordinator.stop(reason)
+        return "stopping"
+
+    def wait(self, timeout: float) -> str:
+        """Block until the run has ended (or ``timeout`` seconds); returns the state."""
+        deadline = time.monotonic() + timeout
+        while self._thread.is_alive() and time.monotonic() < deadline:
+            self._thread.join(timeout=min(0.5, max(0.0, deadline - time.monotonic())))
+        return self.state
+
+    def where(self) -> dict[str, Any]:
+        import os
+
+        import ray
+
+        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}

@@ -1,0 +1,104 @@
+"""What clients send to the control plane and what they get back.
+
+``RunCreate`` embeds the very ``RunConfig`` the trainers use, so the OpenAPI schema of a run
+is the trainer's schema (and its range errors are the trainer's).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from agents.run_config import RunConfig
+from envs.validation import FrozenModel
+from services.policies import EvaluationCreate
+
+RunState = Literal["pending", "running", "succeeded", "failed", "stopped"]
+EvalState = Literal["running", "succeeded", "failed"]
+
+
+class RunCreate(FrozenModel):
+    config: RunConfig = Field(..., description="The run: scenario, teams, budget, Ray layout")
+    submission_id: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9._:-]{1,100}$",
+        description="Client key: submitting the same key again returns the first run",
+    )
+
+
+class ScaleRequest(FrozenModel):
+    workers: int = Field(..., ge=1, le=1024, description="Rollout workers the run should have")
+
+
+class Progress(BaseModel):
+    episodes: int = 0
+    target_episodes: int = 0
+    fraction: float = 0.0
+    env_steps: int = 0
+    workers: int = 0
+    target_workers: int = 0
+    updates: dict[str, int] = Field(default_factory=dict)
+    win_rates: dict[str, float] = Field(default_factory=dict)
+    policy_lag: dict[str, float | None] = Field(default_factory=dict)
+
+
+class RunPublic(BaseModel):
+    id: str
+    name: str
+    state: RunState
+    reason: str | None = None
+    submission_id: str | None = None
+    config: RunConfig
+    progress: Progress
+    latest: dict[str, Any] | None = Field(
+        None, description="The latest episode record and throughput row"
+    )
+    created_at: float
+    started_at: float | None = None
+    ended_at: float | None = None
+    links: dict[str, str]
+
+
+class RunsPublic(BaseModel):
+    data: list[RunPublic]
+    count: int = Field(..., description="Runs matching the filter in all pages")
+
+
+class CheckpointPublic(BaseModel):
+    name: str
+    episode: int
+    bytes: int
+    url: str
+
+
+class CheckpointsPublic(BaseModel):
+    data: list[CheckpointPublic]
+    count: int
+
+
+class ReplaysPublic(BaseModel):
+    episodes: list[int] = Field(..., description="Checkpoint episodes a replay can be flown at")
+    formats: list[str]
+
+
+class EvaluationPublic(BaseModel):
+    id: str
+    state: EvalState
+    reason: str | None = None
+    request: EvaluationCreate
+    result: dict[str, Any] | None = None
+    created_at: float
+    ended_at: float | None = None
+
+
+class EvaluationsPublic(BaseModel):
+    data: list[EvaluationPublic]
+    count: int
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    ray: bool
+    database: str
+    runs: dict[str, int]

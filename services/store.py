@@ -1,0 +1,268 @@
+"""The control plane's persistence: runs, their metric history and evaluations in SQLite.
+
+    store = Store("sqlite:///runs/swarm.db")      # a real file, WAL mode
+    store.insert_run(row); store.append_items(run_id, items); store.items(run_id, after=0)
+
+Tables (``SCHEMA``):
+
+* ``runs``: one row per submitted run: its config (the RunConfig JSON), state and reason,
+  progress (the latest status the run's host reported), timestamps, the host's feed cursor
+  (the last host item stored, so a reattached host resends nothing twice) and the host's
+  generation (how many hosts the run has had: a resume after the control plane restarts
+  starts a new one).
+* ``items``: the run's metric history, one row per item in arrival order (``seq`` numbers
+  them per run; Server-Sent Event ids are these numbers): episodes, throughput rows, logs.
+* ``evaluations``: requests and their results.
+
+Every write is one transaction, so a crash never leaves a run half-updated; WAL lets the
+HTTP handlers read while the poller writes.  Only ``sqlite:///`` URLs are understood.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY,
+    submission_id TEXT UNIQUE,
+    name TEXT NOT NULL,
+    state TEXT NOT NULL,
+    reason TEXT,
+    config TEXT NOT NULL,
+    out_dir TEXT NOT NULL,
+    progress TEXT NOT NULL DEFAULT '{}',
+    created_at REAL NOT NULL,
+    started_at REAL,
+    ended_at REAL,
+    host_cursor INTEGER NOT NULL DEFAULT 0,
+    generation INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS runs_by_state ON runs (state, created_at);
+CREATE TABLE IF NOT EXISTS items (
+    run_id TEXT NOT NULL REFERENCES runs (id),
+    seq INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    episode INTEGER,
+    data TEXT NOT NULL,
+    PRIMARY KEY (run_id, seq)
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+    id TEXT PRIMARY KEY,
+    state TEXT NOT NULL,
+    reason TEXT,
+    request TEXT NOT NULL,
+    result TEXT,
+    created_at REAL NOT NULL,
+    ended_at REAL
+);
+"""
+
+RUN_COLUMNS = (
+    "id",
+    "submission_id",
+    "name",
+    "state",
+    "reason",
+    "config",
+    "out_dir",
+    "progress",
+    "created_at",
+    "started_at",
+    "ended_at",
+    "host_cursor",
+    "generation",
+)
+EVAL_COLUMNS = ("id", "state", "reason", "request", "result", "created_at", "ended_at")
+
+
+def sqlite_path(url: str) -> Path:
+    """The file of a ``sqlite:///path`` URL (relative paths from the working directory)."""
+    prefix = "sqlite:///"
+    if not url.startswith(prefix) or len(url) == len(prefix):
+        raise ValueError(
+            f"database_url must be a sqlite:///PATH URL (the only database supported), got {url!r}"
+        )
+    return Path(url[len(prefix) :])
+
+
+class Store:
+    def __init__(self, url: str) -> None:
+        self.path = sqlite_path(url)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._lock = threading.Lock()
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._db.executescript(SCHEMA)
+
+    @property
+    def journal_mode(self) -> str:
+        with self._lock:
+            return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- runs ------------------------------------------------------------------------------
+    def insert_run(self, row: dict[str, Any]) -> None:
+        cols = [c for c in RUN_COLUMNS if c in row]
+        with self._lock:
+            self._db.execute(
+                f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                [_sql(row[c]) for c in cols],
+            )
+
+    def update_run(self, run_id: str, **fields: Any) -> None:
+        unknown = set(fields) - set(RUN_COLUMNS)
+        if unknown:
+            raise KeyError(f"not run columns: {sorted(unknown)}")
+        sets = ", ".join(f"{k} = ?" for k in fields)
+        with self._lock:
+            self._db.execute(
+                f"UPDATE runs SET {sets} WHERE id = ?", [*map(_sql, fields.values()), run_id]
+            )
+
+    def run(self, run_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return _run_row(row) if row is not None else None
+
+    def run_by_submission(self, submission_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT * FROM runs WHERE submission_id = ?", (submission_id,)
+            ).fetchone()
+        return _run_row(row) if row is not None else None
+
+    def runs(
+        self, *, states: Sequence[str] | None = None, limit: int = 1000, offset: int = 0
+    ) -> tuple[list[dict[str, Any]], int]:
+        """A page of runs, newest first, and how many match in all."""
+        where, args = "", []
+        if states:
+            where = f"WHERE state IN ({', '.join('?' * len(states))})"
+            args = list(states)
+        with self._lock:
+            count = self._db.execute(f"SELECT COUNT(*) FROM runs {where}", args).fetchone()[0]
+            rows = self._db.execute(
+                f"SELECT * FROM runs {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
+                [*args, limit, offset],
+            ).fetchall()
+        return [_run_row(r) for r in rows], int(count)
+
+    # -- items (metric history) ------------------------------------------------------------
+    def append_items(
+        self,
+        run_id: str,
+        items: Iterable[tuple[int, str, int | None, str]],
+        **run_fields: Any,
+    ) -> None:
+        """Store ``(seq, kind, episode, data_json)`` items and update the run, atomically."""
+        sets = ", ".join(f"{k} = ?" for k in run_fields)
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._db.executemany(
+                    "INSERT INTO items (run_id, seq, kind, episode, data) VALUES (?, ?, ?, ?, ?)",
+                    [(run_id, *item) for item in items],
+                )
+                if run_fields:
+                    self._db.execute(
+                        f"UPDATE runs SET {sets} WHERE id = ?",
+                        [*map(_sql, run_fields.values()), run_id],
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def items(self, run_id: str, after: int = 0) -> list[tuple[int, str, int | None, str]]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT seq, kind, episode, data FROM items WHERE run_id = ? AND seq > ? "
+                "ORDER BY seq",
+                (run_id, after),
+            ).fetchall()
+        return [(int(r[0]), str(r[1]), r[2], str(r[3])) for r in rows]
+
+    def drop_episodes_after(self, run_id: str, episode: int) -> int:
+        """Forget episodes past ``episode`` (a resume from a checkpoint replays them)."""
+        with self._lock:
+            cur = self._db.execute(
+                "DELETE FROM items WHERE run_id = ? AND kind = 'episode' AND episode > ?",
+                (run_id, episode),
+            )
+        return int(cur.rowcount)
+
+    def last_seq(self, run_id: str) -> int:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT MAX(seq) FROM items WHERE run_id = ?", (run_id,)
+            ).fetchone()
+        return int(row[0] or 0)
+
+    # -- evaluations -------------------------------------------------------------------------
+    def insert_evaluation(self, row: dict[str, Any]) -> None:
+        cols = [c for c in EVAL_COLUMNS if c in row]
+        with self._lock:
+            self._db.execute(
+                f"INSERT INTO evaluations ({', '.join(cols)}) "
+                f"VALUES ({', '.join('?' * len(cols))})",
+                [_sql(row[c]) for c in cols],
+            )
+
+    def update_evaluation(self, eval_id: str, **fields: Any) -> None:
+        sets = ", ".join(f"{k} = ?" for k in fields)
+        with self._lock:
+            self._db.execute(
+                f"UPDATE evaluations SET {sets} WHERE id = ?",
+                [*map(_sql, fields.values()), eval_id],
+            )
+
+    def evaluation(self, eval_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute("SELECT * FROM evaluations WHERE id = ?", (eval_id,)).fetchone()
+        return _eval_row(row) if row is not None else None
+
+    def evaluations(
+        self, *, limit: int = 1000, offset: int = 0, states: Sequence[str] | None = None
+    ) -> tuple[list[dict[str, Any]], int]:
+        where, args = "", []
+        if states:
+            where = f"WHERE state IN ({', '.join('?' * len(states))})"
+            args = list(states)
+        with self._lock:
+            count = self._db.execute(f"SELECT COUNT(*) FROM evaluations {where}", args).fetchone()
+            rows = self._db.execute(
+                f"SELECT * FROM evaluations {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
+                [*args, limit, offset],
+            ).fetchall()
+        return [_eval_row(r) for r in rows], int(count[0])
+
+
+def _sql(value: Any) -> Any:
+    return json.dumps(value) if isinstance(value, (dict, list)) else value
+
+
+def _run_row(row: sqlite3.Row) -> dict[str, Any]:
+    out = dict(row)
+    out["config"] = json.loads(out["config"])
+    out["progress"] = json.loads(out["progress"] or "{}")
+    return out
+
+
+def _eval_row(row: sqlite3.Row) -> dict[str, Any]:
+    out = dict(row)
+    out["request"] = json.loads(out["request"])
+    out["result"] = json.loads(out["result"]) if out["result"] else None
+    return out

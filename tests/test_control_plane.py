@@ -1,0 +1,332 @@
+"""The control plane end to end on loopback: a real `swarm serve` (embedded Ray, SQLite file).
+
+Submit a run, watch its metrics grow over SSE, scale it, stop it; bad input, the token and
+the path checks; evaluations; Prometheus; the CLI client; and a restart that loses nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+
+import httpx
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from services.cli import main as swarm
+from tests.serving import Server, small_run, sse_events
+
+pytestmark = pytest.mark.slow
+TOKEN = "test-token-123"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = Server(tmp_path_factory.mktemp("cp") / "runs", token=TOKEN).start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture(scope="module")
+def trained(server):
+    """A run that trains while the tests of this module look at it."""
+    return server.submit(small_run(name="watched", episodes=100_000), submission_id="watch-1")
+
+
+def detail_text(r: httpx.Response) -> str:
+    return json.dumps(r.json()["detail"])
+
+
+def test_health_openapi_and_database(server):
+    h = server.get("/healthz").json()
+    assert h["status"] == "ok" and h["ray"] is True
+    assert h["database"] == "wal"
+    db = server.data_dir / "swarm.db"
+    assert db.is_file()
+    assert sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    spec = server.get("/openapi.json").json()
+    # The request body embeds the trainer's RunConfig: the API schema is the trainer's schema.
+    create = spec["components"]["schemas"]["RunCreate"]["properties"]["config"]
+    assert create["$ref"].endswith("/RunConfig")
+    assert "distributed" in spec["components"]["schemas"]["RunConfig"]["properties"]
+
+
+def test_submit_is_idempotent_with_a_location(server, trained):
+    again = server.post(
+        "/runs",
+        json={"config": small_run(name="watched", episodes=100_000), "submission_id": "watch-1"},
+    )
+    assert again.status_code == 200 and again.json()["id"] == trained["id"]
+    assert again.headers["location"] == f"/runs/{trained['id']}"
+    other = server.post(
+        "/runs", json={"config": small_run(name="other"), "submission_id": "watch-1"}
+    )
+    assert other.status_code == 409 and "another config" in other.json()["detail"]
+    page = server.get("/runs", params={"state": ["running", "pending"]}).json()
+    assert trained["id"] in [r["id"] for r in page["data"]]
+
+
+def test_metrics_grow_over_server_sent_events(server, trained):
+    url = f"{server.url}/runs/{trained['id']}/events"
+    events = sse_events(url, until=lambda ev: sum(e[1] == "episode" for e in ev) >= 12)
+    episodes = [d for _, kind, d in events if kind == "episode"]
+    assert len(episodes) >= 12
+    assert [e["episode"] for e in episodes] == list(range(1, len(episodes) + 1))
+    ids = [i for i, _, _ in events]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    first = episodes[0]
+    assert 0.0 <= first["red_win_rate"] <= 1.0 and "red_mean_reward" in first
+    # Resume with Last-Event-ID: the stream goes on right after that id.
+    k = ids[len(ids) // 2]
+    resumed = sse_events(url, headers={"Last-Event-ID": str(k)}, until=lambda ev: len(ev) >= 3)
+    assert resumed[0][0] == k + 1
+    assert resumed[0][2] == next(d for i, _, d in events if i == k + 1)
+    # The history endpoint has the same episodes, filterable by name and episode range.
+    m = server.get(
+        f"/runs/{trained['id']}/metrics",
+        params={"name": "red_win_rate,blue_mean_reward", "start": 3, "end": 7},
+    ).json()
+    assert m["episodes"]["episode"] == [3, 4, 5, 6, 7]
+    assert set(m["episodes"]) == {"episode", "red_win_rate", "blue_mean_reward"}
+    assert m["episodes"]["red_win_rate"] == [episodes[i]["red_win_rate"] for i in range(2, 7)]
+    full = server.get(f"/runs/{trained['id']}/metrics").json()
+    assert {"policy_lag_p95", "env_steps_per_s", "red_samples_per_insert"} <= set(
+        full["throughput"]
+    )
+    assert {"red_alpha", "blue_noise_std", "red_critic_loss", "draw_rate"} <= set(full["episodes"])
+
+
+def test_scale_while_training(server, trained):
+    r = server.post(f"/runs/{trained['id']}/scale", json={"workers": 2})
+    assert r.status_code == 202, r.text
+    run = server.wait_for(trained["id"], lambda x: x["progress"]["workers"] == 2)
+    assert run["progress"]["target_workers"] == 2
+    too_many = server.post(f"/runs/{trained['id']}/scale", json={"workers": 64})
+    assert too_many.status_code == 422
+    assert too_many.json()["detail"][0]["loc"] == ["body", "workers"]
+    assert "between 1 and" in detail_text(too_many)
+    zero = server.post(f"/runs/{trained['id']}/scale", json={"workers": 0})
+    assert zero.status_code == 422 and "workers" in detail_text(zero)
+    r = server.post(f"/runs/{trained['id']}/scale", json={"workers": 1})
+    assert r.status_code == 202
+    server.wait_for(trained["id"], lambda x: x["progress"]["workers"] == 1)
+
+
+def test_prometheus_metrics(server, trained):
+    server.wait_for(trained["id"], lambda x: x["progress"]["episodes"] > 0)
+    text = server.get("/metrics").text
+    families = {f.name: f for f in text_string_to_metric_families(text)}
+    win = [s for s in families["swarm_run_win_rate"].samples if s.labels["run"] == trained["id"]]
+    assert {s.labels["team"] for s in win} == {"red", "blue", "draw"}
+    assert all(0.0 <= s.value <= 1.0 for s in win)
+    assert families["swarm_run_episodes"].type == "counter"
+    assert any(s.name == "swarm_run_episodes_total" for s in families["swarm_run_episodes"].samples)
+    running = [s for s in families["swarm_runs"].samples if s.labels["state"] == "running"]
+    assert running[0].value >= 1
+    assert "episode=" not in text
+
+
+def test_changes_need_the_token(server, trained):
+    for path, body in (
+        ("/runs", {"config": small_run()}),
+        (f"/runs/{trained['id']}/stop", None),
+        (f"/runs/{trained['id']}/scale", {"workers": 1}),
+        ("/evaluations", {"policy_a": {"kind": "scripted"}, "policy_b": {"kind": "scripted"}}),
+    ):
+        r = server.post(path, json=body, auth=False)
+        assert r.status_code == 401, (path, r.text)
+        wrong = server.post(path, json=body, auth=False, headers={"Authorization": "Bearer nope"})
+        assert wrong.status_code == 401
+    assert server.get("/runs").status_code == 200  # reading needs no token
+    assert server.run(trained["id"])["state"] == "running"
+
+
+def test_bad_input_names_the_field_and_range(server):
+    cases = [
+        (small_run(scenario={"n_red": 0, "n_blue": 2}), "n_red", "between 1 and"),
+        ({**small_run(), "red": {"kind": "qmix"}}, "kind", "'maddpg', 'masac'"),
+        (small_run(workers=40), "workers", "between 1 and"),
+        (small_run(episodes=0), "episodes", "between 1 and"),
+        ({**small_run(), "bogus": 1}, "bogus", "Extra inputs"),
+        (
+            {**small_run(), "red": {"kind": "frozen", "checkpoint": "/etc/passwd"}},
+            "checkpoint",
+            "inside the server's runs folder",
+        ),
+        (
+            {**small_run(), "red": {"kind": "frozen", "checkpoint": "../../x/ckpt-00000001.pt"}},
+            "checkpoint",
+            "inside the server's runs folder",
+        ),
+    ]
+    before = server.get("/runs").json()["count"]
+    for config, field, words in cases:
+        r = server.post("/runs", json={"config": config})
+        assert r.status_code == 422, (field, r.text)
+        text = detail_text(r)
+        assert field in text and words in text, text
+    r = server.post("/runs", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    assert server.get("/runs").json()["count"] == before  # nothing stored
+    for method, path in (
+        ("GET", "/runs/nosuchrun"),
+        ("GET", "/runs/nosuchrun/metrics"),
+        ("GET", "/runs/nosuchrun/events"),
+        ("GET", "/runs/nosuchrun/checkpoints"),
+        ("POST", "/runs/nosuchrun/stop"),
+        ("GET", "/evaluations/nosuch"),
+    ):
+        r = httpx.request(method, server.url + path, headers=server.headers, timeout=30)
+        assert r.status_code == 404 and "not found" in r.text, (path, r.text)
+    assert server.get("/runs", params={"limit": 0}).status_code == 422
+    assert server.get("/runs", params={"state": "sleeping"}).status_code == 422
+
+
+def test_metric_filters_are_checked(server, trained):
+    r = server.get(f"/runs/{trained['id']}/metrics", params={"name": "win"})
+    assert r.status_code == 422 and "unknown metric 'win'" in detail_text(r)
+    r = server.get(f"/runs/{trained['id']}/metrics", params={"start": 9, "end": 3})
+    assert r.status_code == 422 and "start" in detail_text(r)
+
+
+def test_stop_then_files_and_replays(server, trained):
+    server.wait_for(trained["id"], lambda x: x["progress"]["episodes"] >= 45, timeout=240)
+    r = server.post(f"/runs/{trained['id']}/stop")
+    assert r.status_code == 202
+    run = server.wait_for(trained["id"], lambda x: x["state"] == "stopped", timeout=120)
+    assert run["ended_at"] is not None
+    assert server.post(f"/runs/{trained['id']}/stop").status_code == 409
+    assert server.post(f"/runs/{trained['id']}/scale", json={"workers": 1}).status_code == 409
+    ckpts = server.get(f"/runs/{trained['id']}/checkpoints").json()["data"]
+    assert ckpts and ckpts[0]["name"].startswith("ckpt-")
+    got = server.get(ckpts[0]["url"])
+    on_disk = server.data_dir / trained["id"] / "checkpoints" / ckpts[0]["name"]
+    assert got.status_code == 200 and got.content == on_disk.read_bytes()
+    # Downloads never leave the run's folder.
+    for name in ("..%2F..%2Fswarm.db", "%2E%2E%2Fconfig.json", "ckpt-99999999.pt", "config.json"):
+        r = server.get(f"/runs/{trained['id']}/checkpoints/{name}")
+        assert r.status_code == 404, (name, r.status_code)
+    listed = server.get(f"/runs/{trained['id']}/replays").json()
+    n = listed["episodes"][0]
+    rj = server.get(f"/runs/{trained['id']}/replays/{n}", params={"format": "json"})
+    assert rj.status_code == 200
+    replay = rj.json()
+    assert replay["n_red"] == 2 and len(replay["pos"]) == replay["steps"] + 1
+    acmi = server.get(f"/runs/{trained['id']}/replays/{n}")
+    assert acmi.status_code == 200 and acmi.text.startswith("FileType=text/acmi/tacview")
+    gif = server.get(f"/runs/{trained['id']}/replays/{n}", params={"format": "gif"})
+    assert gif.status_code == 200 and gif.content[:6] in (b"GIF87a", b"GIF89a")
+    assert server.get(f"/runs/{trained['id']}/replays/3").status_code == 404
+    bad = server.get(f"/runs/{trained['id']}/replays/{n}", params={"format": "exe"})
+    assert bad.status_code == 422 and "acmi, gif, json" in detail_text(bad)
+
+
+def test_evaluations(server, trained):
+    scripted = server.post(
+        "/evaluations",
+        json={
+            "policy_a": {"kind": "scripted", "name": "greedy"},
+            "policy_b": {"kind": "scripted", "name": "random"},
+            "episodes": 10,
+            "seeds": [0, 1],
+            "scenario": {"n_red": 2, "n_blue": 2, "max_steps": 30},
+        },
+    )
+    assert scripted.status_code == 202, scripted.text
+    assert scripted.headers["location"] == f"/evaluations/{scripted.json()['id']}"
+    trained_vs = server.post(
+        "/evaluations",
+        json={
+            "policy_a": {"kind": "checkpoint", "run_id": trained["id"], "team": "blue"},
+            "policy_b": {"kind": "scripted", "name": "random"},
+            "episodes": 10,
+        },
+    )
+    assert trained_vs.status_code == 202, trained_vs.text
+    for ev in (scripted.json(), trained_vs.json()):
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline:
+            got = server.get(f"/evaluations/{ev['id']}").json()
+            if got["state"] != "running":
+                break
+            time.sleep(0.5)
+        assert got["state"] == "succeeded", got
+        total = got["result"]["total"]
+        assert total["wins"] + total["draws"] + total["losses"] == got["request"][
+            "episodes"
+        ] * 2 * len(got["request"]["seeds"])
+        lo, hi = total["win_rate_ci95"]
+        assert 0.0 <= lo <= total["win_rate"] <= hi <= 1.0
+    bad = server.post(
+        "/evaluations",
+        json={
+            "policy_a": {"kind": "checkpoint", "run_id": trained["id"], "team": "red"},
+            "policy_b": {"kind": "scripted"},
+            "scenario": {"n_red": 3, "n_blue": 3},
+        },
+    )
+    assert bad.status_code == 422 and "scenario" in detail_text(bad)
+    unknown = server.post(
+        "/evaluations",
+        json={"policy_a": {"kind": "checkpoint", "run_id": "nosuchrun"}, "policy_b": {}},
+    )
+    assert unknown.status_code == 422
+
+
+def test_cli_client(server, trained, capsys):
+    common = ["--server", server.url, "--token", TOKEN]
+    assert swarm(["runs", *common]) == 0
+    out = capsys.readouterr().out
+    assert trained["id"] in out and "stopped" in out
+    assert swarm(["status", trained["id"], *common]) == 0
+    assert "episode" in capsys.readouterr().out
+    assert (
+        swarm(
+            [
+                "submit",
+                "--preset",
+                "masac-vs-maddpg",
+                "--episodes",
+                "10",
+                "--workers",
+                "40",
+                *common,
+            ]
+        )
+        == 2
+    )
+    assert "workers" in capsys.readouterr().err
+    assert swarm(["stop", "nosuchrun", *common]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert swarm(["runs", "--server", "http://127.0.0.1:9"]) == 1
+
+
+def test_restart_loses_nothing(server, trained, tmp_path):
+    # A second run is left training across the restart: it is suspended with a checkpoint
+    # and resumed when the control plane comes back.
+    cfg = tmp_path / "run.json"
+    cfg.write_text(json.dumps(small_run(name="across", episodes=150)))
+    assert swarm(["submit", str(cfg), "--server", server.url, "--token", TOKEN]) == 0
+    across = server.get("/runs", params={"limit": 1}).json()["data"][0]
+    assert across["name"] == "across"
+    server.wait_for(across["id"], lambda x: x["progress"]["episodes"] >= 10)
+    before_runs = {r["id"]: r["state"] for r in server.get("/runs").json()["data"]}
+    before_hist = server.get(f"/runs/{trained['id']}/metrics").json()
+    server.restart()
+    after_runs = {r["id"]: r["state"] for r in server.get("/runs").json()["data"]}
+    assert after_runs == before_runs
+    assert server.get(f"/runs/{trained['id']}/metrics").json() == before_hist
+    done = server.wait_for(across["id"], lambda x: x["state"] == "succeeded", timeout=300)
+    assert done["progress"]["episodes"] == 150
+    eps = server.get(f"/runs/{across['id']}/metrics", params={"name": "env_steps"}).json()
+    assert eps["episodes"]["episode"] == list(range(1, 151))  # no gap, no double
+    logs = [
+        d["text"]
+        for _, kind, d in sse_events(f"{server.url}/runs/{across['id']}/events")
+        if kind == "log"
+    ]
+    assert any("resumed from the checkpoint" in t for t in logs), logs
+    assert swarm(["watch", across["id"], "--server", server.url]) == 0

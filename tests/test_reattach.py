@@ -1,0 +1,50 @@
+"""A control plane on a real Ray cluster (`ray start --head`) dies and comes back: its run
+kept training on Ray, is reattached, keeps reporting, and ends with an exact history."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.serving import Server, ray_env, sigkill, small_run, sse_events, start_head, stop_ray
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    import ray
+
+    ray.shutdown()
+    env = ray_env()
+    try:
+        yield start_head(2, env)
+    finally:
+        stop_ray(env)
+
+
+def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, tmp_path):
+    server = Server(tmp_path / "runs", ray_address=cluster).start()
+    try:
+        run = server.submit(small_run(name="outlives", episodes=300, checkpoint_every=0))
+        server.wait_for(run["id"], lambda r: r["progress"]["episodes"] >= 20)
+        sigkill(server)  # no shutdown at all: the run's host lives on in the cluster
+        server.start()
+        seen = server.run(run["id"])
+        assert seen["state"] == "running"
+        later = server.wait_for(
+            run["id"], lambda r: r["progress"]["episodes"] > seen["progress"]["episodes"]
+        )
+        assert later["state"] == "running"
+        done = server.wait_for(run["id"], lambda r: r["state"] == "succeeded", timeout=300)
+        assert done["progress"]["episodes"] == 300
+        m = server.get(f"/runs/{run['id']}/metrics", params={"name": "env_steps"}).json()
+        assert m["episodes"]["episode"] == list(range(1, 301))  # none lost, none twice
+        logs = [
+            d["text"]
+            for _, kind, d in sse_events(f"{server.url}/runs/{run['id']}/events")
+            if kind == "log"
+        ]
+        assert any("reattached" in t for t in logs), logs
+        assert not any("resumed" in t for t in logs), logs
+    finally:
+        server.stop()
