@@ -8,7 +8,7 @@ BENCH_STAMP := $(VENV)/.installed-bench
 BROWSER_STAMP := $(VENV)/.installed-browser
 PYTEST_ARGS ?=
 
-.PHONY: install install-bench run test lint bench replay clean
+.PHONY: install install-bench install-browser run serve test lint bench replay clean
 
 install: $(STAMP)
 
@@ -28,17 +28,33 @@ $(BENCH_STAMP): $(STAMP)
 
 install-bench: $(BENCH_STAMP)
 
-# The main job on the embedded default: a short MASAC-vs-MADDPG run through the Ray pipeline
-# (an embedded local Ray starts by itself), in a new folder under runs/ each time.
+# The dashboard's browser test drives Debian's Chromium through its ChromeDriver.
+$(BROWSER_STAMP): $(STAMP)
+	@if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
+		SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+		( $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+			$$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null ) \
+		|| echo "warning: could not install chromium and chromium-driver: the dashboard test will be skipped"; \
+	fi
+	touch $(BROWSER_STAMP)
+
+install-browser: $(BROWSER_STAMP)
+
+# The main job on the embedded default: the control plane (HTTP API and dashboard, embedded
+# local Ray, SQLite in runs/swarm.db) with a short 5v5 MASAC-vs-MADDPG demo run submitted
+# through its API; it prints the dashboard's address and stops when the demo run ends.
 run: install
-	$(VENV)/bin/swarm train --preset masac-vs-maddpg --episodes 200 \
-		--out runs/demo-$$(date +%Y%m%d-%H%M%S)
+	$(VENV)/bin/swarm serve --demo --exit-after-demo
+
+# The control plane until Ctrl-C (which suspends running runs; the next start resumes them).
+serve: install
+	$(VENV)/bin/swarm serve
 
 # A scripted 5v5 battle's replay (Tacview ACMI and GIF) under replays/.
 replay: install
 	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 3 --out replays
 
-test: install
+test: install $(BROWSER_STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: install

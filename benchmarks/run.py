@@ -21,6 +21,7 @@ BENCHMARKS = {
     "networks": "benchmarks.bench_networks",
     "learner": "benchmarks.bench_learner",
     "ray": "benchmarks.bench_ray",
+    "api": "benchmarks.bench_api",
 }
 
 

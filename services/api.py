@@ -25,7 +25,6 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 
 from services.manager import (
-    FINAL_STATES,
     METRICS,
     REPLAY_FORMATS,
     Conflict,
@@ -251,13 +250,13 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
             quiet = 0.0
             yield b"retry: 1000\n\n"
             while True:
-                items = m.events_after(run_id, cursor)
+                items, ended = m.events_after(run_id, cursor)
                 for seq, kind, data in items:
                     yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n".encode()
                     cursor = seq
                 if items:
                     quiet = 0.0
-                elif m.get(run_id)["state"] in FINAL_STATES and not m.events_after(run_id, cursor):
+                elif ended:  # the state item comes last: everything was sent
                     yield b"event: end\ndata: {}\n\n"
                     return
                 if await request.is_disconnected():

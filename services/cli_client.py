@@ -127,7 +127,7 @@ def _submit_arguments(p: argparse.ArgumentParser) -> None:
     _client_arguments(p)
 
 
-@command("submit", help="submit a training run to the control plane", add_arguments=_submit_arguments)
+@command("submit", help="submit a training run to a control plane", add_arguments=_submit_arguments)
 @_guarded
 def submit(args: argparse.Namespace) -> int:
     """Submit a run (a RunConfig file or a preset, with overrides) and print its id."""
@@ -236,7 +236,7 @@ def events(args: argparse.Namespace, run_id: str, after: int = 0) -> Iterator[tu
             if reply.status_code >= 400:
                 reply.read()
                 raise Refused(f"{reply.status_code}: {_detail_text(reply.json())}")
-            kind, data = "message", []
+            kind, data = "message", list[str]()
             for line in reply.iter_lines():
                 if line == "":
                     if data:

@@ -150,6 +150,7 @@ class RunCoordinator:
         self.pending_states: dict[str, dict[str, Any]] | None = None
         self.next_checkpoint = self._next_checkpoint_at()
         self.lags: deque[int] = deque(maxlen=20_000)
+        self.reported_at: list[float] = []  # wall clock each episode left its worker
         self.episodes_by_worker: dict[int, int] = {}
         self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
         self.events: list[str] = []
@@ -211,11 +212,16 @@ class RunCoordinator:
 
     def since(
         self, episodes: int, throughput: int, events: int
-    ) -> tuple[list[EpisodeRecord], list[dict[str, float]], list[str]]:
-        """Episode records, throughput rows and events past the given counts (for observers)."""
+    ) -> tuple[list[EpisodeRecord], list[float], list[dict[str, float]], list[str]]:
+        """For observers: episode records past the given counts with the wall-clock time each
+        left its worker (NaN for episodes restored from a checkpoint), throughput rows and
+        events."""
         with self._lock:
+            restored = len(self.log.history) - len(self.reported_at)
             return (
                 self.log.history[episodes:],
+                [math.nan] * max(0, restored - episodes)
+                + self.reported_at[max(0, episodes - restored) :],
                 self.throughput[throughput:],
                 self.events[events:],
             )
@@ -433,6 +439,7 @@ class RunCoordinator:
                 ep = ep if isinstance(ep, EpisodeResult) else EpisodeResult(**ep)
                 if self.log.add(ep, self.env_steps, self.last_metrics) is not None:
                     accepted += 1
+                    self.reported_at.append(float(out.get("reported_at", math.nan)))
             self.episodes_by_worker[out["worker"]] = (
                 self.episodes_by_worker.get(out["worker"], 0) + accepted
             )

@@ -53,13 +53,16 @@ from services.store import Store
 
 STATES = ("pending", "running", "succeeded", "failed", "stopped")
 FINAL_STATES = ("succeeded", "failed", "stopped")
-# Episode series: the records' fields, plus each team's reward averaged over the run's window.
+# Episode series: the records' fields, each team's reward averaged over the run's window, and
+# when the episode was reported.
 EPISODE_METRICS = tuple(c for c in EPISODE_COLUMNS if c != "episode") + (
     "red_mean_reward",
     "blue_mean_reward",
+    "reported_at",  # Unix time the episode left its rollout worker
 )
 THROUGHPUT_METRICS = tuple(c for c in THROUGHPUT_COLUMNS if c != "episodes")
 METRICS = EPISODE_METRICS + THROUGHPUT_METRICS
+LOGS_IN_METRICS = 500  # the latest log and state items sent with a metrics reply
 REPLAY_FORMATS = {"acmi": "text/plain", "gif": "image/gif", "json": "application/json"}
 
 
@@ -105,6 +108,8 @@ class RunView:
     episodes: dict[str, list[Any]] = field(default_factory=dict)
     throughput: dict[str, list[Any]] = field(default_factory=dict)
     recent: dict[str, deque[float]] = field(default_factory=dict)
+    logs: list[dict[str, Any]] = field(default_factory=list)  # log and state items
+    state: str | None = None  # the latest state item's
     replies: dict[tuple[Any, ...], bytes] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -129,6 +134,11 @@ class RunView:
                     self.recent[team].append(float(r))
             for m in EPISODE_METRICS:
                 self.episodes[m].append(rec.get(m))
+        elif kind in ("log", "state"):
+            item = json.loads(data)
+            self.logs.append({"seq": seq, "kind": kind, **item})
+            if kind == "state":
+                self.state = item["state"]
         elif kind == "throughput":
             row = json.loads(data)
             self.throughput["episode"].append(row.get("episodes"))
@@ -255,6 +265,15 @@ class RunManager:
                 values[team]["checkpoint"] = str(self._frozen_path(team, cfg.checkpoint))
         return RunConfig.model_validate(values)
 
+    def _resolved(self, run: RunConfig) -> dict[str, Any]:
+        """The config as stored: frozen checkpoints as absolute paths (when they resolve)."""
+        values = run.model_dump(mode="json")
+        for team in ("red", "blue"):
+            cfg = run.team(team)
+            if isinstance(cfg, FrozenTeam):
+                values[team]["checkpoint"] = str((self.data_dir / cfg.checkpoint).resolve())
+        return values
+
     def _frozen_path(self, team: str, checkpoint: str) -> Path:
         path = (self.data_dir / checkpoint).resolve()
         if not path.is_relative_to(self.data_dir) or not re.fullmatch(
@@ -276,7 +295,7 @@ class RunManager:
         if submission_id is not None:
             old = self.store.run_by_submission(submission_id)
             if old is not None:
-                if old["config"] != run.model_dump(mode="json"):
+                if old["config"] not in (run.model_dump(mode="json"), self._resolved(run)):
                     raise Conflict(
                         f"submission_id {submission_id!r} was used for run {old['id']} with "
                         "another config"
@@ -324,11 +343,11 @@ class RunManager:
         row = self.get(run_id)
         if row["state"] in FINAL_STATES:
             raise Conflict(f"run {run_id} has already ended ({row['state']})")
-        with self._lock:
+        with self._lock:  # the poller admits runs under the same lock
             host = self.hosts.get(run_id)
-        if host is None:  # pending: it never started
-            self._finish(run_id, "stopped", "stopped before it started")
-        else:
+            if host is None:  # pending: it never starts
+                self._finish(run_id, "stopped", "stopped before it started")
+        if host is not None:
             ray.get(host.stop.remote(), timeout=30)
             self._add_log(run_id, "stop requested")
         self._wake.set()
@@ -396,7 +415,11 @@ class RunManager:
                 full = len(self.hosts) >= self.settings.max_active_runs
             if full or busy + need > self.cluster_cpus() + 1e-9:
                 return  # first come, first served: later runs wait behind this one
-            self._launch(row["id"], run, Path(row["out_dir"]), int(row["generation"]))
+            with self._lock:
+                now = self.store.run(row["id"])
+                if now is None or now["state"] != "pending":  # stopped meanwhile
+                    continue
+                self._launch(row["id"], run, Path(row["out_dir"]), int(row["generation"]))
 
     def _launch(
         self, run_id: str, run: RunConfig, out_dir: Path, generation: int, resume: bool = False
@@ -524,9 +547,11 @@ class RunManager:
                 self.views.popitem(last=False)
             return view
 
-    def events_after(self, run_id: str, after: int) -> list[tuple[int, str, str]]:
+    def events_after(self, run_id: str, after: int) -> tuple[list[tuple[int, str, str]], bool]:
+        """Items past ``after``, and whether the run has ended (nothing more will come)."""
         with self._lock:
-            return self._view(run_id).after(after)
+            view = self._view(run_id)
+            return view.after(after), view.state in FINAL_STATES
 
     def metrics(
         self,
@@ -555,6 +580,7 @@ class RunManager:
                 "last_event_id": view.last_seq,
                 "episodes": _columns(view.episodes, wanted, start, end),
                 "throughput": _columns(view.throughput, wanted, start, end),
+                "logs": view.logs[-LOGS_IN_METRICS:],
             }
             reply = dumps(body).encode()
             view.replies[key] = reply

@@ -104,4 +104,5 @@ class RolloutWorker:
             "versions": dict(self.versions),
             "step_s": step_s,
             "call_s": time.perf_counter() - t0,
+            "reported_at": time.time(),  # wall clock: when these episodes left the worker
         }

@@ -124,13 +124,19 @@ class RunHost:
         }
 
     def _collect(self) -> None:
-        episodes, rows, events = self.coordinator.since(*self._cursors)
+        episodes, reported, rows, events = self.coordinator.since(*self._cursors)
         with self._lock:
             self._cursors[0] += len(episodes)
             self._cursors[1] += len(rows)
             self._cursors[2] += len(events)
             for kind, payloads in (
-                ("episode", [asdict(r) for r in episodes]),
+                (
+                    "episode",
+                    [
+                        {**asdict(r), "reported_at": t}
+                        for r, t in zip(episodes, reported, strict=True)
+                    ],
+                ),
                 ("throughput", rows),
                 ("log", [{"text": e} for e in events]),
             ):

@@ -160,7 +160,8 @@ def sse_events(
         assert reply.status_code == 200, reply.read()
         assert reply.headers["content-type"].startswith("text/event-stream")
         eid: int | None = None
-        kind, data = "message", []
+        kind = "message"
+        data: list[str] = []
         for line in reply.iter_lines():
             if line == "":
                 if data:

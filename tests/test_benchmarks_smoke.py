@@ -59,3 +59,17 @@ def test_missing_peers_message(monkeypatch, capsys, tmp_path) -> None:
     report = json.loads(out.read_text())["env"]
     assert len(report["missing"]) == 2 and all("make bench" in m for m in report["missing"])
     assert "adapter" in [r["id"] for r in report["rows"]]
+
+
+@pytest.mark.slow
+def test_api_benchmark_report() -> None:
+    from benchmarks import bench_api
+
+    report = bench_api.run(2.0, 0.0, clients=4, rounds=2, min_episodes=1)
+    assert set(report["loads"]) == {"poll_whole", "poll_ranges", "flood_whole", "flood_ranges"}
+    for load in report["loads"].values():
+        assert load["requests"] == 8 and load["errors"] == 0
+        assert load["latency_ms"]["p50"] > 0 and load["reply_bytes"] > 0
+    assert report["reply_build"]["items"] > 0 and report["reply_build"]["ratio"] > 0
+    text = bench_api.format_report(report)
+    assert "SSE" in text and "reply build" in text

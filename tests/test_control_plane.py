@@ -97,6 +97,9 @@ def test_metrics_grow_over_server_sent_events(server, trained):
         full["throughput"]
     )
     assert {"red_alpha", "blue_noise_std", "red_critic_loss", "draw_rate"} <= set(full["episodes"])
+    states = [x["state"] for x in full["logs"] if x["kind"] == "state"]
+    assert states[:2] == ["pending", "running"]
+    assert all(0 < t < time.time() + 1 for t in full["episodes"]["reported_at"])
 
 
 def test_scale_while_training(server, trained):

@@ -6,15 +6,12 @@
 from __future__ import annotations
 
 import json
-import os
-import socket
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-BIN = Path(sys.executable).parent
+from tests.serving import BIN, free_port, ray_cli, ray_env, stop_ray
+
 RUN = {
     "name": "two-node",
     "scenario": {"n_red": 2, "n_blue": 2, "max_steps": 30},
@@ -31,23 +28,12 @@ RUN = {
 }
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def ray_cli(*args: str, env: dict[str, str]) -> None:
-    subprocess.run([str(BIN / "ray"), *args], check=True, env=env, capture_output=True, timeout=180)
-
-
 @pytest.fixture(scope="module")
 def two_nodes(tmp_path_factory):
     import ray
 
     ray.shutdown()  # this process must not hold an embedded Ray of its own
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    env.pop("RAY_ADDRESS", None)
+    env = ray_env()
     port = free_port()
     address = f"127.0.0.1:{port}"
     common = ["--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
@@ -79,7 +65,7 @@ def two_nodes(tmp_path_factory):
         )
         yield address, env
     finally:
-        subprocess.run([str(BIN / "ray"), "stop", "--force"], env=env, capture_output=True)
+        stop_ray(env)
 
 
 def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_nodes, tmp_path):

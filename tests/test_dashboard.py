@@ -1,0 +1,141 @@
+"""The dashboard in a real headless Chromium against a real ``swarm serve`` on loopback.
+
+It loads, shows a run, its win-rate plot gains points while the run trains, a refused
+request's detail is shown, a checkpoint's replay plays, and its Stop button stops the run;
+the browser logs no JavaScript error meanwhile.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.serving import Server, small_run
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+# Long enough to still be training while the browser looks; stopped at the end.
+DASH_RUN = small_run(name="dash <run>", episodes=3000, checkpoint_every=20)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[Server]:
+    srv = Server(tmp_path / "runs")
+    try:
+        yield srv.start()
+    finally:
+        srv.stop()  # SIGINT: the server suspends what still runs, then exits
+
+
+@pytest.fixture
+def browser(tmp_path: Path) -> Iterator[Any]:
+    if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
+        pytest.skip("needs /usr/bin/chromium and /usr/bin/chromedriver: `make test` installs them")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1400,1000",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+def wait_until(check: Any, timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = check()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def points(driver: Any, chart: str) -> int:
+    return int(driver.find_element("id", chart).get_attribute("data-points"))
+
+
+def row_text(driver: Any, run_id: str) -> str | None:
+    """The run's row as text, read in one go: the table is rebuilt every refresh."""
+    css = f'#runs tr[data-run-id="{run_id}"]'
+    return driver.execute_script(  # type: ignore[no-any-return]
+        "const row = document.querySelector(arguments[0]); return row && row.innerText", css
+    )
+
+
+def frame(driver: Any) -> int:
+    return int(driver.find_element("id", "replay-frame").text.split("/")[0])
+
+
+def js_errors(driver: Any) -> list[str]:
+    """SEVERE console entries, less the 422 the test provokes on purpose (and favicons)."""
+    out = []
+    for entry in driver.get_log("browser"):
+        text = entry["message"]
+        expected = "/scale" in text and "422" in text
+        if entry["level"] == "SEVERE" and not expected and "favicon" not in text:
+            out.append(text)
+    return out
+
+
+def test_dashboard_follows_scales_replays_and_stops_a_run(server: Server, browser: Any) -> None:
+    run_id = server.submit(DASH_RUN)["id"]
+    browser.get(f"{server.url}/#run={run_id}")
+    assert browser.title == "UAV swarm training"
+
+    # The run's row, with its name (inserted as text, not markup) and state.
+    assert "dash <run>" in wait_until(lambda: row_text(browser, run_id), 20, "the run's row")
+    wait_until(lambda: "running" in (row_text(browser, run_id) or ""), 60, "the run running")
+
+    # The win-rate plot grows while the run trains (history first, then the event stream).
+    first = wait_until(lambda: points(browser, "plot-win"), 60, "win-rate points")
+    time.sleep(3)
+    wait_until(lambda: points(browser, "plot-win") > first, 30, "the win-rate plot to grow")
+    wait_until(lambda: points(browser, "plot-throughput"), 30, "throughput points")
+
+    # A refused request shows the API's detail.
+    workers = browser.find_element("id", "scale-workers")
+    workers.clear()
+    workers.send_keys("0")
+    browser.find_element("id", "scale-button").click()
+    message = browser.find_element("id", "message")
+    wait_until(lambda: "workers" in message.text, 10, "the 422 detail")
+    assert message.get_attribute("class") == "error"
+
+    # A checkpoint's replay plays: the frame counter advances.
+    wait_until(
+        lambda: browser.find_elements("css selector", "#replay-episode option"), 60, "a checkpoint"
+    )
+    browser.find_element("id", "replay-play").click()
+    wait_until(lambda: frame(browser) >= 10, 60, "the replay to advance")
+    assert browser.find_element("id", "replay-acmi").get_attribute("href").endswith("format=acmi")
+
+    # Stop.
+    browser.find_element("id", "stop-button").click()
+    server.wait_for(run_id, lambda r: r["state"] == "stopped", timeout=60)
+    state = browser.find_element("id", "run-state")
+    wait_until(lambda: state.text == "stopped", 10, "the page to show the run stopped")
+
+    assert js_errors(browser) == []
