@@ -302,6 +302,8 @@ def test_cli_client(server, trained, capsys):
         == 2
     )
     assert "workers" in capsys.readouterr().err
+    assert swarm(["scale", trained["id"], "2", *common]) == 2  # it has ended: 409
+    assert "only a running run" in capsys.readouterr().err
     assert swarm(["stop", "nosuchrun", *common]) == 2
     assert "not found" in capsys.readouterr().err
     assert swarm(["runs", "--server", "http://127.0.0.1:9"]) == 1

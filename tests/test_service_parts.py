@@ -1,0 +1,87 @@
+"""The control plane's parts without a server: settings, the SQLite store, the run view."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections import deque
+
+import pytest
+from pydantic import ValidationError
+
+from services.cli import main as swarm
+from services.manager import RunView, mean_rewards
+from services.settings import ServiceSettings, is_loopback
+from services.store import Store
+
+
+def test_binding_beyond_loopback_needs_a_token(capsys):
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("10.1.2.3")
+    with pytest.raises(ValueError, match="set a token"):
+        ServiceSettings(host="0.0.0.0").check_exposure()
+    ServiceSettings(host="0.0.0.0", token="long-enough-token").check_exposure()
+    assert swarm(["serve", "--host", "0.0.0.0", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--host" in err and "set a token" in err
+
+
+def test_settings_refuse_bad_values_by_name(monkeypatch, capsys):
+    with pytest.raises(ValidationError, match="sqlite:///PATH"):
+        ServiceSettings(database_url="postgresql://db/swarm")
+    with pytest.raises(ValidationError, match="at least 8"):
+        ServiceSettings(token="short")
+    monkeypatch.setenv("SWARM_PORT", "70000")
+    with pytest.raises(ValidationError, match="port"):
+        ServiceSettings()
+    monkeypatch.delenv("SWARM_PORT")
+    monkeypatch.setenv("SWARM_MAX_ACTIVE_RUNS", "2")
+    assert ServiceSettings().max_active_runs == 2
+    assert swarm(["serve", "--database-url", "mysql://x"]) == 2
+    assert "--database-url" in capsys.readouterr().err
+
+
+def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
+    url = f"sqlite:///{tmp_path / 'db' / 'swarm.db'}"
+    store = Store(url)
+    assert store.journal_mode == "wal"
+    store.insert_run(
+        {
+            "id": "abc",
+            "submission_id": "k1",
+            "name": "n",
+            "state": "pending",
+            "config": {"episodes": 3},
+            "out_dir": str(tmp_path / "abc"),
+            "created_at": 1.0,
+        }
+    )
+    items = [(1, "state", None, '{"state": "pending"}')]
+    items += [(i + 2, "episode", i + 1, json.dumps({"episode": i + 1})) for i in range(3)]
+    store.append_items("abc", items, state="running", progress={"episodes": 3})
+    with pytest.raises(sqlite3.IntegrityError):  # item numbers are unique per run
+        store.append_items("abc", [(2, "log", None, "{}")], state="failed")
+    row = store.run("abc")
+    assert row["state"] == "running" and row["progress"] == {"episodes": 3}  # rolled back
+    assert store.run_by_submission("k1")["id"] == "abc"
+    assert [s for s, *_ in store.items("abc", after=2)] == [3, 4]
+    assert store.drop_episodes_after("abc", 1) == 2
+    assert [e for _, kind, e, _ in store.items("abc") if kind == "episode"] == [1]
+    store.close()
+    again = Store(url)  # a restart reads the same file
+    assert again.runs(states=["running"])[1] == 1 and again.last_seq("abc") == 2
+
+
+def test_run_view_columns_and_window_mean_rewards():
+    view = RunView(window=2)
+    recent = {t: deque(maxlen=2) for t in ("red", "blue")}
+    for i, (r, b) in enumerate([(1.0, -1.0), (3.0, 1.0), (5.0, float("nan"))], start=1):
+        rec = {"episode": i, "red_return": r, "blue_return": b}
+        rec |= mean_rewards(rec, recent)
+        view.add(i, "episode", json.dumps(rec).replace("NaN", "null"))
+    assert view.episodes["episode"] == [1, 2, 3]
+    assert view.episodes["red_mean_reward"] == [1.0, 2.0, 4.0]  # window of 2
+    assert view.episodes["blue_mean_reward"] == [-1.0, 0.0, 0.0]  # NaN returns skipped
+    view.add(4, "state", '{"state": "stopped", "reason": null}')
+    assert view.state == "stopped" and view.logs[-1]["kind"] == "state"
+    assert [s for s, *_ in view.after(2)] == [3, 4]
