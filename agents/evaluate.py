@@ -115,17 +115,29 @@ class EvalResult:
 
 def play(red: Policy, blue: Policy, cfg: ScenarioConfig, episodes: int, seed: int) -> np.ndarray:
     """Outcomes (episodes, 2) of ``episodes`` battles played at once to their end."""
+    return play_battles(red, blue, cfg, episodes, seed)[0]
+
+
+def play_battles(
+    red: Policy, blue: Policy, cfg: ScenarioConfig, episodes: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outcomes (episodes, 2) int8 and team returns (episodes, 2) float64 of ``episodes``
+    battles played at once to their end; a team's return sums its UAVs' rewards."""
     rng = np.random.default_rng(seed)
     state = core.reset(cfg, np.random.default_rng([seed, 7]), episodes)
     results = np.zeros((episodes, 2), dtype=np.int8)
+    returns = np.zeros((episodes, 2), dtype=np.float64)
     live = np.arange(episodes)
     while live.size:
         actions = joint_actions(state, cfg, red, blue, rng)
         state, res = core.step(state, actions, cfg, autoreset=False)
+        reward = res.reward.astype(np.float64)
+        returns[live, 0] += reward[:, : cfg.n_red].sum(axis=1)
+        returns[live, 1] += reward[:, cfg.n_red :].sum(axis=1)
         results[live[res.done]] = res.outcome[res.done]
         keep = ~res.done
         live, state = live[keep], state.take(keep)
-    return results
+    return results, returns
 
 
 def _tally(outcomes: np.ndarray) -> Tally:
