@@ -139,7 +139,7 @@ def rate(table: PayoffTable) -> list[Rating]:
             if k >= len(seq):
                 continue
             a, b = table.names[i], table.names[j]
-            ranks = {1: [0, 1], 0: [0, 0], -1: [1, 0]}[seq[k]]
+            ranks = {1: [0.0, 1.0], 0: [0.0, 0.0], -1: [1.0, 0.0]}[seq[k]]
             [[ra], [rb]] = model.rate([[ratings[a]], [ratings[b]]], ranks=ranks)
             ratings[a], ratings[b] = ra, rb
     out = [Rating(name, float(r.mu), float(r.sigma)) for name, r in ratings.items()]

@@ -22,6 +22,7 @@ BENCHMARKS = {
     "learner": "benchmarks.bench_learner",
     "ray": "benchmarks.bench_ray",
     "api": "benchmarks.bench_api",
+    "crossplay": "benchmarks.bench_crossplay",
 }
 
 

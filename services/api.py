@@ -24,6 +24,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Streamin
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 
+from services.crossplay import CrossplayCreate
 from services.manager import (
     METRICS,
     REPLAY_FORMATS,
@@ -36,6 +37,8 @@ from services.policies import EvaluationCreate
 from services.schemas import (
     CheckpointPublic,
     CheckpointsPublic,
+    CrossplayPublic,
+    CrossplaysPublic,
     EvaluationPublic,
     EvaluationsPublic,
     Health,
@@ -331,7 +334,7 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     ) -> EvaluationsPublic:
-        rows, count = m.store.evaluations(limit=limit, offset=offset)
+        rows, count = m.store.jobs("evaluations", limit=limit, offset=offset)
         return EvaluationsPublic(data=[EvaluationPublic(**r) for r in rows], count=count)
 
     @app.get("/evaluations/{eval_id}", response_model=EvaluationPublic)
@@ -339,5 +342,28 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
         eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
     ) -> EvaluationPublic:
         return EvaluationPublic(**m.evaluation(eval_id))
+
+    # -- cross-play -------------------------------------------------------------------------------
+    @app.post("/crossplay", status_code=202, response_model=CrossplayPublic, dependencies=Auth)
+    def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
+        """Play every pair of the policies (Ray tasks); poll the returned id for the table."""
+        row = m.submit_crossplay(body)
+        response.headers["Location"] = f"/crossplay/{row['id']}"
+        return CrossplayPublic(**row)
+
+    @app.get("/crossplay", response_model=CrossplaysPublic)
+    def list_crossplays(
+        m: Manager,
+        limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    ) -> CrossplaysPublic:
+        rows, count = m.store.jobs("crossplays", limit=limit, offset=offset)
+        return CrossplaysPublic(data=[CrossplayPublic(**r) for r in rows], count=count)
+
+    @app.get("/crossplay/{job_id}", response_model=CrossplayPublic)
+    def get_crossplay(
+        job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
+    ) -> CrossplayPublic:
+        return CrossplayPublic(**m.crossplay(job_id))
 
     return app

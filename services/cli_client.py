@@ -298,3 +298,63 @@ def stop(args: argparse.Namespace) -> int:
     run = request(args, "POST", f"/runs/{args.run_id}/stop")
     _print(args, run, f"{run['id']}: stop requested ({run['state']})")
     return 0
+
+
+# --------------------------------------------------------------------------------------------
+# swarm crossplay
+
+
+def _crossplay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, metavar="FILE", help="a cross-play request (JSON)")
+    p.add_argument("--no-wait", action="store_true", help="print the id and return")
+    _client_arguments(p)
+
+
+@command(
+    "crossplay",
+    help="play every pair of a set of policies; print the table and ratings",
+    add_arguments=_crossplay_arguments,
+)
+@_guarded
+def crossplay(args: argparse.Namespace) -> int:
+    """Submit a cross-play table (policies: scripted rungs and run checkpoints), wait for it,
+    print the payoff table (row's win rate - loss rate), the ratings and the equilibrium."""
+    import time
+
+    try:
+        body = json.loads(args.file.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError("FILE", f"cannot read {args.file}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise UsageError("FILE", f"{args.file} is not valid JSON: {exc}") from None
+    job = request(args, "POST", "/crossplay", json=body)
+    if args.no_wait:
+        _print(args, job, f"{job['id']}  submitted: {job['result']['pairs_total']} pairs")
+        return 0
+    while job["state"] == "running":
+        time.sleep(1.0)
+        job = request(args, "GET", f"/crossplay/{job['id']}")
+    if job["state"] != "succeeded":
+        print(f"cross-play {job['id']} {job['state']}: {job['reason']}", file=sys.stderr)
+        return 1
+    _print(args, job, crossplay_text(job["result"]))
+    return 0
+
+
+def crossplay_text(result: dict[str, Any]) -> str:
+    names = result["table"]["names"]
+    width = max(len(n) for n in names)
+    lines = ["payoff of the row policy (win rate - loss rate):"]
+    lines.append(" " * (width + 2) + " ".join(f"{n[:8]:>8}" for n in names))
+    for name, row in zip(names, result["table"]["payoff"], strict=True):
+        cells = " ".join("       -" if v is None else f"{v:+8.2f}" for v in row)
+        lines.append(f"{name:<{width}}  {cells}")
+    lines.append("ratings (mu - 3 sigma, best first):")
+    for r in result["ratings"]:
+        lines.append(f"  {r['name']:<{width}}  {r['ordinal']:7.2f}  (mu {r['mu']:.2f})")
+    eq = result["equilibrium"]["rows"]
+    support = ", ".join(f"{k} {v:.2f}" for k, v in eq.items() if v > 1e-6)
+    lines.append(f"meta-game equilibrium: {support}")
+    for pop in result.get("populations", []):
+        lines.append(f"{pop['rows_group']} against {pop['cols_group']}: value {pop['value']:+.3f}")
+    return "\n".join(lines)

@@ -39,6 +39,7 @@ from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from agents.run_config import FrozenTeam, RunConfig
 from envs.config import ScenarioConfig
 from services.coordinator import THROUGHPUT_COLUMNS, cpus_needed, placeable_workers
+from services.crossplay import CrossplayCreate
 from services.policies import (
     CHECKPOINT_PATTERN,
     CheckpointPolicySpec,
@@ -49,7 +50,7 @@ from services.ray_runtime import NAMESPACE
 from services.run_host import TERMINAL as HOST_TERMINAL
 from services.run_host import latest_checkpoint
 from services.settings import ServiceSettings
-from services.store import Store
+from services.store import JOBS, Store
 
 STATES = ("pending", "running", "succeeded", "failed", "stopped")
 FINAL_STATES = ("succeeded", "failed", "stopped")
@@ -160,6 +161,8 @@ class RunManager:
         self.hosts: dict[str, Any] = {}  # run id -> host actor handle (running runs)
         self.needs: dict[str, float] = {}  # run id -> Ray CPUs it reserves
         self.evals: dict[str, Any] = {}  # evaluation id -> ObjectRef of its task
+        # cross-play id -> (request, pair -> ObjectRef, pair -> result so far)
+        self.crossplays: dict[str, tuple[Any, dict[Any, Any], dict[Any, Any]]] = {}
         self.views: OrderedDict[str, RunView] = OrderedDict()
         self.cluster: dict[str, float] = {}
         self.poll_errors: dict[str, str] = {}
@@ -179,11 +182,15 @@ class RunManager:
         rows, _ = self.store.runs(states=["running"], limit=1_000_000)
         for row in sorted(rows, key=lambda r: r["created_at"]):
             self._recover(row)
-        evals, _ = self.store.evaluations(states=["pending", "running"], limit=1_000_000)
-        for ev in evals:
-            self.store.update_evaluation(
-                ev["id"], state="failed", reason="the control plane restarted while it ran"
-            )
+        for table in JOBS:
+            jobs, _ = self.store.jobs(table, states=["running"], limit=1_000_000)
+            for job in jobs:
+                self.store.update_job(
+                    table,
+                    job["id"],
+                    state="failed",
+                    reason="the control plane restarted while it ran",
+                )
         self._thread = threading.Thread(target=self._loop, name="run-poller", daemon=True)
         self._thread.start()
         self.started = True
@@ -399,6 +406,7 @@ class RunManager:
                 for run_id in running:
                     self._poll_run(run_id)
                 self._poll_evaluations()
+                self._poll_crossplays()
             except Exception as exc:  # noqa: BLE001 - never let the poller die
                 self.poll_errors["loop"] = f"{type(exc).__name__}: {exc}"
             self._wake.wait(self.settings.poll_interval_s)
@@ -660,34 +668,18 @@ class RunManager:
 
         from services.policies import evaluate_policies
 
-        paths: dict[str, str | None] = {}
-        scenarios: list[ScenarioConfig] = []
-        for key in ("policy_a", "policy_b"):
-            spec = getattr(req, key)
-            paths[key] = None
-            if isinstance(spec, CheckpointPolicySpec):
-                path, scenario = self._checkpoint_for(key, spec)
-                paths[key] = str(path)
-                scenarios.append(scenario)
-        if scenarios and any(s != scenarios[0] for s in scenarios):
-            raise InvalidInput(
-                ("body", "policy_b", "run_id"),
-                "the two checkpoints were trained on different scenarios",
-            )
-        scenario = scenarios[0] if scenarios else (req.scenario or ScenarioConfig())
-        if req.scenario is not None and scenarios and req.scenario != scenario:
-            raise InvalidInput(
-                ("body", "scenario"),
-                "scenario must be left out or equal the checkpoints' scenario",
-            )
+        specs = [(("body", key), getattr(req, key)) for key in ("policy_a", "policy_b")]
+        scenario, (path_a, path_b) = self._scenario_for(specs, req.scenario)
+        paths = {"policy_a": path_a, "policy_b": path_b}
         eval_id = uuid.uuid4().hex[:12]
-        self.store.insert_evaluation(
+        self.store.insert_job(
+            "evaluations",
             {
                 "id": eval_id,
                 "state": "running",
                 "request": req.model_dump(mode="json"),
                 "created_at": time.time(),
-            }
+            },
         )
         task = ray.remote(evaluate_policies).options(num_cpus=self.settings.eval_cpus)
         ref = task.remote(req.model_dump_json(), paths, scenario.model_dump_json())
@@ -696,30 +688,153 @@ class RunManager:
         self._wake.set()
         return self.evaluation(eval_id)
 
-    def _checkpoint_for(self, key: str, spec: CheckpointPolicySpec) -> tuple[Path, ScenarioConfig]:
+    def _checkpoint_for(
+        self, at: tuple[str | int, ...], spec: CheckpointPolicySpec
+    ) -> tuple[Path, ScenarioConfig]:
+        """The file and scenario of a checkpoint policy; ``at`` locates it in the request."""
         row = self.store.run(spec.run_id)
         if row is None:
-            raise InvalidInput(("body", key, "run_id"), f"run {spec.run_id!r} not found")
+            raise InvalidInput((*at, "run_id"), f"run {spec.run_id!r} not found")
         run = RunConfig.model_validate(row["config"])
         team_cfg = run.team(spec.team)
         if team_cfg.kind not in ("maddpg", "masac"):
             raise InvalidInput(
-                ("body", key, "team"),
+                (*at, "team"),
                 f"run {spec.run_id}'s {spec.team} team did not learn ({team_cfg.kind}); "
                 "pick a team with a learner or a scripted policy",
             )
         ckpts = self.checkpoints(spec.run_id)
         if not ckpts:
-            raise InvalidInput(("body", key, "run_id"), f"run {spec.run_id} has no checkpoint yet")
+            raise InvalidInput((*at, "run_id"), f"run {spec.run_id} has no checkpoint yet")
         name = spec.checkpoint or ckpts[-1]["name"]
         try:
             path = self.checkpoint_path(spec.run_id, name)
         except NotFound as exc:
-            raise InvalidInput(("body", key, "checkpoint"), str(exc)) from None
+            raise InvalidInput((*at, "checkpoint"), str(exc)) from None
         return path, run.scenario
 
+    def _scenario_for(
+        self, specs: Sequence[tuple[tuple[str | int, ...], Any]], given: ScenarioConfig | None
+    ) -> tuple[ScenarioConfig, list[str | None]]:
+        """The one scenario the policies play on, and each checkpoint policy's file."""
+        paths: list[str | None] = []
+        scenarios: list[ScenarioConfig] = []
+        for at, spec in specs:
+            if isinstance(spec, CheckpointPolicySpec):
+                path, scenario = self._checkpoint_for(at, spec)
+                paths.append(str(path))
+                scenarios.append(scenario)
+            else:
+                paths.append(None)
+        if scenarios and any(s != scenarios[0] for s in scenarios):
+            raise InvalidInput(
+                (*specs[-1][0], "run_id"), "the checkpoints were trained on different scenarios"
+            )
+        scenario = scenarios[0] if scenarios else (given or ScenarioConfig())
+        if given is not None and scenarios and given != scenario:
+            raise InvalidInput(
+                ("body", "scenario"),
+                "scenario must be left out or equal the checkpoints' scenario",
+            )
+        return scenario, paths
+
+    def submit_crossplay(self, req: CrossplayCreate) -> dict[str, Any]:
+        import ray
+
+        from services.crossplay import pair_task
+
+        specs = [(("body", "policies", k, "policy"), p.policy) for k, p in enumerate(req.policies)]
+        scenario, paths = self._scenario_for(specs, req.scenario)
+        if scenario.n_red != scenario.n_blue:
+            raise InvalidInput(
+                ("body", "scenario"),
+                f"cross-play needs equal teams (both sides are played), got {scenario.n_red} "
+                f"red vs {scenario.n_blue} blue",
+            )
+        n = len(req.policies)
+        job_id = uuid.uuid4().hex[:12]
+        total = n * (n - 1) // 2
+        self.store.insert_job(
+            "crossplays",
+            {
+                "id": job_id,
+                "state": "running",
+                "request": req.model_dump(mode="json"),
+                "result": {"pairs_done": 0, "pairs_total": total},
+                "created_at": time.time(),
+            },
+        )
+        task = ray.remote(pair_task).options(num_cpus=self.settings.eval_cpus)
+        sj = scenario.model_dump_json()
+        refs = {
+            (i, j): task.remote(
+                req.policies[i].model_dump_json(),
+                paths[i],
+                req.policies[j].model_dump_json(),
+                paths[j],
+                sj,
+                req.episodes,
+                list(req.seeds),
+            )
+            for i in range(n)
+            for j in range(i + 1, n)
+        }
+        with self._lock:
+            self.crossplays[job_id] = (req, refs, {})
+        self._wake.set()
+        return self.crossplay(job_id)
+
+    def crossplay(self, job_id: str) -> dict[str, Any]:
+        row = self.store.job("crossplays", job_id)
+        if row is None:
+            raise NotFound(f"cross-play {job_id!r} not found")
+        return row
+
+    def _poll_crossplays(self) -> None:
+        import ray
+
+        from services.crossplay import report
+
+        with self._lock:
+            jobs = dict(self.crossplays)
+        for job_id, (req, refs, done) in jobs.items():
+            waiting = {ref: pair for pair, ref in refs.items() if pair not in done}
+            ready, _ = ray.wait(list(waiting), num_returns=len(waiting), timeout=0)
+            try:
+                for ref in ready:
+                    done[waiting[ref]] = ray.get(ref)
+                if len(done) < len(refs):
+                    if ready:
+                        self.store.update_job(
+                            "crossplays",
+                            job_id,
+                            result={"pairs_done": len(done), "pairs_total": len(refs)},
+                        )
+                    continue
+                result = {"pairs_done": len(done), "pairs_total": len(refs), **report(req, done)}
+                self.store.update_job(
+                    "crossplays",
+                    job_id,
+                    state="succeeded",
+                    result=clean(result),
+                    ended_at=time.time(),
+                )
+            except Exception as exc:  # noqa: BLE001 - a failed pair fails the table
+                cause = getattr(exc, "cause", None) or exc
+                for ref in refs.values():
+                    ray.cancel(ref)
+                self.store.update_job(
+                    "crossplays",
+                    job_id,
+                    state="failed",
+                    reason=f"{type(cause).__name__}: {cause}",
+                    ended_at=time.time(),
+                )
+            with self._lock:
+                self.crossplays.pop(job_id, None)
+
     def evaluation(self, eval_id: str) -> dict[str, Any]:
-        row = self.store.evaluation(eval_id)
+        row = self.store.job("evaluations", eval_id)
         if row is None:
             raise NotFound(f"evaluation {eval_id!r} not found")
         return row
@@ -736,12 +851,17 @@ class RunManager:
         for ref, eval_id in done.items():
             try:
                 result = ray.get(ref)
-                self.store.update_evaluation(
-                    eval_id, state="succeeded", result=clean(result), ended_at=time.time()
+                self.store.update_job(
+                    "evaluations",
+                    eval_id,
+                    state="succeeded",
+                    result=clean(result),
+                    ended_at=time.time(),
                 )
             except Exception as exc:  # noqa: BLE001 - the task's error is the reason
                 cause = getattr(exc, "cause", None) or exc
-                self.store.update_evaluation(
+                self.store.update_job(
+                    "evaluations",
                     eval_id,
                     state="failed",
                     reason=f"{type(cause).__name__}: {cause}",

@@ -107,6 +107,17 @@ def run_team_policy(run: RunConfig, team: str, checkpoint: Path) -> Any:
     return checkpoint_policy(Path(cfg.checkpoint), cfg.team, run.scenario)
 
 
+def build_policy(
+    spec: ScriptedPolicySpec | CheckpointPolicySpec, path: str | None, scenario: ScenarioConfig
+) -> Any:
+    """The Policy a spec names; ``path`` is a checkpoint spec's file, resolved by the server."""
+    if isinstance(spec, ScriptedPolicySpec):
+        return scripted_policy(spec)
+    if path is None:
+        raise ValueError(f"checkpoint policy of run {spec.run_id} has no resolved file")
+    return checkpoint_policy(Path(path), spec.team, scenario)
+
+
 def evaluate_policies(
     request_json: str, paths: dict[str, str | None], scenario_json: str
 ) -> dict[str, Any]:
@@ -119,15 +130,7 @@ def evaluate_policies(
 
     req = EvaluationCreate.model_validate_json(request_json)
     scenario = ScenarioConfig.model_validate_json(scenario_json)
-    policies = []
-    for key in ("policy_a", "policy_b"):
-        spec = getattr(req, key)
-        if isinstance(spec, ScriptedPolicySpec):
-            policies.append(scripted_policy(spec))
-        else:
-            path = paths[key]
-            assert path is not None
-            policies.append(checkpoint_policy(Path(path), spec.team, scenario))
+    policies = [build_policy(getattr(req, k), paths[k], scenario) for k in ("policy_a", "policy_b")]
     result = evaluate(
         policies[0],
         policies[1],

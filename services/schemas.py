@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field
 
 from agents.run_config import RunConfig
 from envs.validation import FrozenModel
+from services.crossplay import CrossplayCreate
 from services.policies import EvaluationCreate
 
 RunState = Literal["pending", "running", "succeeded", "failed", "stopped"]
@@ -94,6 +95,25 @@ class EvaluationPublic(BaseModel):
 
 class EvaluationsPublic(BaseModel):
     data: list[EvaluationPublic]
+    count: int
+
+
+class CrossplayPublic(BaseModel):
+    id: str
+    state: EvalState
+    reason: str | None = None
+    request: CrossplayCreate
+    result: dict[str, Any] | None = Field(
+        None,
+        description="pairs_done, pairs_total; when done also table, ratings, equilibrium, "
+        "populations",
+    )
+    created_at: float
+    ended_at: float | None = None
+
+
+class CrossplaysPublic(BaseModel):
+    data: list[CrossplayPublic]
     count: int
 
 

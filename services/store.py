@@ -12,7 +12,8 @@ Tables (``SCHEMA``):
   starts a new one).
 * ``items``: the run's metric history, one row per item in arrival order (``seq`` numbers
   them per run; Server-Sent Event ids are these numbers): episodes, throughput rows, logs.
-* ``evaluations``: requests and their results.
+* ``evaluations`` and ``crossplays``: requests (head-to-head evaluations, cross-play tables)
+  and their results, in tables of the same shape (``JOBS``).
 
 Every write is one transaction, so a crash never leaves a run half-updated; WAL lets the
 HTTP handlers read while the poller writes.  Only ``sqlite:///`` URLs are understood.
@@ -53,6 +54,15 @@ CREATE TABLE IF NOT EXISTS items (
     PRIMARY KEY (run_id, seq)
 );
 CREATE TABLE IF NOT EXISTS evaluations (
+    id TEXT PRIMARY KEY,
+    state TEXT NOT NULL,
+    reason TEXT,
+    request TEXT NOT NULL,
+    result TEXT,
+    created_at REAL NOT NULL,
+    ended_at REAL
+);
+CREATE TABLE IF NOT EXISTS crossplays (
     id TEXT PRIMARY KEY,
     state TEXT NOT NULL,
     reason TEXT,
@@ -211,43 +221,63 @@ class Store:
             ).fetchone()
         return int(row[0] or 0)
 
-    # -- evaluations -------------------------------------------------------------------------
-    def insert_evaluation(self, row: dict[str, Any]) -> None:
+    # -- evaluations and cross-play tables ----------------------------------------------------
+    def insert_job(self, table: str, row: dict[str, Any]) -> None:
         cols = [c for c in EVAL_COLUMNS if c in row]
         with self._lock:
             self._db.execute(
-                f"INSERT INTO evaluations ({', '.join(cols)}) "
+                f"INSERT INTO {_job(table)} ({', '.join(cols)}) "
                 f"VALUES ({', '.join('?' * len(cols))})",
                 [_sql(row[c]) for c in cols],
             )
 
-    def update_evaluation(self, eval_id: str, **fields: Any) -> None:
+    def update_job(self, table: str, job_id: str, **fields: Any) -> None:
+        unknown = set(fields) - set(EVAL_COLUMNS)
+        if unknown:
+            raise KeyError(f"not {table} columns: {sorted(unknown)}")
         sets = ", ".join(f"{k} = ?" for k in fields)
         with self._lock:
             self._db.execute(
-                f"UPDATE evaluations SET {sets} WHERE id = ?",
-                [*map(_sql, fields.values()), eval_id],
+                f"UPDATE {_job(table)} SET {sets} WHERE id = ?",
+                [*map(_sql, fields.values()), job_id],
             )
 
-    def evaluation(self, eval_id: str) -> dict[str, Any] | None:
+    def job(self, table: str, job_id: str) -> dict[str, Any] | None:
         with self._lock:
-            row = self._db.execute("SELECT * FROM evaluations WHERE id = ?", (eval_id,)).fetchone()
+            row = self._db.execute(
+                f"SELECT * FROM {_job(table)} WHERE id = ?", (job_id,)
+            ).fetchone()
         return _eval_row(row) if row is not None else None
 
-    def evaluations(
-        self, *, limit: int = 1000, offset: int = 0, states: Sequence[str] | None = None
+    def jobs(
+        self,
+        table: str,
+        *,
+        limit: int = 1000,
+        offset: int = 0,
+        states: Sequence[str] | None = None,
     ) -> tuple[list[dict[str, Any]], int]:
         where, args = "", []
         if states:
             where = f"WHERE state IN ({', '.join('?' * len(states))})"
             args = list(states)
         with self._lock:
-            count = self._db.execute(f"SELECT COUNT(*) FROM evaluations {where}", args).fetchone()
+            count = self._db.execute(f"SELECT COUNT(*) FROM {_job(table)} {where}", args).fetchone()
             rows = self._db.execute(
-                f"SELECT * FROM evaluations {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
+                f"SELECT * FROM {_job(table)} {where} ORDER BY created_at DESC, id "
+                "LIMIT ? OFFSET ?",
                 [*args, limit, offset],
             ).fetchall()
         return [_eval_row(r) for r in rows], int(count[0])
+
+
+JOBS = ("evaluations", "crossplays")
+
+
+def _job(table: str) -> str:
+    if table not in JOBS:
+        raise KeyError(f"no job table {table!r}; tables: {JOBS}")
+    return table
 
 
 def _sql(value: Any) -> Any:

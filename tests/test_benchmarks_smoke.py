@@ -73,3 +73,14 @@ def test_api_benchmark_report() -> None:
     assert report["reply_build"]["items"] > 0 and report["reply_build"]["ratio"] > 0
     text = bench_api.format_report(report)
     assert "SSE" in text and "reply build" in text
+
+
+@pytest.mark.slow
+def test_crossplay_benchmark_report() -> None:
+    from benchmarks import bench_crossplay
+
+    report = bench_crossplay.run(episodes=2, n_policies=3)
+    assert report["pairs"] == 3 and report["battles"] == 12
+    assert report["same_results"] is True  # Ray tasks and the sequential peer agree
+    assert report["ray_s"] > 0 and report["sequential_s"] > 0
+    assert "cross-play of 3 policies" in bench_crossplay.format_report(report)

@@ -279,6 +279,70 @@ def test_evaluations(server, trained):
     assert unknown.status_code == 422
 
 
+def test_crossplay_table_over_http_and_cli(server, trained, tmp_path, capsys):
+    request = {
+        "policies": [
+            {
+                "name": "learned",
+                "group": "learned",
+                "policy": {"kind": "checkpoint", "run_id": trained["id"], "team": "blue"},
+            },
+            {
+                "name": "random",
+                "group": "scripted",
+                "policy": {"kind": "scripted", "name": "random"},
+            },
+            {
+                "name": "greedy",
+                "group": "scripted",
+                "policy": {"kind": "scripted", "name": "greedy"},
+            },
+        ],
+        "episodes": 8,
+        "seeds": [0, 1],
+    }
+    r = server.post("/crossplay", json=request)
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert r.headers["location"] == f"/crossplay/{job['id']}"
+    assert job["result"] == {"pairs_done": 0, "pairs_total": 3}
+    deadline = time.monotonic() + 180
+    while job["state"] == "running" and time.monotonic() < deadline:
+        time.sleep(0.5)
+        job = server.get(f"/crossplay/{job['id']}").json()
+    assert job["state"] == "succeeded", job
+    result = job["result"]
+    assert result["pairs_done"] == 3
+    payoff = result["table"]["payoff"]
+    for i in range(3):
+        for j in range(3):
+            assert payoff[i][j] == pytest.approx(-payoff[j][i])
+    cell = result["table"]["results"][0][1]
+    assert cell["episodes"] == 8 * 2 * 2  # per seed and side
+    assert sorted(x["name"] for x in result["ratings"]) == ["greedy", "learned", "random"]
+    assert sum(result["equilibrium"]["rows"].values()) == pytest.approx(1.0)
+    (pop,) = result["populations"]
+    assert (pop["rows_group"], pop["cols_group"]) == ("learned", "scripted")
+    assert server.get("/crossplay").json()["count"] >= 1
+    # The same request through the CLI prints the table and the ratings.
+    path = tmp_path / "crossplay.json"
+    path.write_text(json.dumps(request))
+    assert swarm(["crossplay", str(path), "--server", server.url, "--token", TOKEN]) == 0
+    out = capsys.readouterr().out
+    assert "ratings" in out and "meta-game equilibrium" in out and "learned" in out
+    # Bad requests name the field.
+    twice = {**request, "policies": request["policies"][:2] + [request["policies"][1]]}
+    r = server.post("/crossplay", json=twice)
+    assert r.status_code == 422 and "unique" in detail_text(r)
+    uneven = {
+        "policies": request["policies"][1:],
+        "scenario": {"n_red": 2, "n_blue": 3},
+    }
+    r = server.post("/crossplay", json=uneven)
+    assert r.status_code == 422 and "equal teams" in detail_text(r)
+    assert server.get("/crossplay/nosuch").status_code == 404
+
+
 def test_cli_client(server, trained, capsys):
     common = ["--server", server.url, "--token", TOKEN]
     assert swarm(["runs", *common]) == 0

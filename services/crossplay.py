@@ -1,0 +1,110 @@
+"""The cross-play evaluation service: a set of policies, every pair, as Ray tasks.
+
+    POST /crossplay {"policies": [
+        {"name": "maddpg-s0", "group": "maddpg",
+         "policy": {"kind": "checkpoint", "run_id": "...", "team": "red"}},
+        {"name": "greedy", "group": "scripted", "policy": {"kind": "scripted", "name": "greedy"}},
+        ...], "episodes": 100, "seeds": [0]}
+
+Each pair (i < j) is one Ray task that plays i against j for ``episodes`` battles per seed on
+each side with greedy actions (``agents.crossplay.play_pair``).  When every pair is in, the
+result holds the payoff table (wins, draws, losses, win and loss rates with Wilson intervals,
+mean reward difference with its interval), the ratings, the all-against-all meta-game
+equilibrium, and the equilibrium between every two groups (populations) of policies.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import Field, field_validator
+
+from agents.crossplay import PairResult, PayoffTable, play_pair
+from agents.metagame import population_game, rate
+from envs.config import ScenarioConfig
+from envs.validation import FrozenModel
+from services.policies import PolicySpec, build_policy
+
+NAME_PATTERN = r"^[A-Za-z0-9._:-]{1,64}$"
+
+
+class NamedPolicy(FrozenModel):
+    name: str = Field(..., pattern=NAME_PATTERN, description="Unique name in the table")
+    group: str = Field(
+        "default",
+        pattern=NAME_PATTERN,
+        description="Population the policy belongs to (e.g. maddpg, masac, scripted)",
+    )
+    policy: PolicySpec = Field(..., description="A scripted rung or a run's checkpoint")
+
+
+class CrossplayCreate(FrozenModel):
+    """Every pair of ``policies`` for ``episodes`` battles per seed and side."""
+
+    policies: list[NamedPolicy] = Field(
+        ..., min_length=2, max_length=64, description="The policies (2 to 64)"
+    )
+    episodes: int = Field(100, ge=1, le=10_000, description="Battles per seed and side")
+    seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
+        default_factory=lambda: [0], min_length=1, max_length=16, description="Evaluation seeds"
+    )
+    scenario: ScenarioConfig | None = Field(
+        None, description="The battle; None: the checkpoints' scenario (or the default one)"
+    )
+
+    @field_validator("policies")
+    @classmethod
+    def _unique_names(cls, policies: list[NamedPolicy]) -> list[NamedPolicy]:
+        names = [p.name for p in policies]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"policy names must be unique, repeated: {', '.join(twice)}")
+        return policies
+
+
+def pair_task(
+    spec_a_json: str,
+    path_a: str | None,
+    spec_b_json: str,
+    path_b: str | None,
+    scenario_json: str,
+    episodes: int,
+    seeds: list[int],
+) -> dict[str, Any]:
+    """One pair of the table (runs as a Ray task): A's counts and reward-difference sums."""
+    import torch
+
+    torch.set_num_threads(1)
+    scenario = ScenarioConfig.model_validate_json(scenario_json)
+    a = build_policy(NamedPolicy.model_validate_json(spec_a_json).policy, path_a, scenario)
+    b = build_policy(NamedPolicy.model_validate_json(spec_b_json).policy, path_b, scenario)
+    r = play_pair(a, b, scenario, episodes, tuple(seeds))
+    return {
+        "wins": r.wins,
+        "draws": r.draws,
+        "losses": r.losses,
+        "reward_diff_sum": r.reward_diff_sum,
+        "reward_diff_sq": r.reward_diff_sq,
+    }
+
+
+def report(req: CrossplayCreate, pairs: dict[tuple[int, int], dict[str, Any]]) -> dict[str, Any]:
+    """The finished table with its ratings and meta-game equilibria."""
+    names = [p.name for p in req.policies]
+    table = PayoffTable.from_pairs(names, {k: PairResult(**v) for k, v in pairs.items()})
+    groups: dict[str, list[str]] = {}
+    for p in req.policies:
+        groups.setdefault(p.group, []).append(p.name)
+    populations = []
+    keys = sorted(groups)
+    for i, g in enumerate(keys):
+        for h in keys[i + 1 :]:
+            eq = population_game(table, groups[g], groups[h])
+            populations.append({"rows_group": g, "cols_group": h, **eq.as_dict()})
+    return {
+        "table": table.as_dict(),
+        "groups": groups,
+        "ratings": [r.as_dict() for r in rate(table)],
+        "equilibrium": population_game(table).as_dict(),
+        "populations": populations,
+    }
