@@ -1,0 +1,98 @@
+"""Approximate exploitability: train a fresh best response against a frozen team.
+
+    result = best_response(target, learner=MASACTeam(), scenario=cfg, episodes=2000)
+    result.vs_target["win_rate"], result.reward_gap, result.target_self_play["win_rate"]
+
+The target (a frozen checkpoint team or a scripted rung) plays blue and never changes; a new
+learner plays red and trains against it for a fixed budget with the single-process trainer.
+Then the learner, acting greedily, plays the target on both sides (``agents.crossplay``):
+its win rate and the mean reward gap (its team's return minus the target's) are a lower
+bound on how well the target can be exploited, so an upper-bound *estimate* of the target's
+exploitability at that budget.  The target's own result against itself (its win rate in
+self-play, on the same seeds) is the baseline: a best response that cannot beat it has found
+nothing to exploit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.crossplay import play_pair
+from agents.evaluate import LearnerPolicy
+from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
+from agents.trainer import LocalTrainer
+from envs.config import ScenarioConfig
+
+
+@dataclass(frozen=True)
+class BestResponseResult:
+    target: dict[str, Any]  # the target's team config
+    learner: str  # maddpg or masac
+    episodes: int
+    env_steps: int
+    wall_s: float
+    vs_target: dict[str, Any]  # the trained learner against the target, both sides
+    untrained_vs_target: dict[str, Any]  # the same network before training, same battles
+    target_self_play: dict[str, Any]  # the target against itself, same battles
+    reward_gap: float  # mean (learner's team return - target's) per battle, trained
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def target_policy(target: FrozenTeam | ScriptedTeam, scenario: ScenarioConfig) -> Any:
+    from agents.teams import load_frozen, team_spec
+    from envs.scripted import make_policy
+
+    if isinstance(target, ScriptedTeam):
+        return make_policy(target.name, strength=target.strength)
+    return LearnerPolicy(load_frozen(target, team_spec(scenario, target.team)))
+
+
+def best_response(
+    target: FrozenTeam | ScriptedTeam,
+    learner: MADDPGTeam | MASACTeam,
+    scenario: ScenarioConfig,
+    episodes: int,
+    *,
+    n_battles: int = 16,
+    seed: int = 0,
+    eval_episodes: int = 100,
+    eval_seeds: tuple[int, ...] = (1000,),
+    out_dir: str | Path | None = None,
+) -> BestResponseResult:
+    """Train ``learner`` as red against the frozen ``target`` as blue, then measure it."""
+    run = RunConfig(
+        name="best-response",
+        scenario=scenario,
+        red=learner,
+        blue=target,
+        episodes=episodes,
+        n_battles=n_battles,
+        seed=seed,
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, out_dir)
+    red = trainer.teams["red"].learner
+    assert red is not None
+    them = target_policy(target, scenario)
+    untrained = play_pair(LearnerPolicy(red), them, scenario, eval_episodes, eval_seeds)
+    t0 = time.perf_counter()
+    result = trainer.train()
+    wall = time.perf_counter() - t0
+    trained = play_pair(LearnerPolicy(red), them, scenario, eval_episodes, eval_seeds)
+    itself = play_pair(them, target_policy(target, scenario), scenario, eval_episodes, eval_seeds)
+    return BestResponseResult(
+        target=target.model_dump(mode="json"),
+        learner=learner.kind,
+        episodes=result.episodes,
+        env_steps=result.env_steps,
+        wall_s=wall,
+        vs_target=trained.as_dict(),
+        untrained_vs_target=untrained.as_dict(),
+        target_self_play=itself.as_dict(),
+        reward_gap=trained.reward_diff,
+    )

@@ -1,0 +1,378 @@
+"""Generate ``docs/results.md`` from the reproduction runs: cross-play, ratings, equilibria,
+exploitability and what of the paper's claims holds.
+
+    .venv/bin/python docs/scripts/reproduce.py train --episodes 6000 --out runs/repro
+    .venv/bin/python docs/scripts/reproduce.py figures --runs runs/repro
+    .venv/bin/python docs/scripts/results_report.py --runs runs/repro --episodes 50
+
+Every number in the report comes from this script's run:
+
+1. **Cross-play.** The final teams of every run (red and blue), grouped by algorithm, plus the
+   scripted ladder (random, greedy, tactical). Every pair plays ``--episodes`` battles per
+   seed on each side, with greedy actions, as Ray tasks (``services.crossplay.pair_task``, the
+   service's own code).
+2. **Ratings and equilibria.** Plackett-Luce ratings, the all-against-all meta-game
+   equilibrium, and the game between the MASAC and MADDPG populations
+   (``agents.metagame``).
+3. **Exploitability.** A fresh MASAC best response trains for ``--br-episodes`` episodes
+   against one final MADDPG team and one final MASAC team (``agents.best_response``).
+4. **Verdicts.** A plain statement for each of the paper's claims, decided from the numbers
+   above and their intervals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTED = ("random", "greedy", "tactical")
+
+
+def final_checkpoint(folder: Path) -> Path | None:
+    ckpts = sorted((folder / "checkpoints").glob("ckpt-*.pt"))
+    return ckpts[-1] if ckpts else None
+
+
+def collect_policies(runs: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Cross-play entries (name, group, policy spec, checkpoint path) and the runs found."""
+    entries: list[dict[str, Any]] = []
+    found = []
+    for folder in sorted(runs.iterdir()):
+        summary = folder / "summary.json"
+        ckpt = final_checkpoint(folder)
+        if not folder.is_dir() or not summary.is_file() or ckpt is None:
+            continue
+        cfg = json.loads((folder / "config.json").read_text())
+        s = json.loads(summary.read_text())
+        found.append(
+            {
+                "run": folder.name,
+                "red": cfg["red"]["kind"],
+                "blue": cfg["blue"]["kind"],
+                "episodes": s["episodes"],
+                "wall_s": s["wall_s"],
+                "win_rates": s["win_rates"],
+            }
+        )
+        for team in ("red", "blue"):
+            entries.append(
+                {
+                    "name": f"{folder.name}-{team}",
+                    "group": cfg[team]["kind"],
+                    "policy": {"kind": "checkpoint", "run_id": "r", "team": team},
+                    "path": str(ckpt),
+                    "scenario": cfg["scenario"],
+                }
+            )
+    for rung in SCRIPTED:
+        entries.append(
+            {
+                "name": rung,
+                "group": "scripted",
+                "policy": {"kind": "scripted", "name": rung},
+                "path": None,
+            }
+        )
+    return entries, found
+
+
+def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) -> dict[str, Any]:
+    import ray
+
+    from envs.config import ScenarioConfig
+    from services.crossplay import CrossplayCreate, NamedPolicy, pair_task, report
+
+    scenarios = {json.dumps(e["scenario"], sort_keys=True) for e in entries if "scenario" in e}
+    if len(scenarios) > 1:
+        raise SystemExit("the runs were trained on different scenarios: one report per scenario")
+    scenario = ScenarioConfig.model_validate(json.loads(next(iter(scenarios))))
+    named = [
+        NamedPolicy.model_validate({k: e[k] for k in ("name", "group", "policy")}) for e in entries
+    ]
+    req = CrossplayCreate(policies=named, episodes=episodes, seeds=seeds, scenario=scenario)
+    pairs = [(i, j) for i in range(len(named)) for j in range(i + 1, len(named))]
+    ray.init(include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(pair_task).options(num_cpus=1)
+        t0 = time.perf_counter()
+        refs = [
+            task.remote(
+                named[i].model_dump_json(),
+                entries[i]["path"],
+                named[j].model_dump_json(),
+                entries[j]["path"],
+                scenario.model_dump_json(),
+                episodes,
+                seeds,
+            )
+            for i, j in pairs
+        ]
+        results = ray.get(refs)
+        wall = time.perf_counter() - t0
+    finally:
+        ray.shutdown()
+    out = report(req, dict(zip(pairs, results, strict=True)))
+    out["wall_s"] = wall
+    out["battles"] = len(pairs) * 2 * episodes * len(seeds)
+    out["scenario"] = scenario.model_dump(mode="json")
+    return out
+
+
+def exploitability(
+    entries: list[dict[str, Any]], br_episodes: int, seed: int
+) -> list[dict[str, Any]]:
+    from agents.best_response import best_response
+    from agents.config import PAPER_TABLE_1, MASACConfig
+    from agents.run_config import FrozenTeam, MASACTeam
+    from envs.config import ScenarioConfig
+
+    out = []
+    for group in ("maddpg", "masac"):
+        pick = next(
+            (e for e in entries if e["group"] == group and e["name"].startswith("paper-")), None
+        )
+        pick = pick or next((e for e in entries if e["group"] == group), None)
+        if pick is None:
+            continue
+        scenario = ScenarioConfig.model_validate(pick["scenario"])
+        target = FrozenTeam(checkpoint=pick["path"], team=pick["policy"]["team"])
+        learner = MASACTeam(
+            config=MASACConfig(**{**PAPER_TABLE_1, "update_every": 64, "warmup_steps": 5000})
+        )
+        r = best_response(target, learner, scenario, br_episodes, seed=seed, eval_episodes=100)
+        out.append({"target": pick["name"], "group": group, **r.as_dict()})
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _ci(ci: list[float]) -> str:
+    return f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f}%"
+
+
+def heatmap(table: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = table["names"]
+    m = np.array([[np.nan if v is None else v for v in row] for row in table["payoff"]])
+    size = max(5.0, 0.42 * len(names) + 2)
+    fig, ax = plt.subplots(figsize=(size + 1.5, size), dpi=110)
+    im = ax.imshow(m, cmap="RdBu_r", vmin=-1, vmax=1)
+    ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+    ax.set_yticks(range(len(names)), names, fontsize=7)
+    ax.set_title("cross-play: row's win rate - loss rate", fontsize=10)
+    fig.colorbar(im, ax=ax, fraction=0.04)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, Any]]) -> list[str]:
+    """Each claim of the paper, and whether these measurements support it."""
+    lines = []
+    pop = next(
+        (p for p in cp["populations"] if {p["rows_group"], p["cols_group"]} == {"maddpg", "masac"}),
+        None,
+    )
+    if pop is not None:
+        v = pop["value"] if pop["rows_group"] == "masac" else -pop["value"]
+        stronger = "MASAC" if v > 0 else "MADDPG"
+        lines.append(
+            f"* **MASAC reaches a better equilibrium than MADDPG.** In the game between the "
+            f"MASAC and MADDPG teams, the value for MASAC is {v:+.3f} (win rate minus loss "
+            f"rate at the equilibrium): {stronger} teams are the stronger population. "
+            + (
+                "The claim holds here."
+                if v > 0.05
+                else "The claim is **not reproduced**"
+                + (" (the value is within 0.05 of an even game)." if abs(v) <= 0.05 else ".")
+            )
+        )
+    ratings = {r["name"]: r for r in cp["ratings"]}
+    by_group: dict[str, list[float]] = {}
+    for name, group in ((n, g) for g, ns in cp["groups"].items() for n in ns):
+        by_group.setdefault(group, []).append(ratings[name]["mu"])
+    if "maddpg" in by_group and "masac" in by_group:
+        lines.append(
+            f"* Mean rating (mu): MASAC teams {np.mean(by_group['masac']):.2f}, MADDPG teams "
+            f"{np.mean(by_group['maddpg']):.2f}, scripted rungs "
+            f"{np.mean(by_group.get('scripted', [np.nan])):.2f}."
+        )
+    selfplay = [r for r in runs if r["red"] == r["blue"] == "maddpg"]
+    if selfplay:
+        gaps = [abs(r["win_rates"]["red"] - r["win_rates"]["blue"]) for r in selfplay]
+        expl = next((b for b in br if b["group"] == "maddpg"), None)
+        text = (
+            f"* **MADDPG self-play reaches an equilibrium in 5 vs 5.** At the end of the "
+            f"{len(selfplay)} MADDPG self-play runs, red and blue win rates differ by "
+            f"{', '.join(f'{100 * g:.0f}' for g in gaps)} points (the curves level off). "
+        )
+        if expl is not None:
+            w = expl["vs_target"]
+            base = expl["target_self_play"]["win_rate"]
+            text += (
+                f"A fresh best response trained for {expl['episodes']} episodes wins "
+                f"{_pct(w['win_rate'])} ({_ci(w['win_rate_ci95'])}) against a final MADDPG "
+                f"team, against {_pct(base)} for that team in self-play: "
+            )
+            text += (
+                "the team is exploitable, so the self-play end point is **not a Nash "
+                "equilibrium** (only a stationary point of the training)."
+                if w["win_rate_ci95"][0] > base
+                else "no exploit found at this budget, consistent with an equilibrium."
+            )
+        lines.append(text)
+    return lines
+
+
+def write_report(out: Path, data: dict[str, Any]) -> None:
+    cp, br, runs = data["crossplay"], data["exploitability"], data["runs"]
+    names = cp["table"]["names"]
+    L = [
+        "# Results: what of the paper reproduces",
+        "",
+        f"Generated by `docs/scripts/results_report.py` on {data['date']} "
+        f"({data['machine']}). Every number below comes from the runs in `{data['runs_dir']}` "
+        "and this script's own evaluation. Re-run the script to regenerate this page.",
+        "",
+        "## Runs",
+        "",
+        "| run | red | blue | episodes | wall time | final win rate red / blue / draws |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for r in runs:
+        w = r["win_rates"]
+        L.append(
+            f"| {r['run']} | {r['red']} | {r['blue']} | {r['episodes']} | {r['wall_s']:.0f} s "
+            f"| {_pct(w['red'])} / {_pct(w['blue'])} / {_pct(w['draw'])} |"
+        )
+    budget = {r["episodes"] for r in runs}
+    L += [
+        "",
+        f"Episodes per run: {', '.join(map(str, sorted(budget)))} "
+        "(the paper's Table 1 budget is 6000).",
+        "",
+        "Figures 5-8 with seed bands (`docs/scripts/reproduce.py figures`):",
+        "",
+    ]
+    for f in sorted((ROOT / "docs" / "figures").glob("repro-*.png")):
+        L.append(f"![{f.stem}](figures/{f.name})")
+    L += [
+        "",
+        "## Cross-play",
+        "",
+        f"There are {len(names)} policies: the final red and blue team of every run, plus the "
+        f"scripted ladder. Every pair plays {data['episodes']} battles per seed on each side "
+        f"(seeds {data['seeds']}) with greedy actions: {cp['battles']} battles, "
+        f"{cp['wall_s']:.0f} s as Ray tasks. Entry: the row's win rate minus its loss rate.",
+        "",
+        "![cross-play](figures/results-crossplay.png)",
+        "",
+        "| policy | " + " | ".join(n.replace("-", " ") for n in names) + " |",
+        "|---|" + "---:|" * len(names),
+    ]
+    for name, row in zip(names, cp["table"]["payoff"], strict=True):
+        L.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:+.2f}" for v in row) + " |")
+    L += [
+        "",
+        "## Ratings (Plackett-Luce, openskill)",
+        "",
+        "| policy | group | mu | sigma | mu - 3 sigma |",
+        "|---|---|---:|---:|---:|",
+    ]
+    group_of = {n: g for g, ns in cp["groups"].items() for n in ns}
+    for r in cp["ratings"]:
+        L.append(
+            f"| {r['name']} | {group_of[r['name']]} | {r['mu']:.2f} | {r['sigma']:.2f} "
+            f"| {r['ordinal']:.2f} |"
+        )
+    eq = cp["equilibrium"]
+    L += [
+        "",
+        "## Meta-game equilibrium",
+        "",
+        "This is the Nash equilibrium of the zero-sum game between all policies, found by "
+        "linear programming. Its support:",
+        "",
+    ]
+    for k, v in sorted(eq["rows"].items(), key=lambda kv: -kv[1]):
+        if v > 1e-6:
+            L.append(f"* {k}: {v:.3f}")
+    L += ["", "Between populations (the rows' value at their equilibrium):", ""]
+    for p in cp["populations"]:
+        L.append(f"* {p['rows_group']} against {p['cols_group']}: {p['value']:+.3f}")
+    L += [
+        "",
+        "## Approximate exploitability",
+        "",
+        "A fresh MASAC best response trains against a frozen final team, which plays blue, for "
+        "a fixed budget. It is then evaluated greedily on both sides, over 100 battles per "
+        "side. Its win rate is a lower bound on how exploitable the team is.",
+        "",
+        "| target | best response win rate (95% CI) | untrained | target vs itself "
+        "| reward gap | budget | wall |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for b in br:
+        w = b["vs_target"]
+        L.append(
+            f"| {b['target']} | {_pct(w['win_rate'])} ({_ci(w['win_rate_ci95'])}) | "
+            f"{_pct(b['untrained_vs_target']['win_rate'])} | "
+            f"{_pct(b['target_self_play']['win_rate'])} | {b['reward_gap']:+.1f} | "
+            f"{b['episodes']} episodes | {b['wall_s']:.0f} s |"
+        )
+    L += ["", "## The paper's claims", ""] + verdicts(runs, cp, br) + [""]
+    out.write_text("\n".join(L) + "\n", encoding="utf-8")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "repro")
+    ap.add_argument("--episodes", type=int, default=50, help="battles per seed and side")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--br-episodes", type=int, default=300, help="best-response budget")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
+    args = ap.parse_args(argv)
+    entries, runs = collect_policies(args.runs)
+    if not runs:
+        raise SystemExit(f"no finished runs in {args.runs}: run reproduce.py train first")
+    print(f"{len(entries)} policies from {len(runs)} runs", flush=True)
+    cp = crossplay(entries, args.episodes, args.seeds)
+    print(f"cross-play: {cp['battles']} battles in {cp['wall_s']:.0f} s", flush=True)
+    br = exploitability(entries, args.br_episodes, seed=0)
+    data = {
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPUs, "
+        f"Python {platform.python_version()}",
+        "runs_dir": str(
+            args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs
+        ),
+        "episodes": args.episodes,
+        "seeds": args.seeds,
+        "runs": runs,
+        "crossplay": cp,
+        "exploitability": br,
+    }
+    figures = ROOT / "docs" / "figures"
+    heatmap(cp["table"], figures / "results-crossplay.png")
+    (figures / "results.json").write_text(json.dumps(data, indent=2, default=float))
+    write_report(args.out, data)
+    print(f"wrote {args.out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
