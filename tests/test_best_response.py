@@ -43,3 +43,40 @@ def test_the_target_never_changes_and_the_baselines_are_fair(tmp_path):
     assert r.target_self_play["reward_diff"] == pytest.approx(0.0, abs=1e-9)
     assert r.reward_gap == pytest.approx(r.vs_target["reward_diff"])
     assert r.as_dict()["target"]["kind"] == "frozen"
+
+
+@pytest.mark.slow
+def test_a_best_response_exploits_a_frozen_team(tmp_path):
+    """A fresh MASAC learner trained for 300 episodes against a frozen (untrained, so
+    exploitable) MADDPG team beats it far more often than the team beats itself.
+
+    Measured on this 2-core machine (2026-12-15), deterministic for these seeds and one torch
+    thread: 86 wins, 52 draws, 62 losses in 200 battles (43%), against 14 wins (7%) for the
+    same network before training and 24 (12%) for the target against itself.  Against the
+    scripted rungs the same budget does not do this: 63.5% wins against random (the
+    untrained network already wins 70.5%, random UAVs leave the arena) and 0.5% against
+    tactical (tactical against itself: 34.5%); see docs/results.md.
+    """
+    from agents.config import MADDPGConfig
+    from agents.run_config import MADDPGTeam
+    from tests.test_learning import COMMON, SCENARIO
+
+    torch.set_num_threads(1)
+    run = RunConfig(
+        name="frozen-target",
+        scenario=SCENARIO,
+        red=MADDPGTeam(config=MADDPGConfig(**COMMON)),
+        blue=ScriptedTeam(name="random"),
+        episodes=1,
+        n_battles=1,
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, tmp_path / "target")
+    trainer.train()
+    target = FrozenTeam(checkpoint=str(trainer.save_checkpoint()), team="red")
+    learner = MASACTeam(config=MASACConfig(**COMMON))
+    r = best_response(target, learner, SCENARIO, 300, n_battles=16, seed=0)
+    assert r.vs_target["win_rate"] >= 0.35, r.vs_target
+    assert r.vs_target["win_rate"] >= r.untrained_vs_target["win_rate"] + 0.25
+    assert r.vs_target["win_rate"] >= r.target_self_play["win_rate"] + 0.2
+    assert r.reward_gap > 10.0

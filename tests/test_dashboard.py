@@ -2,7 +2,8 @@
 
 It loads, shows a run, its win-rate plot gains points while the run trains, a refused
 request's detail is shown, a checkpoint's replay plays, and its Stop button stops the run;
-the browser logs no JavaScript error meanwhile.
+a finished cross-play is drawn as a heat map with its ratings below; the browser logs no
+JavaScript error meanwhile.
 """
 
 from __future__ import annotations
@@ -20,13 +21,24 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 # Long enough to still be training while the browser looks; stopped at the end.
 DASH_RUN = small_run(name="dash <run>", episodes=3000, checkpoint_every=20)
+# The scripted ladder, every pair for a few battles of the small battle.
+LADDER = ("random", "greedy", "tactical")
+CROSSPLAY = {
+    "policies": [
+        {"name": name, "group": "scripted", "policy": {"kind": "scripted", "name": name}}
+        for name in LADDER
+    ],
+    "episodes": 4,
+    "scenario": {"n_red": 2, "n_blue": 2, "max_steps": 30},
+}
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture
-def server(tmp_path: Path) -> Iterator[Server]:
-    srv = Server(tmp_path / "runs")
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """One server for the module's tests (it takes tens of seconds to start)."""
+    srv = Server(tmp_path_factory.mktemp("dashboard") / "runs")
     try:
         yield srv.start()
     finally:
@@ -137,5 +149,53 @@ def test_dashboard_follows_scales_replays_and_stops_a_run(server: Server, browse
     server.wait_for(run_id, lambda r: r["state"] == "stopped", timeout=60)
     state = browser.find_element("id", "run-state")
     wait_until(lambda: state.text == "stopped", 10, "the page to show the run stopped")
+
+    assert js_errors(browser) == []
+
+
+def finished_crossplay(server: Server, job_id: str) -> dict[str, Any] | None:
+    r = server.get(f"/crossplay/{job_id}")
+    assert r.status_code == 200, r.text
+    job = r.json()
+    assert job["state"] != "failed", job["reason"]
+    return job if job["state"] == "succeeded" else None  # type: ignore[no-any-return]
+
+
+def rating_names(driver: Any) -> list[str]:
+    return driver.execute_script(  # type: ignore[no-any-return]
+        "return Array.from(document.querySelectorAll('#crossplay-ratings tr'),"
+        " (tr) => tr.cells[1].textContent)"
+    )
+
+
+def test_dashboard_draws_a_crossplay_heat_map(server: Server, browser: Any) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    r = server.post("/crossplay", json=CROSSPLAY)
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    job = wait_until(lambda: finished_crossplay(server, job_id), 120, "the cross-play")
+
+    browser.get(server.url + "/")
+    heatmap = browser.find_element("id", "crossplay-heatmap")
+    wait_until(lambda: heatmap.get_attribute("data-cells") == "9", 20, "a 3 x 3 heat map")
+    row = f'#crossplay-jobs tr[data-crossplay-id="{job_id}"]'
+    listed = browser.find_element("css selector", row).text
+    assert "succeeded" in listed and "3 / 3" in listed
+
+    # The ratings, best first as the API ranks them.
+    assert rating_names(browser) == [r["name"] for r in job["result"]["ratings"]]
+    assert sorted(rating_names(browser)) == sorted(LADDER)
+    assert "Value" in browser.find_element("id", "crossplay-equilibrium").text
+
+    # Hovering a cell (row greedy, column random) shows its battles.
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", heatmap)
+    left, top, cell = map(float, heatmap.get_attribute("data-grid").split())
+    size = heatmap.size
+    x, y = left + 0.5 * cell - size["width"] / 2, top + 1.5 * cell - size["height"] / 2
+    ActionChains(browser).move_to_element_with_offset(heatmap, int(x), int(y)).perform()
+    details = browser.find_element("id", "crossplay-cell")
+    wait_until(lambda: "greedy against random" in details.text, 10, "the cell's details")
+    assert "over 8 battles" in details.text and "draws" in details.text
 
     assert js_errors(browser) == []
