@@ -356,8 +356,15 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
         m: Manager,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+        summary: Annotated[
+            bool, Query(description="Results without the tables: only the pairs done")
+        ] = False,
     ) -> CrossplaysPublic:
         rows, count = m.store.jobs("crossplays", limit=limit, offset=offset)
+        if summary:
+            for r in rows:
+                res = r["result"] or {}
+                r["result"] = {k: res[k] for k in ("pairs_done", "pairs_total") if k in res}
         return CrossplaysPublic(data=[CrossplayPublic(**r) for r in rows], count=count)
 
     @app.get("/crossplay/{job_id}", response_model=CrossplayPublic)

@@ -324,6 +324,8 @@ def test_crossplay_table_over_http_and_cli(server, trained, tmp_path, capsys):
     (pop,) = result["populations"]
     assert (pop["rows_group"], pop["cols_group"]) == ("learned", "scripted")
     assert server.get("/crossplay").json()["count"] >= 1
+    listed = server.get("/crossplay", params={"summary": "true"}).json()["data"]
+    assert listed[0]["result"] == {"pairs_done": 3, "pairs_total": 3}
     # The same request through the CLI prints the table and the ratings.
     path = tmp_path / "crossplay.json"
     path.write_text(json.dumps(request))
