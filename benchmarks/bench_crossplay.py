@@ -82,7 +82,7 @@ def run(
 
     from agents.crossplay import play_pair
     from envs.config import ScenarioConfig
-    from services.crossplay import NamedPolicy, pair_task
+    from services.crossplay import NamedPolicy, launch_pairs
     from services.policies import build_policy
 
     say = progress or (lambda _m: None)
@@ -93,25 +93,12 @@ def run(
     specs = _policies(tmp)[:n_policies]
     pairs = [(i, j) for i in range(len(specs)) for j in range(i + 1, len(specs))]
     js = [NamedPolicy.model_validate({k: s[k] for k in ("name", "group", "policy")}) for s in specs]
-    sj = cfg.model_dump_json()
 
     say(f"{len(pairs)} pairs as Ray tasks")
     ray.init(include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(pair_task).options(num_cpus=1)
         t0 = time.perf_counter()
-        refs = [
-            task.remote(
-                js[i].model_dump_json(),
-                specs[i]["path"],
-                js[j].model_dump_json(),
-                specs[j]["path"],
-                sj,
-                episodes,
-                [0],
-            )
-            for i, j in pairs
-        ]
+        refs = list(launch_pairs(js, [x["path"] for x in specs], cfg, episodes, [0], 1.0).values())
         ray_results = ray.get(refs)
         ray_s = time.perf_counter() - t0
         cpus = ray.cluster_resources().get("CPU", 0)

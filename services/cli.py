@@ -211,16 +211,21 @@ def _error_text(error: Any) -> str:
     return msg if not loc or msg.startswith(loc) else f"{loc}: {msg}"
 
 
-def _load_config(path: Path) -> dict[str, Any]:
+def load_json_object(path: Path, option: str, what: str) -> dict[str, Any]:
+    """A JSON object from ``path``; unreadable or malformed files are ``option``'s error."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise UsageError("--config", f"cannot read {path}: {exc.strerror or exc}") from None
+        raise UsageError(option, f"cannot read {path}: {exc.strerror or exc}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError("--config", f"{path} is not valid JSON: {exc}") from None
+        raise UsageError(option, f"{path} is not valid JSON: {exc}") from None
     if not isinstance(data, dict):
-        raise UsageError("--config", f"{path} must hold a JSON object of ScenarioConfig fields")
+        raise UsageError(option, f"{path} must hold a JSON object of {what}")
     return data
+
+
+def _load_config(path: Path) -> dict[str, Any]:
+    return load_json_object(path, "--config", "ScenarioConfig fields")
 
 
 def _policies(args: argparse.Namespace) -> tuple[Any, Any]:

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from services.cli import UsageError, _int_between, command
+from services.cli import UsageError, _int_between, command, load_json_object
 
 DEFAULT_SERVER = "http://127.0.0.1:8000"
 
@@ -138,14 +138,7 @@ def submit(args: argparse.Namespace) -> int:
     if args.preset is not None:
         values = preset(args.preset).model_dump(mode="json")
     else:
-        try:
-            values = json.loads(args.file.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise UsageError("FILE", f"cannot read {args.file}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise UsageError("FILE", f"{args.file} is not valid JSON: {exc}") from None
-        if not isinstance(values, dict):
-            raise UsageError("FILE", f"{args.file} must hold a JSON object (a RunConfig)")
+        values = load_json_object(args.file, "FILE", "RunConfig fields")
     for flag in ("episodes", "seed", "name"):
         if getattr(args, flag) is not None:
             values[flag] = getattr(args, flag)
@@ -321,12 +314,7 @@ def crossplay(args: argparse.Namespace) -> int:
     print the payoff table (row's win rate - loss rate), the ratings and the equilibrium."""
     import time
 
-    try:
-        body = json.loads(args.file.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UsageError("FILE", f"cannot read {args.file}: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise UsageError("FILE", f"{args.file} is not valid JSON: {exc}") from None
+    body = load_json_object(args.file, "FILE", "cross-play request fields")
     job = request(args, "POST", "/crossplay", json=body)
     if args.no_wait:
         _print(args, job, f"{job['id']}  submitted: {job['result']['pairs_total']} pairs")

@@ -13,13 +13,12 @@ per episode), ``checkpoints/``, the reward and win-rate figures, and with Ray al
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
-from services.cli import UsageError, _error_text, _int_between, command
+from services.cli import UsageError, _error_text, _int_between, command, load_json_object
 
 
 def _train_arguments(p: argparse.ArgumentParser) -> None:
@@ -65,12 +64,7 @@ def _run_config(args: argparse.Namespace) -> Any:
     if args.preset is not None:
         values = preset(args.preset).model_dump(mode="json")
     else:
-        try:
-            values = json.loads(args.config.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise UsageError("--config", f"cannot read {args.config}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise UsageError("--config", f"{args.config} is not valid JSON: {exc}") from None
+        values = load_json_object(args.config, "--config", "RunConfig fields")
     for flag, field in (("episodes", "episodes"), ("n_battles", "n_battles"), ("seed", "seed")):
         if getattr(args, flag) is not None:
             values[field] = getattr(args, flag)

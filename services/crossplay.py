@@ -88,6 +88,35 @@ def pair_task(
     }
 
 
+def launch_pairs(
+    policies: list[NamedPolicy],
+    paths: list[str | None],
+    scenario: ScenarioConfig,
+    episodes: int,
+    seeds: list[int],
+    num_cpus: float,
+) -> dict[tuple[int, int], Any]:
+    """One Ray task per pair (i < j) of ``policies``; ``paths`` holds checkpoint files."""
+    import ray
+
+    task = ray.remote(pair_task).options(num_cpus=num_cpus)
+    sj = scenario.model_dump_json()
+    n = len(policies)
+    return {
+        (i, j): task.remote(
+            policies[i].model_dump_json(),
+            paths[i],
+            policies[j].model_dump_json(),
+            paths[j],
+            sj,
+            episodes,
+            list(seeds),
+        )
+        for i in range(n)
+        for j in range(i + 1, n)
+    }
+
+
 def report(req: CrossplayCreate, pairs: dict[tuple[int, int], dict[str, Any]]) -> dict[str, Any]:
     """The finished table with its ratings and meta-game equilibria."""
     names = [p.name for p in req.policies]

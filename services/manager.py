@@ -739,9 +739,7 @@ class RunManager:
         return scenario, paths
 
     def submit_crossplay(self, req: CrossplayCreate) -> dict[str, Any]:
-        import ray
-
-        from services.crossplay import pair_task
+        from services.crossplay import launch_pairs
 
         specs = [(("body", "policies", k, "policy"), p.policy) for k, p in enumerate(req.policies)]
         scenario, paths = self._scenario_for(specs, req.scenario)
@@ -764,21 +762,14 @@ class RunManager:
                 "created_at": time.time(),
             },
         )
-        task = ray.remote(pair_task).options(num_cpus=self.settings.eval_cpus)
-        sj = scenario.model_dump_json()
-        refs = {
-            (i, j): task.remote(
-                req.policies[i].model_dump_json(),
-                paths[i],
-                req.policies[j].model_dump_json(),
-                paths[j],
-                sj,
-                req.episodes,
-                list(req.seeds),
-            )
-            for i in range(n)
-            for j in range(i + 1, n)
-        }
+        refs = launch_pairs(
+            list(req.policies),
+            paths,
+            scenario,
+            req.episodes,
+            list(req.seeds),
+            self.settings.eval_cpus,
+        )
         with self._lock:
             self.crossplays[job_id] = (req, refs, {})
         self._wake.set()

@@ -11,8 +11,9 @@ local Ray per run), every setup of ``SETUPS`` for every seed into ``OUT/<setup>-
 * ``masac-vs-maddpg``: MASAC red against MADDPG blue, and ``maddpg-vs-masac``: the same
   algorithms on swapped sides (the map is not symmetric: red spawns west, blue east).
 
-A folder that already holds a finished run (its ``summary.json``) is skipped, so an
-interrupted reproduction continues where it stopped.  ``figures`` reads every run's
+A folder that already holds a finished run (a ``summary.json`` with every episode) is
+skipped and an unfinished one resumes from its latest checkpoint, so an interrupted
+reproduction continues where it stopped.  ``figures`` reads every run's
 ``metrics.csv`` and writes, per setup, the mean reward of both teams against episode
 (Figures 5 and 7) and the win rate of each team against episode (Figures 6 and 8): the mean
 over seeds of each curve (smoothed over the run's window), with a band from the lowest to
@@ -48,12 +49,21 @@ def setup_config(setup: str, episodes: int, seed: int) -> dict[str, Any]:
     return base
 
 
+def finished(folder: Path, episodes: int) -> bool:
+    """The run in ``folder`` reached ``episodes`` (a crashed run may leave a short summary)."""
+    summary = folder / "summary.json"
+    if not summary.is_file():
+        return False
+    s = json.loads(summary.read_text())
+    return int(s["episodes"]) >= episodes and not s.get("stopped_reason")
+
+
 def train(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         for setup in args.setups:
             folder = args.out / f"{setup}-s{seed}"
-            if (folder / "summary.json").is_file():
+            if finished(folder, args.episodes):
                 print(f"{folder}: done already", flush=True)
                 continue
             cfg = args.out / f"{setup}-s{seed}.json"

@@ -88,7 +88,7 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
     import ray
 
     from envs.config import ScenarioConfig
-    from services.crossplay import CrossplayCreate, NamedPolicy, pair_task, report
+    from services.crossplay import CrossplayCreate, NamedPolicy, launch_pairs, report
 
     scenarios = {json.dumps(e["scenario"], sort_keys=True) for e in entries if "scenario" in e}
     if len(scenarios) > 1:
@@ -101,20 +101,9 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
     pairs = [(i, j) for i in range(len(named)) for j in range(i + 1, len(named))]
     ray.init(include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(pair_task).options(num_cpus=1)
         t0 = time.perf_counter()
-        refs = [
-            task.remote(
-                named[i].model_dump_json(),
-                entries[i]["path"],
-                named[j].model_dump_json(),
-                entries[j]["path"],
-                scenario.model_dump_json(),
-                episodes,
-                seeds,
-            )
-            for i, j in pairs
-        ]
+        launched = launch_pairs(named, [e["path"] for e in entries], scenario, episodes, seeds, 1.0)
+        refs = [launched[p] for p in pairs]
         results = ray.get(refs)
         wall = time.perf_counter() - t0
     finally:
