@@ -137,7 +137,9 @@ def exploitability(
             config=MASACConfig(**{**PAPER_TABLE_1, "update_every": 64, "warmup_steps": 5000})
         )
         r = best_response(target, learner, scenario, br_episodes, seed=seed, eval_episodes=100)
-        out.append({"target": pick["name"], "group": group, **r.as_dict()})
+        out.append(
+            {**r.as_dict(), "target": pick["name"], "target_config": r.target, "group": group}
+        )
     return out
 
 
@@ -178,17 +180,19 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
     )
     if pop is not None:
         v = pop["value"] if pop["rows_group"] == "masac" else -pop["value"]
-        stronger = "MASAC" if v > 0 else "MADDPG"
+        if v > 0.05:
+            verdict = "MASAC teams are the stronger population: the claim holds here."
+        elif v < -0.05:
+            verdict = "MADDPG teams are the stronger population: the claim is **not reproduced**."
+        else:
+            verdict = (
+                "neither population is stronger (within 0.05 of an even game): the claim is "
+                "**not reproduced**."
+            )
         lines.append(
             f"* **MASAC reaches a better equilibrium than MADDPG.** In the game between the "
             f"MASAC and MADDPG teams, the value for MASAC is {v:+.3f} (win rate minus loss "
-            f"rate at the equilibrium): {stronger} teams are the stronger population. "
-            + (
-                "The claim holds here."
-                if v > 0.05
-                else "The claim is **not reproduced**"
-                + (" (the value is within 0.05 of an even game)." if abs(v) <= 0.05 else ".")
-            )
+            f"rate at the equilibrium): {verdict}"
         )
     ratings = {r["name"]: r for r in cp["ratings"]}
     by_group: dict[str, list[float]] = {}
@@ -207,7 +211,7 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
         text = (
             f"* **MADDPG self-play reaches an equilibrium in 5 vs 5.** At the end of the "
             f"{len(selfplay)} MADDPG self-play runs, red and blue win rates differ by "
-            f"{', '.join(f'{100 * g:.0f}' for g in gaps)} points (the curves level off). "
+            f"{', '.join(f'{100 * g:.0f}' for g in gaps)} points. "
         )
         if expl is not None:
             w = expl["vs_target"]
@@ -270,23 +274,30 @@ def write_report(out: Path, data: dict[str, Any]) -> None:
         "",
         "![cross-play](figures/results-crossplay.png)",
         "",
-        "| policy | " + " | ".join(n.replace("-", " ") for n in names) + " |",
-        "|---|" + "---:|" * len(names),
     ]
-    for name, row in zip(names, cp["table"]["payoff"], strict=True):
-        L.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:+.2f}" for v in row) + " |")
-    L += [
-        "",
-        "## Ratings (Plackett-Luce, openskill)",
-        "",
-        "| policy | group | mu | sigma | mu - 3 sigma |",
-        "|---|---|---:|---:|---:|",
-    ]
+    payoff = np.array([[np.nan if v is None else v for v in row] for row in cp["table"]["payoff"]])
+    np.fill_diagonal(payoff, np.nan)
+    mean_payoff = dict(zip(names, np.nanmean(payoff, axis=1), strict=True))
+    rung = {n: names.index(n) for n in SCRIPTED if n in names}
     group_of = {n: g for g, ns in cp["groups"].items() for n in ns}
+    L += [
+        "## Ratings (Plackett-Luce, openskill) and payoffs",
+        "",
+        "Mean payoff: the policy's win rate minus loss rate, averaged over every other policy. "
+        "The last columns give its payoff against each scripted rung. The full table is in "
+        "`docs/figures/results.json`.",
+        "",
+        "| policy | group | mu | sigma | mu - 3 sigma | mean payoff | "
+        + " | ".join(f"vs {n}" for n in rung)
+        + " |",
+        "|---|---|---:|---:|---:|---:|" + "---:|" * len(rung),
+    ]
     for r in cp["ratings"]:
+        i = names.index(r["name"])
+        cells = " | ".join("-" if i == j else f"{payoff[i, j]:+.2f}" for j in rung.values())
         L.append(
             f"| {r['name']} | {group_of[r['name']]} | {r['mu']:.2f} | {r['sigma']:.2f} "
-            f"| {r['ordinal']:.2f} |"
+            f"| {r['ordinal']:.2f} | {mean_payoff[r['name']]:+.2f} | {cells} |"
         )
     eq = cp["equilibrium"]
     L += [
@@ -334,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--br-episodes", type=int, default=300, help="best-response budget")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
+    ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     args = ap.parse_args(argv)
     entries, runs = collect_policies(args.runs)
     if not runs:
@@ -355,7 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         "crossplay": cp,
         "exploitability": br,
     }
-    figures = ROOT / "docs" / "figures"
+    figures = args.figures
+    figures.mkdir(parents=True, exist_ok=True)
     heatmap(cp["table"], figures / "results-crossplay.png")
     (figures / "results.json").write_text(json.dumps(data, indent=2, default=float))
     write_report(args.out, data)
