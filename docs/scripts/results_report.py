@@ -59,6 +59,7 @@ def collect_policies(runs: Path) -> tuple[list[dict[str, Any]], list[dict[str, A
                 "blue": cfg["blue"]["kind"],
                 "episodes": s["episodes"],
                 "wall_s": s["wall_s"],
+                "resumed": any("resumed" in e for e in s.get("events", [])),
                 "win_rates": s["win_rates"],
             }
         )
@@ -225,7 +226,9 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
                 "the team is exploitable, so the self-play end point is **not a Nash "
                 "equilibrium** (only a stationary point of the training)."
                 if w["win_rate_ci95"][0] > base
-                else "no exploit found at this budget, consistent with an equilibrium."
+                else "the best response found no exploit at this budget. That is weak "
+                "evidence, not a proof of equilibrium: a best response this short is a weak "
+                "learner (compare its result with the untrained network's)."
             )
         lines.append(text)
     return lines
@@ -249,7 +252,9 @@ def write_report(out: Path, data: dict[str, Any]) -> None:
     for r in runs:
         w = r["win_rates"]
         L.append(
-            f"| {r['run']} | {r['red']} | {r['blue']} | {r['episodes']} | {r['wall_s']:.0f} s "
+            f"| {r['run']} | {r['red']} | {r['blue']} | {r['episodes']} | {r['wall_s']:.0f} s"
+            + (" (last leg: resumed)" if r.get("resumed") else "")
+            + " "
             f"| {_pct(w['red'])} / {_pct(w['blue'])} / {_pct(w['draw'])} |"
         )
     budget = {r["episodes"] for r in runs}
