@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Discriminator, Field, Tag
 
-from agents.run_config import FrozenTeam, RunConfig
+from agents.run_config import FrozenTeam, RunConfig, ScriptedTeam
 from envs.config import ScenarioConfig
 from envs.validation import FrozenModel
 
@@ -22,12 +22,8 @@ RUN_ID_PATTERN = r"^[a-z0-9]{1,32}$"
 CHECKPOINT_PATTERN = r"^ckpt-[0-9]{8}\.pt$"
 
 
-class ScriptedPolicySpec(FrozenModel):
-    kind: Literal["scripted"] = "scripted"
-    name: Literal["random", "greedy", "tactical"] = Field(
-        "greedy", description="Rung of the scripted ladder"
-    )
-    strength: float = Field(1.0, ge=0.0, le=1.0, description="Share of steps played by the rung")
+# A scripted rung as a policy is the same thing as a scripted team: one model for both.
+ScriptedPolicySpec = ScriptedTeam
 
 
 class CheckpointPolicySpec(FrozenModel):
@@ -96,13 +92,13 @@ def checkpoint_policy(path: Path, team: str, scenario: ScenarioConfig) -> Any:
 
 def run_team_policy(run: RunConfig, team: str, checkpoint: Path) -> Any:
     """What played ``team`` in ``run`` as of ``checkpoint``: its learner, rung or frozen team."""
-    from agents.run_config import MADDPGTeam, MASACTeam, ScriptedTeam
+    from agents.run_config import MADDPGTeam, MASACTeam
 
     cfg = run.team(team)
     if isinstance(cfg, (MADDPGTeam, MASACTeam)):
         return checkpoint_policy(checkpoint, team, run.scenario)
     if isinstance(cfg, ScriptedTeam):
-        return scripted_policy(ScriptedPolicySpec(name=cfg.name, strength=cfg.strength))
+        return scripted_policy(cfg)
     assert isinstance(cfg, FrozenTeam)
     return checkpoint_policy(Path(cfg.checkpoint), cfg.team, run.scenario)
 

@@ -53,16 +53,11 @@ CREATE TABLE IF NOT EXISTS items (
     data TEXT NOT NULL,
     PRIMARY KEY (run_id, seq)
 );
-CREATE TABLE IF NOT EXISTS evaluations (
-    id TEXT PRIMARY KEY,
-    state TEXT NOT NULL,
-    reason TEXT,
-    request TEXT NOT NULL,
-    result TEXT,
-    created_at REAL NOT NULL,
-    ended_at REAL
-);
-CREATE TABLE IF NOT EXISTS crossplays (
+"""
+
+# Evaluations and cross-play tables: jobs of one shape.
+JOB_SCHEMA = """
+CREATE TABLE IF NOT EXISTS {table} (
     id TEXT PRIMARY KEY,
     state TEXT NOT NULL,
     reason TEXT,
@@ -113,6 +108,8 @@ class Store:
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(SCHEMA)
+            for table in JOBS:
+                self._db.executescript(JOB_SCHEMA.format(table=table))
 
     @property
     def journal_mode(self) -> str:

@@ -180,6 +180,12 @@ def sse_events(
     return out
 
 
+def log_texts(server: Server, run_id: str) -> list[str]:
+    """The texts of a finished run's log items, read from its event stream."""
+    events = sse_events(f"{server.url}/runs/{run_id}/events")
+    return [d["text"] for _, kind, d in events if kind == "log"]
+
+
 def sigkill(server: Server) -> None:
     assert server.proc is not None
     server.proc.send_signal(signal.SIGKILL)

@@ -15,7 +15,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from services.cli import main as swarm
-from tests.serving import Server, small_run, sse_events
+from tests.serving import Server, log_texts, small_run, sse_events
 
 pytestmark = pytest.mark.slow
 TOKEN = "test-token-123"
@@ -394,10 +394,6 @@ def test_restart_loses_nothing(server, trained, tmp_path):
     assert done["progress"]["episodes"] == 150
     eps = server.get(f"/runs/{across['id']}/metrics", params={"name": "env_steps"}).json()
     assert eps["episodes"]["episode"] == list(range(1, 151))  # no gap, no double
-    logs = [
-        d["text"]
-        for _, kind, d in sse_events(f"{server.url}/runs/{across['id']}/events")
-        if kind == "log"
-    ]
+    logs = log_texts(server, across["id"])
     assert any("resumed from the checkpoint" in t for t in logs), logs
     assert swarm(["watch", across["id"], "--server", server.url]) == 0

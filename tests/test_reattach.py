@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.serving import Server, ray_env, sigkill, small_run, sse_events, start_head, stop_ray
+from tests.serving import Server, log_texts, ray_env, sigkill, small_run, start_head, stop_ray
 
 pytestmark = pytest.mark.slow
 
@@ -39,11 +39,7 @@ def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, tmp_path):
         assert done["progress"]["episodes"] == 300
         m = server.get(f"/runs/{run['id']}/metrics", params={"name": "env_steps"}).json()
         assert m["episodes"]["episode"] == list(range(1, 301))  # none lost, none twice
-        logs = [
-            d["text"]
-            for _, kind, d in sse_events(f"{server.url}/runs/{run['id']}/events")
-            if kind == "log"
-        ]
+        logs = log_texts(server, run["id"])
         assert any("reattached" in t for t in logs), logs
         assert not any("resumed" in t for t in logs), logs
     finally:
