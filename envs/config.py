@@ -30,6 +30,18 @@ class RewardConfig(FrozenModel):
     closing: float = Field(
         0.05, ge=0.0, le=1e3, description="Per-step weight of closing speed on the nearest enemy"
     )
+    boundary: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e3,
+        description="Per-step penalty weight for flying within boundary_margin of the arena edge",
+    )
+    boundary_margin: float = Field(
+        300.0,
+        gt=0.0,
+        le=1e6,
+        description="Depth of the edge zone the boundary penalty grows in (m)",
+    )
     zero_sum: bool = Field(
         False, description="Subtract the enemy team's reward so the two teams' sums cancel"
     )

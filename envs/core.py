@@ -23,7 +23,7 @@ from envs.config import ScenarioConfig
 from envs.dynamics import integrate
 from envs.geometry import Pairwise, pairwise
 from envs.observations import global_state, obs_dim, observe, slot_tables, state_dim
-from envs.rewards import advantage_scores, closing_rate, outcome, reward_terms
+from envs.rewards import advantage_scores, closing_rate, edge_proximity, outcome, reward_terms
 from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
 
 ACTION_DIM = 3
@@ -297,6 +297,11 @@ def step(
         threat=threat,
         closing=closing,
         red=tb.red,
+        edge=(
+            edge_proximity(pos, tb.half, cfg.rewards.boundary_margin)
+            if cfg.rewards.boundary > 0
+            else None
+        ),
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 

@@ -8,6 +8,10 @@ Per UAV that was alive at the start of the step:
               over live enemies within radar range: 1 for a perfect tail position on j
   closing   = w_close * (v_i cos ac_ij - v_j cos de_ij) / (2 v_max) for the nearest enemy j:
               the rate at which the gap closes, in [-1, 1] before weighting
+  boundary  = -w_boundary * clip(1 - d / margin, 0, 1), d the distance to the nearest arena
+              edge after the move: 0 in the open, growing to 1 at the edge.  Not in the paper
+              (weight 0 by default): a dense warning of the crash a fixed-wing UAV must start
+              turning away from well before it happens (see docs/environment.md)
 With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
 n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
 """
@@ -65,6 +69,12 @@ def closing_rate(
     return np.where(masked[bi, ai, nearest] < np.inf, rate * (0.5 / v_max), 0.0)
 
 
+def edge_proximity(pos: np.ndarray, half: float, margin: float) -> np.ndarray:
+    """(B, A) in [0, 1]: 0 farther than ``margin`` from every edge, 1 at or beyond an edge."""
+    depth = half - np.abs(pos).max(axis=-1)
+    return np.clip(1.0 - depth / margin, 0.0, 1.0)
+
+
 def reward_terms(
     w: RewardConfig,
     *,
@@ -77,6 +87,7 @@ def reward_terms(
     threat: np.ndarray,
     closing: np.ndarray,
     red: np.ndarray,
+    edge: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """All reward terms, each (B, A) float64 and zero for UAVs that were already down."""
     if done.any():
@@ -92,6 +103,8 @@ def reward_terms(
         "advantage": w.advantage * (advantage - threat),
         "closing": w.closing * closing,
     }
+    if w.boundary > 0 and edge is not None:
+        terms["boundary"] = -w.boundary * edge
     live = active.astype(np.float64)
     terms = {k: v * live for k, v in terms.items()}
     if w.zero_sum:

@@ -116,6 +116,22 @@ def test_reward_is_the_sum_of_its_terms_and_down_uavs_get_nothing():
         assert np.all(res.reward[~res.active] == 0)
 
 
+def test_boundary_term_grows_across_the_edge_zone_and_is_off_by_default():
+    # Arena half-size 1500 m, margin 400 m: red flies north along x = 0 toward the edge.
+    cfg = ScenarioConfig(n_red=1, n_blue=1, rewards=RewardConfig(boundary=0.5, boundary_margin=400))
+    s = one_battle(cfg, [(0, 1200), (-500, -500)], [0.0, 180.0])
+    penalties = []
+    for _ in range(3):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+        depth = 1500 - s.pos[0, 0, 1]
+        np.testing.assert_allclose(res.terms["boundary"][0, 0], -0.5 * (1 - depth / 400))
+        assert res.terms["boundary"][0, 1] == 0.0  # 1000 m from every edge
+        penalties.append(res.terms["boundary"][0, 0])
+    assert penalties[0] > penalties[1] > penalties[2]  # closer to the edge, larger penalty
+    _, plain = core.step(s, straight(cfg, s), ScenarioConfig(n_red=1, n_blue=1), autoreset=False)
+    assert "boundary" not in plain.terms
+
+
 def test_zero_sum_option_makes_team_totals_cancel():
     cfg = ScenarioConfig(rewards=RewardConfig(zero_sum=True))
     red = core.tables(cfg).red
