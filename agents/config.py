@@ -84,6 +84,15 @@ class MADDPGConfig(LearnerConfig):
     noise_decay_steps: int = Field(
         200_000, ge=1, le=1_000_000_000, description="Environment steps of linear noise decay"
     )
+    action_reg: float = Field(
+        1e-3,
+        ge=0.0,
+        le=10.0,
+        description=(
+            "Weight of the mean squared pre-tanh actor output in the actor loss (the MADDPG "
+            "reference code's 1e-3): keeps actions off tanh's flat tails"
+        ),
+    )
 
 
 class MASACConfig(LearnerConfig):

@@ -52,10 +52,23 @@ def maddpg_critic_loss(
     return loss, {"critic_loss": loss.item() / n, "q_mean": masked_mean(q, mask).item() / n}
 
 
-def maddpg_actor_loss(q_of_policy: Tensor, mask: Tensor) -> tuple[Tensor, Metrics]:
-    """Deterministic policy gradient of eq. 6: ascend Q at the actor's own action."""
-    loss = -masked_mean(q_of_policy, mask)
-    return loss, {"actor_loss": loss.item() / q_of_policy.shape[0]}
+def maddpg_actor_loss(
+    q_of_policy: Tensor, mask: Tensor, pre_tanh: Tensor | None = None, action_reg: float = 0.0
+) -> tuple[Tensor, Metrics]:
+    """Deterministic policy gradient of eq. 6: ascend Q at the actor's own action.
+
+    With ``action_reg`` the mean square of the actor's pre-tanh outputs ``pre_tanh`` (N, B, 3)
+    is added with that weight, as in the MADDPG reference code (1e-3 there): it keeps the
+    outputs off tanh's flat tails, where the policy gradient vanishes and the actor freezes.
+    """
+    n = q_of_policy.shape[0]
+    pg = -masked_mean(q_of_policy, mask)
+    metrics = {"actor_loss": pg.item() / n}
+    if pre_tanh is None or action_reg == 0.0:
+        return pg, metrics
+    reg = masked_mean(pre_tanh.pow(2).mean(dim=-1), mask)
+    metrics["actor_preact_sq"] = reg.item() / n
+    return pg + action_reg * reg, metrics
 
 
 def masac_critic_loss(

@@ -70,11 +70,12 @@ class MADDPG(TeamLearner):
             critic_loss, self.critic_opt, self.critic, "critic"
         )
 
-        mu = torch.tanh(self.actor(b.obs))  # (n, B, 3)
+        pre = self.actor(b.obs)  # (n, B, 3) before the tanh
+        mu = torch.tanh(pre)
         with self._frozen(self.critic):
             x_pi = critic_input(b.context, with_own_actions(b.actions, mu))
             q_pi = self.critic(x_pi).squeeze(-1)
-        actor_loss, actor_metrics = maddpg_actor_loss(q_pi, b.mask)
+        actor_loss, actor_metrics = maddpg_actor_loss(q_pi, b.mask, pre, c.action_reg)
         metrics.update(actor_metrics)
         metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")
         metrics["noise_std"] = self.noise_std()

@@ -164,12 +164,15 @@ class LoopMADDPG:
         return loss.detach()
 
     def _actor_step(self, i: int, b: TeamBatch) -> Tensor:
-        mu = torch.tanh(self.actors[i](b.obs[i]))
+        pre = self.actors[i](b.obs[i])
+        mu = torch.tanh(pre)
         x_pi = torch.cat([b.context, _with_own(b.actions, i, mu)], dim=-1)
         with _frozen([self.critics[i]]):
             loss = -_masked_mean(self.critics[i](x_pi).squeeze(-1), b.mask[i])
+        pg = loss.detach()
+        loss = loss + self.config.action_reg * _masked_mean(pre.pow(2).mean(-1), b.mask[i])
         _step(self.actor_opts[i], loss, [self.actors[i]], self.config.grad_clip)
-        return loss.detach()
+        return pg
 
     def _soft_update(self) -> None:
         targets = self.actor_targets + self.critic_targets

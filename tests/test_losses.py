@@ -50,6 +50,20 @@ def test_maddpg_actor_loss_ascends_q():
     assert q.grad.tolist() == [[-0.5, -0.5]]
 
 
+def test_maddpg_action_regulariser_hand_computed():
+    # One agent, two samples, the second masked out; pre-tanh outputs of 3 action dims.
+    q = t([1.0, 3.0])
+    pre = torch.tensor([[[1.0, 2.0, 2.0], [9.0, 9.0, 9.0]]], requires_grad=True)
+    loss, metrics = maddpg_actor_loss(q, t([1.0, 0.0]), pre, action_reg=0.1)
+    # policy term -1 (the masked sample ignored) + 0.1 * mean(1, 4, 4) = -1 + 0.3
+    assert loss.item() == pytest.approx(-0.7)
+    assert metrics["actor_loss"] == pytest.approx(-1.0)
+    assert metrics["actor_preact_sq"] == pytest.approx(3.0)
+    loss.backward()  # d/dpre of 0.1 * (p1^2 + p2^2 + p3^2) / 3 = 0.2 p / 3; none for the masked
+    assert pre.grad[0, 0].tolist() == pytest.approx([0.2 / 3, 0.4 / 3, 0.4 / 3])
+    assert pre.grad[0, 1].tolist() == [0.0, 0.0, 0.0]
+
+
 def test_twin_q_minimum_enters_the_soft_target():
     q1, q2 = t([3.0, -1.0]), t([2.0, 5.0])
     logp, alpha = t([-1.0, 0.5]), t([0.2])
