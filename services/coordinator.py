@@ -26,6 +26,7 @@ run resumes from its folder's latest checkpoint.  See ``docs/distributed.md``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -135,6 +136,7 @@ class RunCoordinator:
         self.next_worker_id = 0
         self.workers: dict[int, WorkerSlot] = {}
         self.shards: list[Any] = []
+        self.shard_generations = [0] * self.dist.replay_shards
         self.learners: dict[str, Any] = {}
         self.learner_refs: dict[str, Any] = {}
         self.learner_pids: dict[str, int] = {}
@@ -187,6 +189,12 @@ class RunCoordinator:
             self._stop_requested = True
             self.stopped_reason = self.stopped_reason or reason
 
+    def shard_pids(self) -> list[int]:
+        """The process of each replay shard (tests kill them)."""
+        import ray
+
+        return [int(w["pid"]) for w in ray.get([s.where.remote() for s in self.shards])]
+
     def worker_pids(self) -> dict[int, int]:
         with self._lock:
             return {w.worker_id: w.pid for w in self.workers.values() if not w.retiring}
@@ -228,9 +236,6 @@ class RunCoordinator:
 
     # -- start -------------------------------------------------------------------------
     def start(self) -> None:
-        import ray
-
-        from services.replay_actor import ReplayShard
 
         ensure_ray()
         most = self.max_workers()
@@ -240,31 +245,56 @@ class RunCoordinator:
                 f"({cluster_cpus():g} CPUs, {self.dist.worker_cpus:g} per worker), "
                 f"got {self.target_workers}"
             )
-        tb = core.tables(self.run_config.scenario)
-        dims = {"n_agents": self.run_config.scenario.n_agents, "obs_dim": tb.obs_dim}
-        dims["state_dim"] = tb.state_dim
-        n = self.dist.replay_shards
-        capacity = max(1, math.ceil(self.run_config.replay.capacity / n))
-        shard_cls = ray.remote(num_cpus=0)(ReplayShard)
-        rp = self.run_config.replay
-        self.shards = [
-            shard_cls.options(max_concurrency=1000).remote(
-                capacity,
-                dims,
-                shard_rates(self.rates, n),
-                prioritized=rp.prioritized,
-                alpha=rp.alpha,
-                beta=rp.beta,
-                seed=self.run_config.seed + 100 + k,
-            )
-            for k in range(n)
-        ]
+        self.shards = [self._make_shard(k) for k in range(self.dist.replay_shards)]
         # Learners and workers import torch in parallel processes: spawn all, then wait.
         learners = self._spawn_learners(self.learning)
         workers = self._spawn_workers(self.target_workers)
         self._adopt_learners(learners)
         self._adopt_workers(workers)
         self.started = True
+
+    def _make_shard(self, k: int, generation: int = 0) -> Any:
+        import ray
+
+        from services.replay_actor import ReplayShard
+
+        n = self.dist.replay_shards
+        tb = core.tables(self.run_config.scenario)
+        dims = {"n_agents": self.run_config.scenario.n_agents, "obs_dim": tb.obs_dim}
+        dims["state_dim"] = tb.state_dim
+        rp = self.run_config.replay
+        return (
+            ray.remote(num_cpus=0)(ReplayShard)
+            .options(max_concurrency=1000)
+            .remote(
+                max(1, math.ceil(rp.capacity / n)),
+                dims,
+                shard_rates(self.rates, n),
+                prioritized=rp.prioritized,
+                alpha=rp.alpha,
+                beta=rp.beta,
+                seed=self.run_config.seed + 100 + k + 1000 * generation,
+            )
+        )
+
+    def _check_shard(self, k: int) -> None:
+        """Replace shard ``k`` with an empty one if it died (idempotent: a live one answers)."""
+        import ray
+
+        try:
+            ray.get(self.shards[k].stats.remote(), timeout=30)
+            return
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+            pass
+        with contextlib.suppress(Exception):
+            ray.kill(self.shards[k])  # one that only stopped answering must not come back
+        self.shard_generations[k] += 1
+        self.shards[k] = self._make_shard(k, self.shard_generations[k])
+        with self._lock:
+            self.events.append(
+                f"replay shard {k} died at episode {self.log.episodes}; replaced by an empty "
+                "shard (its transitions are lost and it warms up again)"
+            )
 
     def _learner_resources(self) -> tuple[float, str]:
         gpus = self.dist.learner_gpus
@@ -311,7 +341,7 @@ class RunCoordinator:
         include = team in self.want_state
         self.want_state.discard(team)
         self.learner_refs[team] = self.learners[team].train.remote(
-            self.dist.updates_per_call, self.env_steps, include
+            self.dist.updates_per_call, self.env_steps, include, self.shards
         )
 
     def _start_workers(self, n: int) -> None:
@@ -350,7 +380,8 @@ class RunCoordinator:
             self._call_worker(slot)
 
     def _call_worker(self, slot: WorkerSlot) -> None:
-        slot.ref = slot.handle.rollout.remote(dict(self.weights), self.env_steps)
+        shard = self.shards[slot.worker_id % len(self.shards)]
+        slot.ref = slot.handle.rollout.remote(dict(self.weights), self.env_steps, shard)
 
     def _apply_scaling(self) -> None:
         with self._lock:
@@ -418,6 +449,8 @@ class RunCoordinator:
                 )
             return  # _apply_scaling starts a replacement
         self._record(out)
+        if out.get("replay_died"):
+            self._check_shard(slot.worker_id % len(self.shards))
         if slot.retiring:
             with self._lock:
                 del self.workers[slot.worker_id]
@@ -473,6 +506,8 @@ class RunCoordinator:
             if "version" in out:
                 self.weights[team] = (int(out["version"]), out["weights"])
             self.learner_time[team] = {"wait_s": out["wait_s"], "update_s": out["update_s"]}
+        for k in out.get("dead_shards", []):
+            self._check_shard(k)
         if "state" in out and self.pending_states is not None:
             self.pending_states[team] = out["state"]
         if not out["closed"] and not self._stop_requested:

@@ -52,6 +52,8 @@ class LearnerActor:
         self.prefetch = run.distributed.prefetch
         self.version = version
         self.inflight: deque[tuple[int, Any]] = deque()
+        self.started = False
+        self.dead_shards: set[int] = set()
         self.closed = False
         self.wait_s = 0.0
         self.update_s = 0.0
@@ -60,36 +62,72 @@ class LearnerActor:
         ref = self.shards[shard].sample.remote(self.team, self.batch_size)
         self.inflight.append((shard, ref))
 
+    def set_shards(self, shards: list[Any]) -> None:
+        """Replace shards that died: requests to the old handles are dropped, new ones made."""
+        changed = {
+            k for k, (old, new) in enumerate(zip(self.shards, shards, strict=True)) if old != new
+        }
+        self.shards = list(shards)
+        self.dead_shards -= changed
+        self.inflight = deque((k, r) for k, r in self.inflight if k not in changed)
+        for k in sorted(changed):
+            for _ in range(self.prefetch):
+                self._request(k)
+
     def _next_sample(self) -> tuple[int, dict[str, np.ndarray] | None]:
+        """The next batch from whichever shard answers first; ``(-1, None)`` if none is alive."""
         import ray
 
-        if not self.inflight:
+        if not self.inflight and not self.started:
+            self.started = True
             for shard in range(len(self.shards)):
                 for _ in range(self.prefetch):
                     self._request(shard)
-        refs = [r for _, r in self.inflight]
-        t0 = time.perf_counter()
-        ready, _ = ray.wait(refs, num_returns=1)
-        self.wait_s += time.perf_counter() - t0
-        k = refs.index(ready[0])
-        shard, ref = self.inflight[k]
-        del self.inflight[k]
-        sample = ray.get(ref)
+        while self.inflight:
+            refs = [r for _, r in self.inflight]
+            t0 = time.perf_counter()
+            ready, _ = ray.wait(refs, num_returns=1)
+            self.wait_s += time.perf_counter() - t0
+            k = refs.index(ready[0])
+            shard, ref = self.inflight[k]
+            del self.inflight[k]
+            try:
+                sample = ray.get(ref)
+            except ray.exceptions.RayActorError:
+                # The shard died: forget its requests; the coordinator replaces it.
+                self.dead_shards.add(shard)
+                self.inflight = deque((j, r) for j, r in self.inflight if j != shard)
+                continue
+            break
+        else:
+            return -1, None
         if sample is not None:
             self._request(shard)
             # Arrays from the object store are read-only; torch wants to own writable memory.
             sample = {k: np.require(v, requirements="W") for k, v in sample.items()}
         return shard, sample
 
-    def train(self, n_updates: int, env_steps: int, include_state: bool = False) -> dict[str, Any]:
-        """``n_updates`` updates, then one new weight version; stops early if the replay closed."""
+    def train(
+        self,
+        n_updates: int,
+        env_steps: int,
+        include_state: bool = False,
+        shards: list[Any] | None = None,
+    ) -> dict[str, Any]:
+        """``n_updates`` updates, then one new weight version; stops early if the replay closed
+        or every shard it samples from died (``dead_shards`` names them; the next call brings
+        their replacements in ``shards``)."""
         import ray
 
+        if shards is not None:
+            self.set_shards(shards)
         self.learner.env_steps = env_steps
         metrics: dict[str, float] = {}
         done = 0
         for _ in range(n_updates):
             shard, sample = self._next_sample()
+            if shard < 0:
+                break  # no live shard left: back to the coordinator for replacements
             if sample is None:
                 self.closed = True
                 break
@@ -108,6 +146,7 @@ class LearnerActor:
             "wait_s": self.wait_s,
             "update_s": self.update_s,
             "closed": self.closed,
+            "dead_shards": sorted(self.dead_shards),
         }
         if done:
             self.version += 1

@@ -90,6 +90,14 @@ class ReplayShard:
             cond.notify_all()
         return batch
 
+    def where(self) -> dict[str, Any]:
+        """The node and process this shard runs in."""
+        import os
+
+        import ray
+
+        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+
     def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
         self.buffer.update_priorities(indices, priorities)
 

@@ -11,7 +11,9 @@ The coordinator calls ``rollout(weights, env_steps)`` over and over.  Each call
 4. returns the finished episodes, the steps taken and the weight versions it acted with.
 
 A worker that dies loses its in-flight call: at most one chunk, and the battles it was in the
-middle of (never a reported episode).
+middle of (never a reported episode).  A worker whose replay shard died reports
+``replay_died`` (that chunk is lost with the shard, its episodes still count) and gets the
+replacement shard with its next call.
 """
 
 from __future__ import annotations
@@ -76,9 +78,15 @@ class RolloutWorker:
                 continue  # its learner died before we fetched it; a newer version will come
             self.versions[team] = version
 
-    def rollout(self, weights: dict[str, tuple[int, list[Any]]], env_steps: int) -> dict[str, Any]:
+    def rollout(
+        self, weights: dict[str, tuple[int, list[Any]]], env_steps: int, replay: Any = None
+    ) -> dict[str, Any]:
+        """Step ``steps_per_call`` times and send the chunk to ``replay`` (the shard it was
+        given last when None: the coordinator passes a replacement after a shard died)."""
         import ray
 
+        if replay is not None:
+            self.replay = replay
         self._take_weights(weights)
         for c in self.teams.values():
             if c.learner is not None:
@@ -91,16 +99,20 @@ class RolloutWorker:
                 chunks.append(transitions)
             episodes.extend(finished)
         step_s = time.perf_counter() - t0
-        sent = 0
+        sent, replay_died = 0, False
         if chunks:
             chunk = _concat(chunks)
-            if ray.get(self.replay.insert.remote(chunk)):
-                sent = len(chunk["obs"])
+            try:
+                if ray.get(self.replay.insert.remote(chunk)):
+                    sent = len(chunk["obs"])
+            except ray.exceptions.RayActorError:
+                replay_died = True  # the chunk is lost with the shard; episodes still count
         return {
             "worker": self.worker_id,
             "episodes": episodes,
             "steps": self.run.distributed.steps_per_call * self.run.n_battles,
             "transitions": sent,
+            "replay_died": replay_died,
             "versions": dict(self.versions),
             "step_s": step_s,
             "call_s": time.perf_counter() - t0,

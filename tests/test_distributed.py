@@ -148,6 +148,25 @@ def test_a_killed_learner_restarts_from_the_last_checkpoint(tmp_path):
     assert result.stopped_reason is None
 
 
+@pytest.mark.parametrize("shards", [1, 2])
+def test_a_killed_replay_shard_is_replaced_and_the_count_stays_exact(tmp_path, shards):
+    run = small_run(episodes=300, distributed={"workers": 2, "replay_shards": shards})
+    coordinator = RunCoordinator(run, tmp_path)
+    with in_background(coordinator) as (thread, box):
+        wait_for(lambda: coordinator.log.episodes >= 80)
+        before = dict(coordinator.updates)
+        os.kill(coordinator.shard_pids()[0], signal.SIGKILL)
+        wait_for(lambda: any("replay shard 0 died" in e for e in coordinator.events))
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path)
+    assert sum("replay shard 0 died" in e for e in result.events) == 1
+    assert result.stopped_reason is None
+    for team in result.updates:  # the learners went on learning from the new shard
+        assert result.updates[team] > before[team], team
+    assert len(result.samples_per_insert) == 2  # the ratio is read from the live shards
+
+
 def test_stop_then_resume_from_the_folder(tmp_path):
     run = small_run(episodes=200, checkpoint_every=40)
     coordinator = RunCoordinator(run, tmp_path)
