@@ -1,12 +1,14 @@
-"""Learning tests: a short CPU training must learn to shoot the random opponent down.
+"""Learning tests: a short CPU training must beat the random opponent in 90% of 100 battles.
 
 A small scenario (2 vs 2 in a 2 km arena, 150 steps, 4 missiles, quicker locks) keeps the
-budget to a few CPU minutes per algorithm.  Winning against random play is a poor measure
-here: random UAVs often fly out of the small arena, so even an untrained team "wins" most
-battles.  What the untrained team cannot do is aim: it must turn onto a target and hold it in
-its nose cone to lock.  So the test counts enemies shot down by missiles, before and after
-training, on the same 100 evaluation battles.  Training is deterministic for fixed seeds and
-thread count, so the thresholds are checked against exactly the run measured here.
+budget to a few CPU minutes per algorithm.  Random UAVs often fly out of the small arena, so
+an untrained team already "wins" about 70% of battles; what it cannot do is aim (turn onto a
+target and hold it in its nose cone to lock) or stay inside the arena while it chases.  So the
+test checks both: at least 90 wins in 100 greedy evaluation battles, and several times the
+untrained team's missile kills on the same battles.  The scenario switches on the boundary
+reward term (``docs/environment.md``: the turn that avoids the edge comes 15-30 steps before
+the crash) and trains with gamma 0.98.  Training is deterministic for fixed seeds and thread
+count, so the thresholds are checked against exactly the run measured here.
 """
 
 import numpy as np
@@ -18,7 +20,7 @@ from agents.evaluate import LearnerPolicy, evaluate
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs import core
-from envs.config import ScenarioConfig
+from envs.config import RewardConfig, ScenarioConfig
 from envs.policy import joint_actions
 from envs.scripted import make_policy
 from envs.state import MISSILE
@@ -34,36 +36,35 @@ SCENARIO = ScenarioConfig(
     lock_steps=2,
     p_hit=0.6,
     p_hit_tail=0.9,
+    rewards=RewardConfig(boundary=0.5),
 )
+N_BATTLES = 256  # many battles at once: diverse data for the same number of updates
 COMMON = dict(
+    gamma=0.98,
     batch_size=256,
-    update_every=16,
+    update_every=128,
     updates_per_round=4,
     warmup_steps=3000,
-    hidden=(64, 64),
+    hidden=(128, 128),
     actor_lr=1e-3,
     critic_lr=1e-3,
     critic_input="team",
     share_parameters=True,
 )
+BUDGET = 480_000  # environment steps (battle-steps), 15k gradient updates: 3-4 CPU minutes
 TEAMS = {
-    "maddpg": (
-        MADDPGTeam(
-            config=MADDPGConfig(
-                noise_std_start=0.3, noise_std_end=0.05, noise_decay_steps=150_000, **COMMON
-            )
-        ),
-        60_000,
+    "maddpg": MADDPGTeam(
+        config=MADDPGConfig(
+            noise_std_start=0.3, noise_std_end=0.05, noise_decay_steps=600_000, **COMMON
+        )
     ),
-    "masac": (MASACTeam(config=MASACConfig(**COMMON)), 45_000),
+    "masac": MASACTeam(config=MASACConfig(target_entropy=-6.0, **COMMON)),
 }
 
 
-# Measured on this 2-core machine (2026-12-14): MADDPG 32 -> 67 and MASAC 3 -> 47 enemies shot
-# down over the 100 evaluation battles (of 200 possible), W/D/L against random 47/18/35 and
-# 71/19/10.  The issue's target (>= 90% wins in a few CPU minutes) is not reached yet: see
-# docs/agents.md.
-KILLS_AFTER = 40
+# Measured on this 2-core machine (2026-12-15), evaluation battles of seed 2024: see the
+# numbers printed by the test and docs/agents.md.
+WINS_AFTER = 90
 
 
 def missile_kills(red, blue, battles: int = 100, seed: int = 2024) -> int:
@@ -90,13 +91,12 @@ def one_thread():
 @pytest.mark.slow
 @pytest.mark.parametrize("algorithm", sorted(TEAMS))
 def test_short_training_beats_the_random_opponent(algorithm, one_thread):
-    team, budget = TEAMS[algorithm]
     run = RunConfig(
         scenario=SCENARIO,
-        red=team,
+        red=TEAMS[algorithm],
         blue=ScriptedTeam(name="random"),
         episodes=10**6,
-        n_battles=32,
+        n_battles=N_BATTLES,
         replay={"capacity": 200_000},
         seed=0,
     )
@@ -104,8 +104,11 @@ def test_short_training_beats_the_random_opponent(algorithm, one_thread):
     learner = trainer.teams["red"].learner
     random_team = make_policy("random")
 
+    untrained = evaluate(
+        LearnerPolicy(learner), random_team, SCENARIO, episodes=100, seeds=(2024,), both_sides=False
+    )
     untrained_kills = missile_kills(LearnerPolicy(learner), random_team)
-    while trainer.env_steps < budget:
+    while trainer.env_steps < BUDGET:
         trainer.collect()
         trainer.learn()
     kills = missile_kills(LearnerPolicy(learner), random_team)
@@ -113,11 +116,11 @@ def test_short_training_beats_the_random_opponent(algorithm, one_thread):
         LearnerPolicy(learner), random_team, SCENARIO, episodes=100, seeds=(2024,), both_sides=False
     )
     print(
-        f"{algorithm}: missile kills in 100 battles untrained {untrained_kills}, trained "
-        f"{kills} after {trainer.env_steps} steps; trained W/D/L {ev.as_red.wins}/"
-        f"{ev.as_red.draws}/{ev.as_red.losses}"
+        f"{algorithm}: W/D/L against random untrained {untrained.as_red.wins}/"
+        f"{untrained.as_red.draws}/{untrained.as_red.losses}, trained {ev.as_red.wins}/"
+        f"{ev.as_red.draws}/{ev.as_red.losses} after {trainer.env_steps} steps; missile kills "
+        f"in 100 battles {untrained_kills} -> {kills}"
     )
     assert np.isfinite(trainer.last_metrics["red"]["critic_loss"])
-    assert kills >= KILLS_AFTER, f"{algorithm} shot down {kills} enemies in 100 battles"
-    assert kills >= untrained_kills + 25
-    assert ev.as_red.wins > ev.as_red.losses
+    assert ev.as_red.wins >= WINS_AFTER, f"{algorithm} won {ev.as_red.wins} of 100 battles"
+    assert kills >= 2 * untrained_kills + 20, f"{algorithm} shot down {kills} enemies"
