@@ -1,6 +1,7 @@
 """Train a 5 vs 5 team against greedy pursuit for the paper's episode budget and report it.
 
     .venv/bin/python docs/scripts/learn_vs_greedy.py --algorithm masac --out runs/vs-greedy
+    .venv/bin/python docs/scripts/learn_vs_greedy.py --algorithm maddpg --recipe learning-test
 
 Trains red (MADDPG or MASAC, the paper's network sizes and learning rates, with a learning
 cadence that fits a CPU) against the scripted ``greedy`` rung for 6000 episodes (Table 1's
@@ -24,22 +25,37 @@ from agents.metrics import read_metrics
 from agents.plots import reward_figure, win_rate_figure
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
+from envs.config import RewardConfig, ScenarioConfig
 from envs.scripted import make_policy
 
 FIGURES = Path(__file__).resolve().parents[1] / "figures"
 
 
-def run_config(algorithm: str, episodes: int, seed: int) -> RunConfig:
-    # Table 1's networks, learning rates, discount, tau and batch; a denser learning cadence
-    # (the paper's one update per 200 steps gives 3000 updates in 6000 episodes; one per 64
-    # gives about 9400, which a 2-core CPU runs in well under an hour).
+# "paper": Table 1's networks, learning rates, discount, tau and batch with a denser learning
+# cadence (the paper's one update per 200 steps gives 3000 updates in 6000 episodes; one per 64
+# gives about 9400, which a 2-core CPU runs in well under an hour).  "learning-test": what
+# made the small learning tests reach 90% against random (tests/test_learning.py): learning
+# rates 1e-3, gamma 0.98, the boundary reward term, more battles at once and one update per
+# 32 environment steps (about 18,700).
+RECIPES = {
+    "paper": dict(learner={"update_every": 64}, n_battles=32, boundary=0.0),
+    "learning-test": dict(
+        learner={"update_every": 32, "actor_lr": 1e-3, "critic_lr": 1e-3, "gamma": 0.98},
+        n_battles=64,
+        boundary=0.5,
+    ),
+}
+
+
+def run_config(algorithm: str, episodes: int, seed: int, recipe: str = "paper") -> RunConfig:
+    r = RECIPES[recipe]
     table = {
         **PAPER_TABLE_1,
-        "update_every": 64,
         "updates_per_round": 1,
         "warmup_steps": 5000,
         "critic_input": "team",
         "share_parameters": True,
+        **r["learner"],
     }
     team = (
         MADDPGTeam(config=MADDPGConfig(**table))
@@ -47,11 +63,12 @@ def run_config(algorithm: str, episodes: int, seed: int) -> RunConfig:
         else MASACTeam(config=MASACConfig(**table))
     )
     return RunConfig(
-        name=f"vs-greedy-{algorithm}",
+        name=f"vs-greedy-{algorithm}" + ("" if recipe == "paper" else f"-{recipe}"),
+        scenario=ScenarioConfig(rewards=RewardConfig(boundary=r["boundary"])),
         red=team,
         blue=ScriptedTeam(name="greedy"),
         episodes=episodes,
-        n_battles=32,
+        n_battles=r["n_battles"],
         seed=seed,
         checkpoint_every=1000,
         replay={"capacity": 1_000_000},
@@ -63,13 +80,14 @@ def main() -> None:
     ap.add_argument("--algorithm", choices=("maddpg", "masac"), default="masac")
     ap.add_argument("--episodes", type=int, default=6000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recipe", choices=sorted(RECIPES), default="paper")
     ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
     ap.add_argument("--figures", type=Path, default=FIGURES, help="where figures go")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    run = run_config(args.algorithm, args.episodes, args.seed)
-    out = args.out / args.algorithm
+    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe)
+    out = args.out / run.name
     t0 = time.perf_counter()
     trainer = LocalTrainer(run, out)
     result = trainer.train()
@@ -85,7 +103,7 @@ def main() -> None:
         both_sides=False,
     )
     rows = read_metrics(out / "metrics.csv")
-    name = f"vs-greedy-{args.algorithm}"
+    name = run.name
     title = f"{args.algorithm.upper()} red vs greedy blue, 5 vs 5"
     reward_figure(rows, args.figures / f"{name}-reward.png", title=title)
     win_rate_figure(rows, args.figures / f"{name}-win_rate.png", title=title)
