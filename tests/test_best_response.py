@@ -17,6 +17,33 @@ SMALL_MASAC = MASACTeam(
 )
 
 
+# The small scenario and learner settings of the learning tests as they were when the
+# frozen-target test below was measured (no boundary term, 2x64, gamma 0.95).
+FROZEN_SCENARIO = ScenarioConfig(
+    n_red=2,
+    n_blue=2,
+    arena_size=2000,
+    spawn_margin=300,
+    spawn_depth=300,
+    max_steps=150,
+    missiles=4,
+    lock_steps=2,
+    p_hit=0.6,
+    p_hit_tail=0.9,
+)
+FROZEN_COMMON = dict(
+    batch_size=256,
+    update_every=16,
+    updates_per_round=4,
+    warmup_steps=3000,
+    hidden=(64, 64),
+    actor_lr=1e-3,
+    critic_lr=1e-3,
+    critic_input="team",
+    share_parameters=True,
+)
+
+
 def test_the_target_never_changes_and_the_baselines_are_fair(tmp_path):
     torch.set_num_threads(1)
     run = RunConfig(
@@ -52,20 +79,18 @@ def test_a_best_response_exploits_a_frozen_team(tmp_path):
 
     Measured on this 2-core machine (2026-12-15), deterministic for these seeds and one torch
     thread: 86 wins, 52 draws, 62 losses in 200 battles (43%), against 14 wins (7%) for the
-    same network before training and 24 (12%) for the target against itself.  Against the
-    scripted rungs the same budget does not do this: 63.5% wins against random (the
-    untrained network already wins 70.5%, random UAVs leave the arena) and 0.5% against
-    tactical (tactical against itself: 34.5%); see docs/results.md.
+    same network before training and 24 (12%) for the target against itself.  (With this
+    older recipe a best response to the random rung reached only 63.5%; the test below uses
+    the learning tests' current one.)
     """
     from agents.config import MADDPGConfig
     from agents.run_config import MADDPGTeam
-    from tests.test_learning import COMMON, SCENARIO
 
     torch.set_num_threads(1)
     run = RunConfig(
         name="frozen-target",
-        scenario=SCENARIO,
-        red=MADDPGTeam(config=MADDPGConfig(**COMMON)),
+        scenario=FROZEN_SCENARIO,
+        red=MADDPGTeam(config=MADDPGConfig(**FROZEN_COMMON)),
         blue=ScriptedTeam(name="random"),
         episodes=1,
         n_battles=1,
@@ -74,9 +99,40 @@ def test_a_best_response_exploits_a_frozen_team(tmp_path):
     trainer = LocalTrainer(run, tmp_path / "target")
     trainer.train()
     target = FrozenTeam(checkpoint=str(trainer.save_checkpoint()), team="red")
-    learner = MASACTeam(config=MASACConfig(**COMMON))
-    r = best_response(target, learner, SCENARIO, 300, n_battles=16, seed=0)
+    learner = MASACTeam(config=MASACConfig(**FROZEN_COMMON))
+    r = best_response(target, learner, FROZEN_SCENARIO, 300, n_battles=16, seed=0)
     assert r.vs_target["win_rate"] >= 0.35, r.vs_target
     assert r.vs_target["win_rate"] >= r.untrained_vs_target["win_rate"] + 0.25
     assert r.vs_target["win_rate"] >= r.target_self_play["win_rate"] + 0.2
     assert r.reward_gap > 10.0
+
+
+@pytest.mark.slow
+def test_a_best_response_to_the_random_team_wins_most_battles_quickly():
+    """A fresh MADDPG best response to the random rung, 2200 episodes (330k steps, about 1.5
+    CPU minutes), on the learning tests' scenario and recipe (tests/test_learning.py).
+
+    Measured on this 2-core machine (2026-12-15), deterministic for these seeds and one torch
+    thread: 171 wins, 19 draws, 10 losses in 200 battles on both sides (85.5%), against
+    65.5% for the same network untrained and 40% for random against itself, with a mean
+    reward gap of +93.6 per battle.
+    """
+    from agents.config import MADDPGConfig
+    from agents.run_config import MADDPGTeam
+    from tests.test_learning import COMMON, SCENARIO
+
+    torch.set_num_threads(1)
+    learner = MADDPGTeam(
+        config=MADDPGConfig(
+            noise_std_start=0.3,
+            noise_std_end=0.05,
+            noise_decay_steps=600_000,
+            **{**COMMON, "hidden": (64, 64)},
+        )
+    )
+    r = best_response(ScriptedTeam(name="random"), learner, SCENARIO, 2200, n_battles=256)
+    print(r.vs_target, r.untrained_vs_target["win_rate"], r.target_self_play["win_rate"])
+    assert r.vs_target["win_rate"] >= 0.8, r.vs_target
+    assert r.vs_target["win_rate"] >= r.untrained_vs_target["win_rate"] + 0.15
+    assert r.vs_target["win_rate"] >= r.target_self_play["win_rate"] + 0.3
+    assert r.reward_gap > 50.0
