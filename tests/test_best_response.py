@@ -9,7 +9,8 @@ from agents.best_response import best_response
 from agents.config import MASACConfig
 from agents.run_config import FrozenTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
-from envs.config import ScenarioConfig
+from envs.config import RewardConfig, ScenarioConfig
+from tests.test_learning import SCENARIO as LEARNING_SCENARIO
 
 TINY = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
 SMALL_MASAC = MASACTeam(
@@ -17,20 +18,9 @@ SMALL_MASAC = MASACTeam(
 )
 
 
-# The small scenario and learner settings of the learning tests as they were when the
-# frozen-target test below was measured (no boundary term, 2x64, gamma 0.95).
-FROZEN_SCENARIO = ScenarioConfig(
-    n_red=2,
-    n_blue=2,
-    arena_size=2000,
-    spawn_margin=300,
-    spawn_depth=300,
-    max_steps=150,
-    missiles=4,
-    lock_steps=2,
-    p_hit=0.6,
-    p_hit_tail=0.9,
-)
+# The learner settings of the learning tests as they were when the frozen-target test below
+# was measured (2x64, gamma 0.95), on their scenario without the boundary term.
+FROZEN_SCENARIO = LEARNING_SCENARIO.model_copy(update={"rewards": RewardConfig()})
 FROZEN_COMMON = dict(
     batch_size=256,
     update_every=16,
