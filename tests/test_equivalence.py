@@ -81,7 +81,7 @@ def test_fixed_policies_give_the_same_episodes_through_ray_and_in_process(tmp_pa
 def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
     run = RunConfig(
         scenario=SCENARIO,
-        red=TEAMS["maddpg"][0],
+        red=TEAMS["maddpg"],
         blue=ScriptedTeam(name="random"),
         episodes=100,
         n_battles=32,
@@ -93,7 +93,7 @@ def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
     local = LocalTrainer(run).train()
     remote = RunCoordinator(run, tmp_path).run()
     # Updates per environment step are what the learner config says, through either path.
-    cadence = TEAMS["maddpg"][0].config
+    cadence = TEAMS["maddpg"].config
     per_step = cadence.updates_per_round / cadence.update_every
     for result in (local, remote):
         expected = (result.env_steps - cadence.warmup_steps) * per_step
