@@ -236,7 +236,6 @@ class RunCoordinator:
 
     # -- start -------------------------------------------------------------------------
     def start(self) -> None:
-
         ensure_ray()
         most = self.max_workers()
         if self.target_workers > most:

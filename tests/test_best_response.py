@@ -10,6 +10,7 @@ from agents.config import MASACConfig
 from agents.run_config import FrozenTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs.config import RewardConfig, ScenarioConfig
+from tests.test_learning import COMMON as LEARNING_COMMON
 from tests.test_learning import SCENARIO as LEARNING_SCENARIO
 
 TINY = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
@@ -21,17 +22,11 @@ SMALL_MASAC = MASACTeam(
 # The learner settings of the learning tests as they were when the frozen-target test below
 # was measured (2x64, gamma 0.95), on their scenario without the boundary term.
 FROZEN_SCENARIO = LEARNING_SCENARIO.model_copy(update={"rewards": RewardConfig()})
-FROZEN_COMMON = dict(
-    batch_size=256,
-    update_every=16,
-    updates_per_round=4,
-    warmup_steps=3000,
-    hidden=(64, 64),
-    actor_lr=1e-3,
-    critic_lr=1e-3,
-    critic_input="team",
-    share_parameters=True,
-)
+FROZEN_COMMON = {
+    **{k: v for k, v in LEARNING_COMMON.items() if k != "gamma"},
+    "update_every": 16,
+    "hidden": (64, 64),
+}
 
 
 def test_the_target_never_changes_and_the_baselines_are_fair(tmp_path):
