@@ -24,7 +24,7 @@ from agents.crossplay import play_pair
 from agents.evaluate import LearnerPolicy
 from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
-from envs.config import ScenarioConfig
+from envs.config import RewardConfig, ScenarioConfig
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,7 @@ class BestResponseResult:
     untrained_vs_target: dict[str, Any]  # the same network before training, same battles
     target_self_play: dict[str, Any]  # the target against itself, same battles
     reward_gap: float  # mean (learner's team return - target's) per battle, trained
+    train_rewards: dict[str, Any] | None = None  # the learner's own reward shaping, if any
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -63,11 +64,22 @@ def best_response(
     eval_episodes: int = 100,
     eval_seeds: tuple[int, ...] = (1000,),
     out_dir: str | Path | None = None,
+    train_rewards: RewardConfig | None = None,
 ) -> BestResponseResult:
-    """Train ``learner`` as red against the frozen ``target`` as blue, then measure it."""
+    """Train ``learner`` as red against the frozen ``target`` as blue, then measure it.
+
+    ``train_rewards`` shapes the learner's training reward (for example the boundary term of
+    ``docs/environment.md``); the battles are the same, and every evaluation, the reward gap
+    included, uses ``scenario``'s own reward.
+    """
+    trained_on = scenario
+    if train_rewards is not None:
+        trained_on = ScenarioConfig.model_validate(
+            {**scenario.model_dump(), "rewards": train_rewards.model_dump()}
+        )
     run = RunConfig(
         name="best-response",
-        scenario=scenario,
+        scenario=trained_on,
         red=learner,
         blue=target,
         episodes=episodes,
@@ -95,4 +107,5 @@ def best_response(
         untrained_vs_target=untrained.as_dict(),
         target_self_play=itself.as_dict(),
         reward_gap=trained.reward_diff,
+        train_rewards=None if train_rewards is None else train_rewards.model_dump(mode="json"),
     )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
@@ -54,7 +56,25 @@ def test_the_target_never_changes_and_the_baselines_are_fair(tmp_path):
     assert r.target_self_play["wins"] == r.target_self_play["losses"]
     assert r.target_self_play["reward_diff"] == pytest.approx(0.0, abs=1e-9)
     assert r.reward_gap == pytest.approx(r.vs_target["reward_diff"])
-    assert r.as_dict()["target"]["kind"] == "frozen"
+    assert r.as_dict()["target"]["kind"] == "frozen" and r.train_rewards is None
+
+    # A shaped training reward changes what the learner trains on, not what it is judged on.
+    shaped = best_response(
+        target,
+        SMALL_MASAC,
+        TINY,
+        24,
+        n_battles=4,
+        eval_episodes=10,
+        out_dir=tmp_path / "shaped",
+        train_rewards=RewardConfig(boundary=1.0),
+    )
+    trained_on = json.loads((tmp_path / "shaped" / "config.json").read_text())["scenario"]
+    assert trained_on["rewards"]["boundary"] == 1.0 and TINY.rewards.boundary == 0.0
+    assert shaped.train_rewards is not None and shaped.train_rewards["boundary"] == 1.0
+    # The same fresh network and the same target on the same battles and reward.
+    assert shaped.untrained_vs_target == r.untrained_vs_target
+    assert shaped.target_self_play == r.target_self_play
 
 
 @pytest.mark.slow

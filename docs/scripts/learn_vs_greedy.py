@@ -16,6 +16,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -37,7 +38,7 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"
 # made the small learning tests reach 90% against random (tests/test_learning.py): learning
 # rates 1e-3, gamma 0.98, the boundary reward term, more battles at once and one update per
 # 32 environment steps (about 18,700).
-RECIPES = {
+RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(learner={"update_every": 64}, n_battles=32, boundary=0.0),
     "learning-test": dict(
         learner={"update_every": 32, "actor_lr": 1e-3, "critic_lr": 1e-3, "gamma": 0.98},
@@ -47,21 +48,24 @@ RECIPES = {
 }
 
 
-def run_config(algorithm: str, episodes: int, seed: int, recipe: str = "paper") -> RunConfig:
-    r = RECIPES[recipe]
+def recipe_team(algorithm: str, recipe: str = "paper") -> MADDPGTeam | MASACTeam:
+    """A fresh team with ``recipe``'s settings (also the results report's best response)."""
     table = {
         **PAPER_TABLE_1,
         "updates_per_round": 1,
         "warmup_steps": 5000,
         "critic_input": "team",
         "share_parameters": True,
-        **r["learner"],
+        **RECIPES[recipe]["learner"],
     }
-    team = (
-        MADDPGTeam(config=MADDPGConfig(**table))
-        if algorithm == "maddpg"
-        else MASACTeam(config=MASACConfig(**table))
-    )
+    if algorithm == "maddpg":
+        return MADDPGTeam(config=MADDPGConfig(**table))
+    return MASACTeam(config=MASACConfig(**table))
+
+
+def run_config(algorithm: str, episodes: int, seed: int, recipe: str = "paper") -> RunConfig:
+    r = RECIPES[recipe]
+    team = recipe_team(algorithm, recipe)
     return RunConfig(
         name=f"vs-greedy-{algorithm}" + ("" if recipe == "paper" else f"-{recipe}"),
         scenario=ScenarioConfig(rewards=RewardConfig(boundary=r["boundary"])),

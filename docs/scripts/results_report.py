@@ -3,30 +3,40 @@ exploitability and what of the paper's claims holds.
 
     .venv/bin/python docs/scripts/reproduce.py train --episodes 6000 --out runs/repro
     .venv/bin/python docs/scripts/reproduce.py figures --runs runs/repro
-    .venv/bin/python docs/scripts/results_report.py --runs runs/repro --episodes 50
+    .venv/bin/python docs/scripts/results_report.py --runs runs/repro --episodes 50 --stages 3000
 
 Every number in the report comes from this script's run:
 
-1. **Cross-play.** The final teams of every run (red and blue), grouped by algorithm, plus the
-   scripted ladder (random, greedy, tactical). Every pair plays ``--episodes`` battles per
-   seed on each side, with greedy actions, as Ray tasks (``services.crossplay.pair_task``, the
-   service's own code).
+1. **Cross-play.** The final teams of every run (red and blue), grouped by algorithm, the
+   teams of the checkpoints at the ``--stages`` episodes (grouped as ``<algorithm>-e<N>``),
+   plus the scripted ladder (random, greedy, tactical). Every pair plays ``--episodes``
+   battles per seed on each side, with greedy actions, as Ray tasks
+   (``services.crossplay.pair_task``, the service's own code).
 2. **Ratings and equilibria.** Plackett-Luce ratings, the all-against-all meta-game
-   equilibrium, and the game between the MASAC and MADDPG populations
-   (``agents.metagame``).
-3. **Exploitability.** A fresh MASAC best response trains for ``--br-episodes`` episodes
-   against one final MADDPG team and one final MASAC team (``agents.best_response``).
+   equilibrium, and the game between every two populations: MASAC against MADDPG, and each
+   algorithm's final teams against its own earlier stages (``agents.metagame``).
+3. **Exploitability.** A fresh best response (``--br-algorithm``, the learning tests' recipe
+   of ``learn_vs_greedy.py``) trains for ``--br-episodes`` episodes against one final MADDPG
+   team and one final MASAC team (``agents.best_response``).
 4. **Verdicts.** A plain statement for each of the paper's claims, decided from the numbers
    above and their intervals.
+
+Steps 1 and 3 are the slow ones; each stores its result under ``RUNS/report/`` with the inputs
+it was computed from, and a later call reuses it while those inputs are unchanged.  So
+``--only exploitability`` can run as soon as the first runs finish, and the report is
+rebuilt without replaying anything.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -36,19 +46,28 @@ ROOT = Path(__file__).resolve().parents[2]
 SCRIPTED = ("random", "greedy", "tactical")
 
 
-def final_checkpoint(folder: Path) -> Path | None:
-    ckpts = sorted((folder / "checkpoints").glob("ckpt-*.pt"))
-    return ckpts[-1] if ckpts else None
+def checkpoints(folder: Path) -> dict[int, Path]:
+    """The run's checkpoints by the episode they were saved at."""
+    from services.policies import checkpoint_episode
+
+    return {checkpoint_episode(p): p for p in sorted((folder / "checkpoints").glob("ckpt-*.pt"))}
 
 
-def collect_policies(runs: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Cross-play entries (name, group, policy spec, checkpoint path) and the runs found."""
+def collect_policies(
+    runs: Path, stages: tuple[int, ...] = ()
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Cross-play entries (name, group, policy spec, checkpoint path) and the runs found.
+
+    Each run gives its final red and blue team (group: the team's algorithm) and, for every
+    episode count in ``stages``, the teams of the checkpoint nearest to it (named by the
+    episode it was saved at, grouped as ``<algorithm>-e<stage>``) unless that is the final one.
+    """
     entries: list[dict[str, Any]] = []
     found = []
     for folder in sorted(runs.iterdir()):
         summary = folder / "summary.json"
-        ckpt = final_checkpoint(folder)
-        if not folder.is_dir() or not summary.is_file() or ckpt is None:
+        ckpts = checkpoints(folder) if folder.is_dir() else {}
+        if not summary.is_file() or not ckpts:
             continue
         cfg = json.loads((folder / "config.json").read_text())
         s = json.loads(summary.read_text())
@@ -63,16 +82,24 @@ def collect_policies(runs: Path) -> tuple[list[dict[str, Any]], list[dict[str, A
                 "win_rates": s["win_rates"],
             }
         )
+        final = max(ckpts)
+        picks = [(final, "", "")]
+        for stage in sorted(set(stages)):
+            near = min(ckpts, key=lambda e, s=stage: (abs(e - s), e))
+            if near != final and near not in [p[0] for p in picks]:
+                picks.append((near, f"-e{near}", f"-e{stage}"))
         for team in ("red", "blue"):
-            entries.append(
-                {
-                    "name": f"{folder.name}-{team}",
-                    "group": cfg[team]["kind"],
-                    "policy": {"kind": "checkpoint", "run_id": "r", "team": team},
-                    "path": str(ckpt),
-                    "scenario": cfg["scenario"],
-                }
-            )
+            for episode, name_suffix, group_suffix in picks:
+                entries.append(
+                    {
+                        "name": f"{folder.name}-{team}{name_suffix}",
+                        "group": cfg[team]["kind"] + group_suffix,
+                        "policy": {"kind": "checkpoint", "run_id": "r", "team": team},
+                        "path": str(ckpts[episode]),
+                        "episode": episode,
+                        "scenario": cfg["scenario"],
+                    }
+                )
     for rung in SCRIPTED:
         entries.append(
             {
@@ -85,11 +112,34 @@ def collect_policies(runs: Path) -> tuple[list[dict[str, Any]], list[dict[str, A
     return entries, found
 
 
+def file_stamp(path: str | None) -> list[Any] | None:
+    """What identifies a checkpoint file's contents for the cache: path, size, mtime."""
+    if path is None:
+        return None
+    st = Path(path).stat()
+    return [path, st.st_size, st.st_mtime_ns]
+
+
+def cached(path: Path, key: dict[str, Any], compute: Callable[[], Any]) -> Any:
+    """``compute()``, or its stored result when ``path`` holds one made from the same ``key``."""
+    key = json.loads(json.dumps(key))  # as it reads back: lists, not tuples
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored.get("key") == key:
+            print(f"{path}: reused", flush=True)
+            return stored["value"]
+    value = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"key": key, "value": value}, indent=1, default=float))
+    return value
+
+
 def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) -> dict[str, Any]:
     import ray
 
     from envs.config import ScenarioConfig
     from services.crossplay import CrossplayCreate, NamedPolicy, launch_pairs, report
+    from services.ray_runtime import ensure_ray
 
     scenarios = {json.dumps(e["scenario"], sort_keys=True) for e in entries if "scenario" in e}
     if len(scenarios) > 1:
@@ -100,7 +150,8 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
     ]
     req = CrossplayCreate(policies=named, episodes=episodes, seeds=seeds, scenario=scenario)
     pairs = [(i, j) for i in range(len(named)) for j in range(i + 1, len(named))]
-    ray.init(include_dashboard=False, log_to_driver=False)
+    started = not ray.is_initialized()
+    ensure_ray()  # RAY_ADDRESS set: the cluster's CPUs play the pairs
     try:
         t0 = time.perf_counter()
         launched = launch_pairs(named, [e["path"] for e in entries], scenario, episodes, seeds, 1.0)
@@ -108,7 +159,8 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
         results = ray.get(refs)
         wall = time.perf_counter() - t0
     finally:
-        ray.shutdown()
+        if started:
+            ray.shutdown()
     out = report(req, dict(zip(pairs, results, strict=True)))
     out["wall_s"] = wall
     out["battles"] = len(pairs) * 2 * episodes * len(seeds)
@@ -116,32 +168,50 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
     return out
 
 
+def br_targets(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One final team per algorithm to exploit: a self-play run's red team where there is one."""
+    picks = []
+    for group in ("maddpg", "masac"):
+        finals = [e for e in entries if e["group"] == group]
+        pick = next((e for e in finals if e["name"].startswith("paper-")), None) or next(
+            iter(finals), None
+        )
+        if pick is not None:
+            picks.append(pick)
+    return picks
+
+
 def exploitability(
-    entries: list[dict[str, Any]], br_episodes: int, seed: int
-) -> list[dict[str, Any]]:
+    target: dict[str, Any], algorithm: str, episodes: int, seed: int
+) -> dict[str, Any]:
+    """A fresh best response, the learning tests' recipe, trained against ``target``'s team.
+
+    It trains with the recipe's boundary reward term (the same battles, a shaped reward); the
+    evaluation and the reward gap use the runs' own scenario.
+    """
+    import torch
+    from learn_vs_greedy import RECIPES, recipe_team
+
     from agents.best_response import best_response
-    from agents.config import PAPER_TABLE_1, MASACConfig
-    from agents.run_config import FrozenTeam, MASACTeam
+    from agents.run_config import FrozenTeam
     from envs.config import ScenarioConfig
 
-    out = []
-    for group in ("maddpg", "masac"):
-        pick = next(
-            (e for e in entries if e["group"] == group and e["name"].startswith("paper-")), None
-        )
-        pick = pick or next((e for e in entries if e["group"] == group), None)
-        if pick is None:
-            continue
-        scenario = ScenarioConfig.model_validate(pick["scenario"])
-        target = FrozenTeam(checkpoint=pick["path"], team=pick["policy"]["team"])
-        learner = MASACTeam(
-            config=MASACConfig(**{**PAPER_TABLE_1, "update_every": 64, "warmup_steps": 5000})
-        )
-        r = best_response(target, learner, scenario, br_episodes, seed=seed, eval_episodes=100)
-        out.append(
-            {**r.as_dict(), "target": pick["name"], "target_config": r.target, "group": group}
-        )
-    return out
+    torch.set_num_threads(2)
+    recipe = RECIPES["learning-test"]
+    scenario = ScenarioConfig.model_validate(target["scenario"])
+    t0 = time.perf_counter()
+    r = best_response(
+        FrozenTeam(checkpoint=target["path"], team=target["policy"]["team"]),
+        recipe_team(algorithm, "learning-test"),
+        scenario,
+        episodes,
+        n_battles=recipe["n_battles"],
+        seed=seed,
+        eval_episodes=100,
+        train_rewards=scenario.rewards.model_copy(update={"boundary": recipe["boundary"]}),
+    )
+    print(f"best response to {target['name']}: {time.perf_counter() - t0:.0f} s", flush=True)
+    return {**r.as_dict(), "target": target["name"], "group": target["group"]}
 
 
 def _pct(x: float | None) -> str:
@@ -205,6 +275,25 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
             f"{np.mean(by_group['maddpg']):.2f}, scripted rungs "
             f"{np.mean(by_group.get('scripted', [np.nan])):.2f}."
         )
+    for algo in ("maddpg", "masac"):
+        for p in cp["populations"]:
+            groups = (p["rows_group"], p["cols_group"])
+            stage = next((g for g in groups if g.startswith(f"{algo}-e")), None)
+            if algo not in groups or stage is None:
+                continue
+            v = p["value"] if p["rows_group"] == algo else -p["value"]
+            verdict = (
+                "the final teams are stronger: training still improved them."
+                if v > 0.05
+                else "the final teams are weaker than the earlier ones."
+                if v < -0.05
+                else "no clear difference (within 0.05 of an even game): training had levelled off."
+            )
+            lines.append(
+                f"* **{algo.upper()} after episode {stage.removeprefix(f'{algo}-e')}.** In the "
+                f"game between every run's final {algo.upper()} teams and the same runs' teams "
+                f"at that episode, the value for the final teams is {v:+.3f}: {verdict}"
+            )
     selfplay = [r for r in runs if r["red"] == r["blue"] == "maddpg"]
     if selfplay:
         gaps = [abs(r["win_rates"]["red"] - r["win_rates"]["blue"]) for r in selfplay]
@@ -234,7 +323,15 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
     return lines
 
 
-def write_report(out: Path, data: dict[str, Any]) -> None:
+def _shown(p: dict[str, Any]) -> bool:
+    """A population game worth a line: final teams and rungs, or an algorithm against its past."""
+    rows, cols = p["rows_group"], p["cols_group"]
+    if "-e" not in rows and "-e" not in cols:
+        return True
+    return cols.startswith(f"{rows}-e") or rows.startswith(f"{cols}-e")
+
+
+def write_report(out: Path, data: dict[str, Any], figures: Path) -> None:
     cp, br, runs = data["crossplay"], data["exploitability"], data["runs"]
     names = cp["table"]["names"]
     L = [
@@ -266,18 +363,25 @@ def write_report(out: Path, data: dict[str, Any]) -> None:
         "Figures 5-8 with seed bands (`docs/scripts/reproduce.py figures`):",
         "",
     ]
-    for f in sorted((ROOT / "docs" / "figures").glob("repro-*.png")):
-        L.append(f"![{f.stem}](figures/{f.name})")
+    link = Path(os.path.relpath(figures, out.parent))
+    for f in sorted(figures.glob("repro-*.png")):
+        L.append(f"![{f.stem}]({link / f.name})")
     L += [
         "",
         "## Cross-play",
         "",
-        f"There are {len(names)} policies: the final red and blue team of every run, plus the "
-        f"scripted ladder. Every pair plays {data['episodes']} battles per seed on each side "
-        f"(seeds {data['seeds']}) with greedy actions: {cp['battles']} battles, "
+        f"There are {len(names)} policies: the final red and blue team of every run"
+        + (
+            f", the teams of every run's checkpoint nearest to episode "
+            f"{', '.join(map(str, data['stages']))} (groups `<algorithm>-e<episode>`)"
+            if data.get("stages")
+            else ""
+        )
+        + f", and the scripted ladder. Every pair plays {data['episodes']} battles per seed on "
+        f"each side (seeds {data['seeds']}) with greedy actions: {cp['battles']} battles, "
         f"{cp['wall_s']:.0f} s as Ray tasks. Entry: the row's win rate minus its loss rate.",
         "",
-        "![cross-play](figures/results-crossplay.png)",
+        f"![cross-play]({link / 'results-crossplay.png'})",
         "",
     ]
     payoff = np.array([[np.nan if v is None else v for v in row] for row in cp["table"]["payoff"]])
@@ -290,7 +394,7 @@ def write_report(out: Path, data: dict[str, Any]) -> None:
         "",
         "Mean payoff: the policy's win rate minus loss rate, averaged over every other policy. "
         "The last columns give its payoff against each scripted rung. The full table is in "
-        "`docs/figures/results.json`.",
+        f"`{link / 'results.json'}`.",
         "",
         "| policy | group | mu | sigma | mu - 3 sigma | mean payoff | "
         + " | ".join(f"vs {n}" for n in rung)
@@ -317,15 +421,25 @@ def write_report(out: Path, data: dict[str, Any]) -> None:
         if v > 1e-6:
             L.append(f"* {k}: {v:.3f}")
     L += ["", "Between populations (the rows' value at their equilibrium):", ""]
-    for p in cp["populations"]:
+    for p in filter(_shown, cp["populations"]):
         L.append(f"* {p['rows_group']} against {p['cols_group']}: {p['value']:+.3f}")
     L += [
         "",
         "## Approximate exploitability",
         "",
-        "A fresh MASAC best response trains against a frozen final team, which plays blue, for "
-        "a fixed budget. It is then evaluated greedily on both sides, over 100 battles per "
-        "side. Its win rate is a lower bound on how exploitable the team is.",
+        "A fresh best response trains against a frozen final team, which plays blue, for a "
+        "fixed budget: "
+        + (
+            f"{br[0]['learner'].upper()} with the learning tests' recipe "
+            "(`docs/scripts/learn_vs_greedy.py --recipe learning-test`: learning rates 1e-3, "
+            "gamma 0.98, 64 battles at once, one update per 32 steps, and the boundary reward "
+            "term in training only). "
+            if br
+            else ""
+        )
+        + "It is then evaluated greedily on both sides, over 100 battles per side, on the "
+        "runs' own scenario and reward. Its win rate is a lower bound on how exploitable the "
+        "team is.",
         "",
         "| target | best response win rate (95% CI) | untrained | target vs itself "
         "| reward gap | budget | wall |",
@@ -348,26 +462,65 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "repro")
     ap.add_argument("--episodes", type=int, default=50, help="battles per seed and side")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--br-episodes", type=int, default=300, help="best-response budget")
+    ap.add_argument(
+        "--stages",
+        type=int,
+        nargs="*",
+        default=[3000],
+        help="also play the teams of the checkpoints at these episodes (training stages)",
+    )
+    ap.add_argument("--br-episodes", type=int, default=1536, help="best-response budget")
+    ap.add_argument("--br-algorithm", choices=("maddpg", "masac"), default="maddpg")
+    ap.add_argument(
+        "--only",
+        choices=("exploitability", "crossplay"),
+        help="compute (and store) this step only, without writing the report",
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
     ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     args = ap.parse_args(argv)
-    entries, runs = collect_policies(args.runs)
+    entries, runs = collect_policies(args.runs, tuple(args.stages))
     if not runs:
         raise SystemExit(f"no finished runs in {args.runs}: run reproduce.py train first")
     print(f"{len(entries)} policies from {len(runs)} runs", flush=True)
-    cp = crossplay(entries, args.episodes, args.seeds)
+    store = args.runs / "report"
+    br = []
+    if args.only in (None, "exploitability"):
+        for t in br_targets(entries):
+            key = {
+                "target": file_stamp(t["path"]),
+                "team": t["policy"]["team"],
+                "algorithm": args.br_algorithm,
+                "episodes": args.br_episodes,
+                "seed": 0,
+            }
+            compute = partial(exploitability, t, args.br_algorithm, args.br_episodes, 0)
+            br.append(cached(store / f"exploitability-{t['name']}.json", key, compute))
+        if args.only:
+            return 0
+    key = {
+        "policies": [[e["name"], e["group"], file_stamp(e["path"])] for e in entries],
+        "episodes": args.episodes,
+        "seeds": args.seeds,
+    }
+    cp = cached(
+        store / "crossplay.json", key, lambda: crossplay(entries, args.episodes, args.seeds)
+    )
     print(f"cross-play: {cp['battles']} battles in {cp['wall_s']:.0f} s", flush=True)
-    br = exploitability(entries, args.br_episodes, seed=0)
+    if args.only:
+        return 0
     data = {
         "date": time.strftime("%Y-%m-%d"),
-        "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPUs, "
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}",
         "runs_dir": str(
             args.runs.relative_to(ROOT) if args.runs.is_relative_to(ROOT) else args.runs
         ),
         "episodes": args.episodes,
         "seeds": args.seeds,
+        "stages": sorted(
+            {int(e["group"].rsplit("-e", 1)[1]) for e in entries if "-e" in e["group"]}
+        ),
         "runs": runs,
         "crossplay": cp,
         "exploitability": br,
@@ -376,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
     figures.mkdir(parents=True, exist_ok=True)
     heatmap(cp["table"], figures / "results-crossplay.png")
     (figures / "results.json").write_text(json.dumps(data, indent=2, default=float))
-    write_report(args.out, data)
+    write_report(args.out, data, figures)
     print(f"wrote {args.out}", flush=True)
     return 0
 

@@ -1,0 +1,118 @@
+"""The results report's pipeline (docs/scripts/results_report.py) on one tiny Ray run.
+
+The report's numbers come from long runs; here a run of a few episodes checks the plumbing:
+training-stage checkpoints join the cross-play table as their own populations, the best
+responses and the table are stored with the inputs they came from and reused while those
+inputs stay the same, and recomputed when a checkpoint changes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from agents.run_config import RunConfig
+from services.coordinator import RunCoordinator
+from tests.serving import small_run
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "docs" / "scripts"
+
+
+@pytest.fixture(scope="module")
+def report_module():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import results_report
+
+        yield results_report
+    finally:
+        sys.path.remove(str(SCRIPTS))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> Path:
+    """One MASAC-red against MADDPG-blue run with a checkpoint about every 8 episodes."""
+    import ray
+
+    from services.ray_runtime import ensure_ray
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("repro")
+    cfg = small_run(name="mixed-s0", episodes=32, checkpoint_every=8, metrics_window=8)
+    ensure_ray()
+    try:
+        RunCoordinator(RunConfig.model_validate(cfg), root / "mixed-s0").run()
+    finally:
+        ray.shutdown()
+    return root
+
+
+def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
+    runs, report_module, tmp_path, capsys
+):
+    saved = sorted(int(p.stem[5:]) for p in (runs / "mixed-s0" / "checkpoints").glob("*.pt"))
+    assert len(saved) >= 2 and saved[-1] >= 32
+    near = min(saved[:-1], key=lambda e: abs(e - 12))  # the Ray run saves at 8 or a bit later
+    entries, found = report_module.collect_policies(runs, (12, 10_000))
+    assert [r["run"] for r in found] == ["mixed-s0"]
+    named = {e["name"]: e["group"] for e in entries}
+    # The final teams, those nearest to episode 12 (10,000 is nearest the final one: not
+    # twice), and the scripted ladder.
+    assert named == {
+        "mixed-s0-red": "masac",
+        f"mixed-s0-red-e{near}": "masac-e12",
+        "mixed-s0-blue": "maddpg",
+        f"mixed-s0-blue-e{near}": "maddpg-e12",
+        "random": "scripted",
+        "greedy": "scripted",
+        "tactical": "scripted",
+    }
+    stage = next(e for e in entries if e["group"] == "masac-e12")
+    assert stage["path"].endswith(f"ckpt-{near:08d}.pt") and stage["episode"] == near
+
+    out, figures = tmp_path / "results.md", tmp_path / "figures"
+    argv = [
+        "--runs",
+        str(runs),
+        "--episodes",
+        "2",
+        "--stages",
+        "12",
+        "--br-episodes",
+        "4",
+        "--out",
+        str(out),
+        "--figures",
+        str(figures),
+    ]
+    assert report_module.main(argv) == 0
+    first = capsys.readouterr().out
+    assert "reused" not in first
+    text = out.read_text()
+    assert "checkpoint nearest to episode 12" in text and f"mixed-s0-blue-e{near}" in text
+    assert "MADDPG after episode 12" in text and "MASAC after episode 12" in text
+    data = json.loads((figures / "results.json").read_text())
+    groups = {p["rows_group"] + "/" + p["cols_group"] for p in data["crossplay"]["populations"]}
+    assert "maddpg/maddpg-e12" in groups and "masac/masac-e12" in groups
+    assert {b["target"] for b in data["exploitability"]} == {"mixed-s0-red", "mixed-s0-blue"}
+    for b in data["exploitability"]:
+        assert b["vs_target"]["episodes"] == 200  # 100 greedy battles on each side
+        assert b["train_rewards"]["boundary"] > 0  # trained on the shaped reward
+
+    # The same inputs: both slow steps are read back, and the report is the same.
+    assert report_module.main(argv) == 0
+    assert capsys.readouterr().out.count("reused") == 3  # two best responses, one table
+    assert json.loads((figures / "results.json").read_text())["crossplay"] == data["crossplay"]
+
+    # A changed checkpoint file: what depends on it is computed again.
+    final_blue = runs / "mixed-s0" / "checkpoints" / f"ckpt-{saved[-1]:08d}.pt"
+    st = final_blue.stat()
+    os.utime(final_blue, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert report_module.main(argv) == 0
+    again = capsys.readouterr().out
+    assert again.count("reused") == 0  # the best responses' targets and the table share it
