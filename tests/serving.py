@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -227,5 +229,47 @@ def start_head(num_cpus: int, env: dict[str, str], resources: str | None = None)
     return f"127.0.0.1:{port}"
 
 
-def stop_ray(env: dict[str, str]) -> None:
-    subprocess.run([str(BIN / "ray"), "stop", "--force"], env=env, capture_output=True)
+def _processes() -> dict[int, tuple[int, list[str]]]:
+    """Every process on this machine: pid -> (parent pid, arguments), read from /proc."""
+    table = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            args = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
+            stat = (d / "stat").read_text()
+        except OSError:  # gone meanwhile
+            continue
+        table[int(d.name)] = (int(stat.rsplit(")", 1)[1].split()[1]), args)
+    return table
+
+
+def cluster_pids(address: str) -> set[int]:
+    """The processes of the Ray cluster at ``address`` (``host:port`` of its GCS), every node.
+
+    Its GCS server, raylets and monitors name the GCS port in their arguments; workers and
+    agents are the raylets' children.
+    """
+    port = address.rsplit(":", 1)[1]
+    # By port: the raylets may name the node's own IP in place of the one given at start.
+    names_it = re.compile(rf"(address=[^\s]*:{port}|^--gcs_server_port={port})(\s|$)")
+    table = _processes()
+    found = {pid for pid, (_, args) in table.items() if any(names_it.search(a) for a in args)}
+    frontier = set(found)
+    while frontier:
+        frontier = {pid for pid, (ppid, _) in table.items() if ppid in frontier} - found
+        found |= frontier
+    return found - {os.getpid()}
+
+
+def stop_ray(address: str) -> None:
+    """Kill the cluster at ``address`` and nothing else (``ray stop`` would kill every Ray on
+    the machine, a run someone left going beside the tests included)."""
+    for _ in range(3):  # a raylet may start a worker while its siblings die
+        pids = cluster_pids(address)
+        if not pids:
+            return
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        time.sleep(0.5)

@@ -15,11 +15,11 @@ def cluster():
     import ray
 
     ray.shutdown()
-    env = ray_env()
+    address = start_head(2, ray_env())
     try:
-        yield start_head(2, env)
+        yield address
     finally:
-        stop_ray(env)
+        stop_ray(address)
 
 
 def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, tmp_path):

@@ -65,7 +65,7 @@ def two_nodes(tmp_path_factory):
         )
         yield address, env
     finally:
-        stop_ray(env)
+        stop_ray(address)
 
 
 def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_nodes, tmp_path):
