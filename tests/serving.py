@@ -268,8 +268,14 @@ def stop_ray(address: str) -> None:
     for _ in range(3):  # a raylet may start a worker while its siblings die
         pids = cluster_pids(address)
         if not pids:
-            return
+            break
         for pid in pids:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         time.sleep(0.5)
+    # As ``ray stop`` does: forget the cluster, or the next ray.init() on this machine tries
+    # to join it (``ray start --head`` leaves its address there).
+    current = Path(os.environ.get("RAY_TMPDIR", "/tmp")) / "ray" / "ray_current_cluster"
+    with contextlib.suppress(FileNotFoundError):
+        if current.read_text().strip().endswith(f":{address.rsplit(':', 1)[1]}"):
+            current.unlink()
