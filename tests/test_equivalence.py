@@ -9,9 +9,12 @@ Ray workers, a rate-limited replay actor and a learner actor.
 * With a learning team (MADDPG red against random blue on the learning tests' small
   scenario) the rate limiter must reproduce the single-process cadence: the same number of
   gradient updates for the same episode budget, and the same samples per inserted transition.
-
-Whether the *learned* policies are equally strong is measured across seeds, not in one CI
-run: one training run's outcome varies too much from seed to seed (see docs/distributed.md).
+* The team that the Ray pipeline trains with the learning test's whole recipe and budget must
+  be as strong as the one the single-process trainer makes (tests/test_learning.py): the
+  same bar of at least 90 wins in 100 greedy battles against random, and more than twice
+  the untrained team's missile kills plus 20, on the same evaluation battles.  Through Ray
+  the workers act with weights a version or two old, so this checks that the plumbing
+  (chunks, rate limiter, prefetching, weight versions) does not cost learning.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from agents.run_config import RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
 from services.coordinator import RunCoordinator
-from tests.test_learning import SCENARIO, TEAMS
+from tests.test_learning import BUDGET, N_BATTLES, SCENARIO, TEAMS, WINS_AFTER, missile_kills
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -101,3 +104,41 @@ def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
     spi = remote.samples_per_insert["red"]
     assert spi["held"] == pytest.approx(spi["target"], rel=0.05)
     assert np.isfinite(remote.history[-1].red_critic_loss)  # it trained, and did not diverge
+
+
+# Episodes if every battle ran to its time limit: so at most the learning test's step budget.
+EPISODES_OF_BUDGET = BUDGET // SCENARIO.max_steps
+
+
+@pytest.mark.slow
+def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_path):
+    from agents.evaluate import LearnerPolicy, evaluate
+    from envs.scripted import make_policy
+    from services.policies import checkpoint_policy
+
+    run = RunConfig(
+        scenario=SCENARIO,
+        red=TEAMS["maddpg"],
+        blue=ScriptedTeam(name="random"),
+        episodes=EPISODES_OF_BUDGET,
+        n_battles=N_BATTLES,
+        replay={"capacity": 200_000},
+        checkpoint_every=0,
+        seed=0,
+        distributed={"workers": 1, "steps_per_call": 25},
+    )
+    random_team = make_policy("random")
+    untrained = LearnerPolicy(LocalTrainer(run).teams["red"].learner)  # the same initial nets
+    untrained_kills = missile_kills(untrained, random_team)
+    result = RunCoordinator(run, tmp_path).run()
+    trained = checkpoint_policy(next((tmp_path / "checkpoints").glob("ckpt-*.pt")), "red", SCENARIO)
+    ev = evaluate(trained, random_team, SCENARIO, episodes=100, seeds=(2024,), both_sides=False)
+    kills = missile_kills(trained, random_team)
+    print(
+        f"through Ray: {ev.as_red.wins}/{ev.as_red.draws}/{ev.as_red.losses} after "
+        f"{result.env_steps} steps, {result.updates['red']} updates, policy lag "
+        f"{result.policy_lag}; missile kills {untrained_kills} -> {kills}"
+    )
+    assert result.env_steps <= 1.05 * BUDGET  # no more training than the in-process team had
+    assert ev.as_red.wins >= WINS_AFTER, f"won {ev.as_red.wins} of 100 battles"
+    assert kills >= 2 * untrained_kills + 20, f"shot down {kills} enemies"

@@ -100,9 +100,18 @@ def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
     groups = {p["rows_group"] + "/" + p["cols_group"] for p in data["crossplay"]["populations"]}
     assert "maddpg/maddpg-e12" in groups and "masac/masac-e12" in groups
     assert {b["target"] for b in data["exploitability"]} == {"mixed-s0-red", "mixed-s0-blue"}
+    table = data["crossplay"]["table"]
     for b in data["exploitability"]:
         assert b["vs_target"]["episodes"] == 200  # 100 greedy battles on each side
         assert b["train_rewards"]["boundary"] > 0  # trained on the shaped reward
+        # The table's best against the target: highest payoff, never the target's own run.
+        best = report_module.table_best_response(table, b["target"])
+        t = table["names"].index(b["target"])
+        others = [
+            table["payoff"][i][t] for i, n in enumerate(table["names"]) if "mixed-s0" not in n
+        ]
+        assert best["payoff"] == max(others) and "mixed-s0" not in best["name"]
+        assert f"| {b['target']} | {best['name']} |" in text
 
     # The same inputs: both slow steps are read back, and the report is the same.
     assert report_module.main(argv) == 0

@@ -214,6 +214,23 @@ def exploitability(
     return {**r.as_dict(), "target": target["name"], "group": target["group"]}
 
 
+def table_best_response(table: dict[str, Any], target: str) -> dict[str, Any] | None:
+    """The policy with the highest payoff against ``target`` in a cross-play table, other than
+    the target and the policies of its own run (a run's red and blue trained together)."""
+    names = table["names"]
+    t = names.index(target)
+    run = target.rsplit("-", 1)[0]
+    rows = [
+        (table["payoff"][i][t], i)
+        for i, n in enumerate(names)
+        if i != t and not n.startswith(f"{run}-") and table["payoff"][i][t] is not None
+    ]
+    if not rows:
+        return None
+    payoff, i = max(rows)
+    return {"name": names[i], "payoff": payoff, **table["results"][i][t]}
+
+
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
@@ -306,18 +323,30 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
         if expl is not None:
             w = expl["vs_target"]
             base = expl["target_self_play"]["win_rate"]
+            best = table_best_response(cp["table"], expl["target"])
             text += (
                 f"A fresh best response trained for {expl['episodes']} episodes wins "
                 f"{_pct(w['win_rate'])} ({_ci(w['win_rate_ci95'])}) against a final MADDPG "
-                f"team, against {_pct(base)} for that team in self-play: "
+                f"team ({expl['target']}), against {_pct(base)} for that team in self-play"
             )
+            if best is not None:
+                text += (
+                    f"; the best policy in the cross-play table against it, {best['name']}, "
+                    f"wins {_pct(best['win_rate'])} ({_ci(best['win_rate_ci95'])})"
+                )
+            exploiters = [
+                name
+                for name, r in (("the trained best response", w), ("the table's best", best))
+                if r is not None and r["win_rate_ci95"][0] > base
+            ]
             text += (
-                "the team is exploitable, so the self-play end point is **not a Nash "
-                "equilibrium** (only a stationary point of the training)."
-                if w["win_rate_ci95"][0] > base
-                else "the best response found no exploit at this budget. That is weak "
-                "evidence, not a proof of equilibrium: a best response this short is a weak "
-                "learner (compare its result with the untrained network's)."
+                f": the team is exploitable ({' and '.join(exploiters)} beat its self-play "
+                "win rate beyond the 95% interval), so the self-play end point is **not a "
+                "Nash equilibrium** (only a stationary point of the training)."
+                if exploiters
+                else ": no exploit found at this budget. That is weak evidence, not a proof "
+                "of equilibrium: a best response this short is a weak learner (compare its "
+                "result with the untrained network's)."
             )
         lines.append(text)
     return lines
@@ -453,6 +482,21 @@ def write_report(out: Path, data: dict[str, Any], figures: Path) -> None:
             f"{_pct(b['target_self_play']['win_rate'])} | {b['reward_gap']:+.1f} | "
             f"{b['episodes']} episodes | {b['wall_s']:.0f} s |"
         )
+    L += [
+        "",
+        "The cross-play table gives a second lower bound at no extra cost: the policy in it "
+        "that does best against each target (its own run's other team excluded).",
+        "",
+        "| target | best in the table | its win rate (95% CI) | its payoff |",
+        "|---|---|---|---:|",
+    ]
+    for b in br:
+        best = table_best_response(cp["table"], b["target"])
+        if best is not None:
+            L.append(
+                f"| {b['target']} | {best['name']} | {_pct(best['win_rate'])} "
+                f"({_ci(best['win_rate_ci95'])}) | {best['payoff']:+.2f} |"
+            )
     L += ["", "## The paper's claims", ""] + verdicts(runs, cp, br) + [""]
     out.write_text("\n".join(L) + "\n", encoding="utf-8")
 
