@@ -336,7 +336,11 @@ def verdicts(runs: list[dict[str, Any]], cp: dict[str, Any], br: list[dict[str, 
                 )
             exploiters = [
                 name
-                for name, r in (("the trained best response", w), ("the table's best", best))
+                for name, r in (
+                    ("the trained best response", w),
+                    ("its untrained network", expl["untrained_vs_target"]),
+                    ("the table's best", best),
+                )
                 if r is not None and r["win_rate_ci95"][0] > base
             ]
             text += (
