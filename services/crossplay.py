@@ -15,6 +15,8 @@ equilibrium, and the equilibrium between every two groups (populations) of polic
 
 from __future__ import annotations
 
+import os
+from collections import OrderedDict
 from typing import Annotated, Any
 
 from pydantic import Field, field_validator
@@ -62,6 +64,31 @@ class CrossplayCreate(FrozenModel):
         return policies
 
 
+# Policies a worker process has built, most recently used last: a table plays each policy
+# against every other, and Ray reuses a worker process for the pair tasks, so each policy is
+# loaded once per process instead of once per pair (a 5v5 checkpoint is tens of MB).
+POLICY_CACHE_SIZE = 32
+_policies: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+
+
+def cached_policy(spec_json: str, path: str | None, scenario_json: str) -> Any:
+    """``build_policy`` once per (spec, checkpoint file as it is now, scenario) in a process."""
+    stamp = None
+    if path is not None:
+        st = os.stat(path)
+        stamp = (st.st_size, st.st_mtime_ns)
+    key = (spec_json, path, stamp, scenario_json)
+    if key in _policies:
+        _policies.move_to_end(key)
+        return _policies[key]
+    scenario = ScenarioConfig.model_validate_json(scenario_json)
+    policy = build_policy(NamedPolicy.model_validate_json(spec_json).policy, path, scenario)
+    _policies[key] = policy
+    while len(_policies) > POLICY_CACHE_SIZE:
+        _policies.popitem(last=False)
+    return policy
+
+
 def pair_task(
     spec_a_json: str,
     path_a: str | None,
@@ -76,8 +103,8 @@ def pair_task(
 
     torch.set_num_threads(1)
     scenario = ScenarioConfig.model_validate_json(scenario_json)
-    a = build_policy(NamedPolicy.model_validate_json(spec_a_json).policy, path_a, scenario)
-    b = build_policy(NamedPolicy.model_validate_json(spec_b_json).policy, path_b, scenario)
+    a = cached_policy(spec_a_json, path_a, scenario_json)
+    b = cached_policy(spec_b_json, path_b, scenario_json)
     r = play_pair(a, b, scenario, episodes, tuple(seeds))
     return {
         "wins": r.wins,

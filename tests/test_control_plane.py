@@ -280,6 +280,10 @@ def test_evaluations(server, trained):
 
 
 def test_crossplay_table_over_http_and_cli(server, trained, tmp_path, capsys):
+    deadline = time.monotonic() + 240  # alone (pytest -k), the run may not have saved one yet
+    while not server.get(f"/runs/{trained['id']}/checkpoints").json()["data"]:
+        assert time.monotonic() < deadline, "the watched run saved no checkpoint"
+        time.sleep(1)
     request = {
         "policies": [
             {

@@ -96,3 +96,48 @@ def test_pair_result_interval_and_mirror_arithmetic():
     assert (m.wins, m.losses, m.reward_diff) == (0, 3, -2.0)
     with pytest.raises(ValueError, match="0 <= i < j"):
         PayoffTable.from_pairs(["a", "b"], {(1, 0): r})
+
+
+def test_a_pair_task_process_builds_each_policy_once_until_its_file_changes(tmp_path):
+    import os
+
+    import services.crossplay as cp
+    from agents.config import MADDPGConfig
+    from agents.run_config import MADDPGTeam, RunConfig, ScriptedTeam
+    from agents.trainer import LocalTrainer
+    from services.crossplay import NamedPolicy, cached_policy, pair_task
+
+    run = RunConfig(
+        scenario=SMALL,
+        red=MADDPGTeam(config=MADDPGConfig(hidden=(16, 16))),
+        blue=ScriptedTeam(name="greedy"),
+        episodes=2,
+        n_battles=2,
+        checkpoint_every=0,
+    )
+    path = str(LocalTrainer(run, tmp_path).save_checkpoint())
+    learned = NamedPolicy.model_validate(
+        {"name": "net", "policy": {"kind": "checkpoint", "run_id": "r", "team": "red"}}
+    ).model_dump_json()
+    greedy = NamedPolicy.model_validate(
+        {"name": "greedy", "policy": {"kind": "scripted", "name": "greedy"}}
+    ).model_dump_json()
+    sj = SMALL.model_dump_json()
+    cp._policies.clear()
+    first = cached_policy(learned, path, sj)
+    assert cached_policy(learned, path, sj) is first  # built once
+    longer = SMALL.model_copy(update={"max_steps": 61}).model_dump_json()
+    assert cached_policy(learned, path, longer) is not first  # another scenario
+    # The same pair from a cached and from a freshly built policy: the same counts.
+    warm = pair_task(learned, path, greedy, None, sj, 4, [0])
+    cp._policies.clear()
+    assert pair_task(learned, path, greedy, None, sj, 4, [0]) == warm
+    # A rewritten checkpoint is read again; the cache stays bounded.
+    before = cached_policy(learned, path, sj)
+    st = os.stat(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    after = cached_policy(learned, path, sj)
+    assert after is not before and cached_policy(learned, path, sj) is after
+    for k in range(cp.POLICY_CACHE_SIZE + 5):
+        cached_policy(greedy.replace('"greedy"', f'"greedy{k}"', 1), None, sj)
+    assert len(cp._policies) == cp.POLICY_CACHE_SIZE
