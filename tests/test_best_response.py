@@ -21,9 +21,11 @@ SMALL_MASAC = MASACTeam(
 )
 
 
+# The learning tests' scenario with the 150-step limit the tests below were measured with.
+SCENARIO_150 = LEARNING_SCENARIO.model_copy(update={"max_steps": 150})
 # The learner settings of the learning tests as they were when the frozen-target test below
 # was measured (2x64, gamma 0.95), on their scenario without the boundary term.
-FROZEN_SCENARIO = LEARNING_SCENARIO.model_copy(update={"rewards": RewardConfig()})
+FROZEN_SCENARIO = SCENARIO_150.model_copy(update={"rewards": RewardConfig()})
 FROZEN_COMMON = {
     **{k: v for k, v in LEARNING_COMMON.items() if k != "gamma"},
     "update_every": 16,
@@ -115,7 +117,7 @@ def test_a_best_response_exploits_a_frozen_team(tmp_path):
 @pytest.mark.slow
 def test_a_best_response_to_the_random_team_wins_most_battles_quickly():
     """A fresh MADDPG best response to the random rung, 2200 episodes (330k steps, about 1.5
-    CPU minutes), on the learning tests' scenario and recipe (tests/test_learning.py).
+    CPU minutes), on the learning tests' scenario (with 150 steps) and recipe.
 
     Measured on this 2-core machine (2026-12-15), deterministic for these seeds and one torch
     thread: 171 wins, 19 draws, 10 losses in 200 battles on both sides (85.5%), against
@@ -124,7 +126,7 @@ def test_a_best_response_to_the_random_team_wins_most_battles_quickly():
     """
     from agents.config import MADDPGConfig
     from agents.run_config import MADDPGTeam
-    from tests.test_learning import COMMON, SCENARIO
+    from tests.test_learning import COMMON
 
     torch.set_num_threads(1)
     learner = MADDPGTeam(
@@ -135,7 +137,7 @@ def test_a_best_response_to_the_random_team_wins_most_battles_quickly():
             **{**COMMON, "hidden": (64, 64)},
         )
     )
-    r = best_response(ScriptedTeam(name="random"), learner, SCENARIO, 2200, n_battles=256)
+    r = best_response(ScriptedTeam(name="random"), learner, SCENARIO_150, 2200, n_battles=256)
     print(r.vs_target, r.untrained_vs_target["win_rate"], r.target_self_play["win_rate"])
     assert r.vs_target["win_rate"] >= 0.8, r.vs_target
     assert r.vs_target["win_rate"] >= r.untrained_vs_target["win_rate"] + 0.15

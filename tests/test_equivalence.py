@@ -30,7 +30,15 @@ from agents.run_config import RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
 from services.coordinator import RunCoordinator
-from tests.test_learning import BUDGET, N_BATTLES, SCENARIO, TEAMS, WINS_AFTER, missile_kills
+from tests.test_learning import (
+    BUDGET,
+    EVAL_SEEDS,
+    N_BATTLES,
+    SCENARIO,
+    TEAMS,
+    WINS_AFTER,
+    missile_kills,
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -109,10 +117,9 @@ def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
 
 # Episodes if every battle ran to its time limit: so at most the learning test's step budget.
 EPISODES_OF_BUDGET = BUDGET // SCENARIO.max_steps
-# The learning test's bar less the evaluation's sampling error.  The single-process run is
-# deterministic, so its bar is checked against exactly the run measured; a Ray run is not
-# (workers and learner interleave as they may), and 100 battles of a team that wins 92% of
-# them fall under 90 about one time in six, under 85 about one time in 170.
+# The learning test's bar (percent of the evaluation battles) less a margin: the
+# single-process run is deterministic on a machine, so its bar is checked against exactly
+# the run measured there; a Ray run is not (workers and learner interleave as they may).
 RAY_WINS = WINS_AFTER - 5
 
 
@@ -138,7 +145,8 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
     untrained_kills = missile_kills(untrained, random_team)
     result = RunCoordinator(run, tmp_path).run()
     trained = checkpoint_policy(next((tmp_path / "checkpoints").glob("ckpt-*.pt")), "red", SCENARIO)
-    ev = evaluate(trained, random_team, SCENARIO, episodes=100, seeds=(2024,), both_sides=False)
+    ev = evaluate(trained, random_team, SCENARIO, episodes=100, seeds=EVAL_SEEDS, both_sides=False)
+    n = 100 * len(EVAL_SEEDS)
     kills = missile_kills(trained, random_team)
     print(
         f"through Ray: {ev.as_red.wins}/{ev.as_red.draws}/{ev.as_red.losses} after "
@@ -146,5 +154,5 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
         f"{result.policy_lag}; missile kills {untrained_kills} -> {kills}"
     )
     assert result.env_steps <= 1.05 * BUDGET  # no more training than the in-process team had
-    assert ev.as_red.wins >= RAY_WINS, f"won {ev.as_red.wins} of 100 battles"
+    assert ev.as_red.wins >= RAY_WINS * n // 100, f"won {ev.as_red.wins} of {n} battles"
     assert kills >= 2 * untrained_kills + 20, f"shot down {kills} enemies"
