@@ -15,6 +15,7 @@ equilibrium, and the equilibrium between every two groups (populations) of polic
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections import OrderedDict
 from typing import Annotated, Any
@@ -122,8 +123,10 @@ def launch_pairs(
     episodes: int,
     seeds: list[int],
     num_cpus: float,
+    only: list[tuple[int, int]] | None = None,
 ) -> dict[tuple[int, int], Any]:
-    """One Ray task per pair (i < j) of ``policies``; ``paths`` holds checkpoint files."""
+    """One Ray task per pair (i < j) of ``policies`` (or of ``only``); ``paths`` holds
+    checkpoint files."""
     import ray
 
     task = ray.remote(pair_task).options(num_cpus=num_cpus)
@@ -139,8 +142,7 @@ def launch_pairs(
             episodes,
             list(seeds),
         )
-        for i in range(n)
-        for j in range(i + 1, n)
+        for i, j in (only if only is not None else itertools.combinations(range(n), 2))
     }
 
 

@@ -115,13 +115,17 @@ def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
 
     # The same inputs: both slow steps are read back, and the report is the same.
     assert report_module.main(argv) == 0
-    assert capsys.readouterr().out.count("reused") == 3  # two best responses, one table
+    out_again = capsys.readouterr().out
+    assert out_again.count("reused") == 3  # two best responses, the table's pairs
+    assert "reused 21 of 21 pairs" in out_again  # 7 policies
     assert json.loads((figures / "results.json").read_text())["crossplay"] == data["crossplay"]
 
     # A changed checkpoint file: what depends on it is computed again.
-    final_blue = runs / "mixed-s0" / "checkpoints" / f"ckpt-{saved[-1]:08d}.pt"
-    st = final_blue.stat()
-    os.utime(final_blue, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    final = runs / "mixed-s0" / "checkpoints" / f"ckpt-{saved[-1]:08d}.pt"
+    st = final.stat()
+    os.utime(final, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
     assert report_module.main(argv) == 0
     again = capsys.readouterr().out
-    assert again.count("reused") == 0  # the best responses' targets and the table share it
+    # Both best responses' target is the final file; of the pairs, only the 10 among the
+    # five policies that do not play from it (the two earlier teams and three rungs) stay.
+    assert again.count("reused") == 1 and "reused 10 of 21 pairs" in again

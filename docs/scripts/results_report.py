@@ -21,10 +21,11 @@ Every number in the report comes from this script's run:
 4. **Verdicts.** A plain statement for each of the paper's claims, decided from the numbers
    above and their intervals.
 
-Steps 1 and 3 are the slow ones; each stores its result under ``RUNS/report/`` with the inputs
-it was computed from, and a later call reuses it while those inputs are unchanged.  So
-``--only exploitability`` can run as soon as the first runs finish, and the report is
-rebuilt without replaying anything.
+Steps 1 and 3 are the slow ones; they store their results under ``RUNS/report/`` with the
+inputs they came from (each best response; each pair of the table), and a later call reuses
+what is stored while those inputs are unchanged.  So ``--only exploitability`` can run as
+soon as the first runs finish, ``--only crossplay`` plays the finished runs' pairs while the
+others train, and the report is rebuilt without replaying anything.
 """
 
 from __future__ import annotations
@@ -134,7 +135,12 @@ def cached(path: Path, key: dict[str, Any], compute: Callable[[], Any]) -> Any:
     return value
 
 
-def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) -> dict[str, Any]:
+def crossplay(
+    entries: list[dict[str, Any]], episodes: int, seeds: list[int], store: Path
+) -> dict[str, Any]:
+    """The table of every pair of ``entries``; pairs already played with the same policies
+    (files unchanged), episodes and seeds are read back from ``store``, the rest are played
+    as Ray tasks and added to it."""
     import ray
 
     from envs.config import ScenarioConfig
@@ -150,19 +156,30 @@ def crossplay(entries: list[dict[str, Any]], episodes: int, seeds: list[int]) ->
     ]
     req = CrossplayCreate(policies=named, episodes=episodes, seeds=seeds, scenario=scenario)
     pairs = [(i, j) for i in range(len(named)) for j in range(i + 1, len(named))]
-    started = not ray.is_initialized()
-    ensure_ray()  # RAY_ADDRESS set: the cluster's CPUs play the pairs
-    try:
-        t0 = time.perf_counter()
-        launched = launch_pairs(named, [e["path"] for e in entries], scenario, episodes, seeds, 1.0)
-        refs = [launched[p] for p in pairs]
-        results = ray.get(refs)
-        wall = time.perf_counter() - t0
-    finally:
-        if started:
-            ray.shutdown()
-    out = report(req, dict(zip(pairs, results, strict=True)))
-    out["wall_s"] = wall
+    ident = [[e["name"], e["group"], file_stamp(e["path"])] for e in entries]
+    setting = [episodes, seeds, scenario.model_dump(mode="json")]
+    keys = {p: json.dumps([ident[p[0]], ident[p[1]], setting]) for p in pairs}
+    stored = json.loads(store.read_text()) if store.is_file() else {"pairs": {}, "walls": []}
+    missing = [p for p in pairs if keys[p] not in stored["pairs"]]
+    if len(missing) < len(pairs):
+        print(f"{store}: reused {len(pairs) - len(missing)} of {len(pairs)} pairs", flush=True)
+    if missing:
+        started = not ray.is_initialized()
+        ensure_ray()  # RAY_ADDRESS set: the cluster's CPUs play the pairs
+        try:
+            t0 = time.perf_counter()
+            paths = [e["path"] for e in entries]
+            launched = launch_pairs(named, paths, scenario, episodes, seeds, 1.0, only=missing)
+            results = ray.get([launched[p] for p in missing])
+            stored["walls"].append([len(missing), time.perf_counter() - t0])
+        finally:
+            if started:
+                ray.shutdown()
+        stored["pairs"].update({keys[p]: r for p, r in zip(missing, results, strict=True)})
+        store.parent.mkdir(parents=True, exist_ok=True)
+        store.write_text(json.dumps(stored))
+    out = report(req, {p: stored["pairs"][keys[p]] for p in pairs})
+    out["wall_s"] = sum(w for _, w in stored["walls"])  # every pair stored, not only these
     out["battles"] = len(pairs) * 2 * episodes * len(seeds)
     out["scenario"] = scenario.model_dump(mode="json")
     return out
@@ -546,14 +563,7 @@ def main(argv: list[str] | None = None) -> int:
             br.append(cached(store / f"exploitability-{t['name']}.json", key, compute))
         if args.only:
             return 0
-    key = {
-        "policies": [[e["name"], e["group"], file_stamp(e["path"])] for e in entries],
-        "episodes": args.episodes,
-        "seeds": args.seeds,
-    }
-    cp = cached(
-        store / "crossplay.json", key, lambda: crossplay(entries, args.episodes, args.seeds)
-    )
+    cp = crossplay(entries, args.episodes, args.seeds, store / "crossplay-pairs.json")
     print(f"cross-play: {cp['battles']} battles in {cp['wall_s']:.0f} s", flush=True)
     if args.only:
         return 0
