@@ -586,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
     figures = args.figures
     figures.mkdir(parents=True, exist_ok=True)
     heatmap(cp["table"], figures / "results-crossplay.png")
-    (figures / "results.json").write_text(json.dumps(data, indent=2, default=float))
+    # Compact (0.9 MB at 51 policies): the table is for scripts; the page is for people.
+    (figures / "results.json").write_text(json.dumps(data, default=float))
     write_report(args.out, data, figures)
     print(f"wrote {args.out}", flush=True)
     return 0
