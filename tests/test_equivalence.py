@@ -37,6 +37,7 @@ from tests.test_learning import (
     SCENARIO,
     TEAMS,
     WINS_AFTER,
+    against_random,
     missile_kills,
 )
 
@@ -125,7 +126,7 @@ RAY_WINS = WINS_AFTER - 5
 
 @pytest.mark.slow
 def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_path):
-    from agents.evaluate import LearnerPolicy, evaluate
+    from agents.evaluate import LearnerPolicy
     from envs.scripted import make_policy
     from services.policies import checkpoint_policy
 
@@ -145,7 +146,7 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
     untrained_kills = missile_kills(untrained, random_team)
     result = RunCoordinator(run, tmp_path).run()
     trained = checkpoint_policy(next((tmp_path / "checkpoints").glob("ckpt-*.pt")), "red", SCENARIO)
-    ev = evaluate(trained, random_team, SCENARIO, episodes=100, seeds=EVAL_SEEDS, both_sides=False)
+    ev = against_random(trained)
     n = 100 * len(EVAL_SEEDS)
     kills = missile_kills(trained, random_team)
     print(

@@ -72,6 +72,13 @@ WINS_AFTER = 90
 EVAL_SEEDS = (2024, 4048, 4049)  # 100 battles each
 
 
+def against_random(policy):
+    """Greedy ``policy`` as red against the random rung on the evaluation battles."""
+    return evaluate(
+        policy, make_policy("random"), SCENARIO, episodes=100, seeds=EVAL_SEEDS, both_sides=False
+    )
+
+
 def missile_kills(red, blue, battles: int = 100, seed: int = 2024) -> int:
     """Blue UAVs that red shot down with missiles, over ``battles`` greedy battles."""
     rng = np.random.default_rng(seed)
@@ -109,27 +116,13 @@ def test_short_training_beats_the_random_opponent(algorithm, one_thread):
     learner = trainer.teams["red"].learner
     random_team = make_policy("random")
 
-    untrained = evaluate(
-        LearnerPolicy(learner),
-        random_team,
-        SCENARIO,
-        episodes=100,
-        seeds=EVAL_SEEDS,
-        both_sides=False,
-    )
+    untrained = against_random(LearnerPolicy(learner))
     untrained_kills = missile_kills(LearnerPolicy(learner), random_team)
     while trainer.env_steps < BUDGET:
         trainer.collect()
         trainer.learn()
     kills = missile_kills(LearnerPolicy(learner), random_team)
-    ev = evaluate(
-        LearnerPolicy(learner),
-        random_team,
-        SCENARIO,
-        episodes=100,
-        seeds=EVAL_SEEDS,
-        both_sides=False,
-    )
+    ev = against_random(LearnerPolicy(learner))
     print(
         f"{algorithm}: W/D/L against random untrained {untrained.as_red.wins}/"
         f"{untrained.as_red.draws}/{untrained.as_red.losses}, trained {ev.as_red.wins}/"
