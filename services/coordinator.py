@@ -105,6 +105,8 @@ class DistributedResult:
     stopped_reason: str | None
     episodes_by_worker: dict[int, int]
     worker_nodes: dict[int, str] = field(default_factory=dict)
+    # team -> node_id, the GPUs Ray asked for and assigned, and the device it trains on
+    learner_placement: dict[str, dict[str, Any]] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
     policy_lag: dict[str, float] = field(default_factory=dict)
     learner_time: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -155,6 +157,7 @@ class RunCoordinator:
         self.reported_at: list[float] = []  # wall clock each episode left its worker
         self.episodes_by_worker: dict[int, int] = {}
         self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
+        self.learner_placement: dict[str, dict[str, Any]] = {}  # the latest of each team
         self.events: list[str] = []
         self.throughput: list[dict[str, float]] = []
         self.spi_final: dict[str, dict[str, float]] = {}  # the ratio held, taken at the end
@@ -331,8 +334,18 @@ class RunCoordinator:
         import ray
 
         where = ray.get([h.where.remote() for h in handles.values()], timeout=300)
+        gpus, _ = self._learner_resources()
         for (team, handle), w in zip(handles.items(), where, strict=True):
             self.learner_pids[team] = int(w["pid"])
+            self.learner_placement[team] = {
+                "node_id": w["node_id"],
+                "gpus": gpus,
+                "gpu_ids": w["gpu_ids"],
+                "device": w["device"],
+            }
+            if w["note"]:
+                with self._lock:
+                    self.events.append(f"learner {team}: {w['note']}")
             self.learners[team] = handle
             self._call_learner(team)
 
@@ -711,6 +724,7 @@ class RunCoordinator:
             stopped_reason=self.stopped_reason,
             episodes_by_worker=dict(self.episodes_by_worker),
             worker_nodes=dict(self.worker_nodes_seen),
+            learner_placement={k: dict(v) for k, v in self.learner_placement.items()},
             events=list(self.events),
             policy_lag=self._lag_stats(),
             learner_time=dict(self.learner_time),

@@ -34,6 +34,17 @@ class LearnerActor:
         import torch
 
         torch.set_num_threads(max(1, threads))
+        self.asked_device = device
+        self.device_note: str | None = None
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            # Ray gave this actor a GPU slot, but its process sees no CUDA device (a cluster
+            # that advertises GPUs it does not have, or a CPU-only torch): train on the CPU
+            # and say so, rather than fail the run.
+            self.device_note = (
+                f"given a GPU by Ray (ids {_gpu_ids()}) but torch sees no CUDA device "
+                f"(torch {torch.__version__}); training on the CPU"
+            )
+            device = "cpu"
         run = RunConfig.model_validate_json(run_json)
         tc = run.team(team)
         cfg = tc.config  # type: ignore[union-attr]
@@ -165,7 +176,20 @@ class LearnerActor:
 
         import ray
 
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+        return {
+            "node_id": ray.get_runtime_context().get_node_id(),
+            "pid": os.getpid(),
+            "gpu_ids": _gpu_ids(),
+            "device": str(self.learner.device),
+            "note": self.device_note,
+        }
+
+
+def _gpu_ids() -> list[str]:
+    """The GPUs Ray assigned to this actor (empty where it asked for none)."""
+    import ray
+
+    return [str(g) for g in ray.get_gpu_ids()]
 
 
 def _to_cpu(obj: Any) -> Any:

@@ -1,6 +1,9 @@
 """A real two-node Ray cluster on this machine: `ray start --head` plus a second `ray start`.
 
-`swarm train` joins it through RAY_ADDRESS and its rollout workers land on both nodes.
+`swarm train` joins it through RAY_ADDRESS and its rollout workers land on both nodes.  The
+second node advertises one GPU (a logical resource: Ray schedules by what a node declares), so
+the learner must be placed there holding it; on a machine without CUDA it then trains on the
+CPU and the run's events say so.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ import json
 import subprocess
 
 import pytest
+import torch
 
 from tests.serving import BIN, free_port, ray_cli, ray_env, stop_ray
 
@@ -58,6 +62,8 @@ def two_nodes(tmp_path_factory):
             address,
             "--num-cpus",
             "2",
+            "--num-gpus",
+            "1",
             "--resources",
             '{"second_node": 1}',
             *common,
@@ -66,6 +72,17 @@ def two_nodes(tmp_path_factory):
         yield address, env
     finally:
         stop_ray(address)
+
+
+def gpu_node(address: str) -> str:
+    """The id of the cluster's node that declares a GPU."""
+    import ray
+
+    ray.init(address=address, logging_level="ERROR")
+    try:
+        return next(n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("GPU"))
+    finally:
+        ray.shutdown()
 
 
 def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_nodes, tmp_path):
@@ -89,3 +106,13 @@ def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_n
     assert len(nodes) == 2, summary["worker_nodes"]
     throughput = (out / "throughput.csv").read_text().splitlines()
     assert len(throughput) >= 2
+
+    # The learner asked for the cluster's GPU and was placed on the node that has it.
+    placed = summary["learner_placement"]["blue"]
+    assert placed["gpus"] == 1.0 and placed["gpu_ids"] == ["0"], placed
+    assert placed["node_id"] == gpu_node(address)
+    if torch.cuda.is_available():
+        assert placed["device"].startswith("cuda")
+    else:  # a GPU slot without CUDA behind it: the CPU, and the run says why
+        assert placed["device"] == "cpu"
+        assert any("torch sees no CUDA device" in e for e in summary["events"]), summary["events"]
