@@ -79,6 +79,30 @@ def test_the_target_never_changes_and_the_baselines_are_fair(tmp_path):
     assert shaped.target_self_play == r.target_self_play
 
 
+def test_the_best_stage_is_chosen_on_held_out_battles_and_is_the_one_evaluated():
+    torch.set_num_threads(1)
+    target = ScriptedTeam(name="greedy")
+    common = dict(n_battles=4, eval_episodes=10, eval_seeds=(11,))
+    r = best_response(target, SMALL_MASAC, TINY, 24, snapshots=3, select_seeds=(5,), **common)
+    stages = r.snapshots
+    assert stages is not None and [s["episodes"] for s in stages] == [20, 20, 20]
+    assert [s["episode"] for s in stages] == sorted(s["episode"] for s in stages)
+    assert stages[-1]["episode"] == r.episodes >= 24
+    score = [((s["wins"] - s["losses"]) / 20, s["reward_diff"]) for s in stages]
+    chosen = stages[score.index(max(score))]["episode"]
+    assert r.chosen_episode == chosen
+    # The stage evaluated is that stage's network: a run stopped there plays the same battles.
+    plain = best_response(target, SMALL_MASAC, TINY, chosen, **common)
+    assert plain.episodes == chosen
+    assert r.vs_target == plain.vs_target
+    assert r.untrained_vs_target == plain.untrained_vs_target
+
+    with pytest.raises(ValueError, match="select_seeds must not share a seed"):
+        best_response(target, SMALL_MASAC, TINY, 24, snapshots=2, select_seeds=(11,), **common)
+    with pytest.raises(ValueError, match=r"snapshots must be between 1 and episodes \(24\)"):
+        best_response(target, SMALL_MASAC, TINY, 24, snapshots=25, **common)
+
+
 @pytest.mark.slow
 def test_a_best_response_exploits_a_frozen_team(tmp_path):
     """A fresh MASAC learner trained for 300 episodes against a frozen (untrained, so

@@ -37,12 +37,28 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"
 # gives about 9400, which a 2-core CPU runs in well under an hour).  "learning-test": what
 # made the small learning tests reach 90% against random (tests/test_learning.py): learning
 # rates 1e-3, gamma 0.98, the boundary reward term, more battles at once and one update per
-# 32 environment steps (about 18,700).
+# 32 environment steps (about 18,700).  "batched": the learning tests' whole recipe as it
+# stands (256 battles at once, batch 256, 8 updates per 128 steps: about 37,500 updates),
+# which also made the best response to the tactical rung beat its self-play.
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(learner={"update_every": 64}, n_battles=32, boundary=0.0),
     "learning-test": dict(
         learner={"update_every": 32, "actor_lr": 1e-3, "critic_lr": 1e-3, "gamma": 0.98},
         n_battles=64,
+        boundary=0.5,
+    ),
+    "batched": dict(
+        learner={
+            "update_every": 128,
+            "updates_per_round": 8,
+            "batch_size": 256,
+            "warmup_steps": 3000,
+            "actor_lr": 1e-3,
+            "critic_lr": 1e-3,
+            "gamma": 0.98,
+        },
+        maddpg={"noise_decay_steps": 600_000},
+        n_battles=256,
         boundary=0.5,
     ),
 }
@@ -59,16 +75,27 @@ def recipe_team(algorithm: str, recipe: str = "paper") -> MADDPGTeam | MASACTeam
         **RECIPES[recipe]["learner"],
     }
     if algorithm == "maddpg":
-        return MADDPGTeam(config=MADDPGConfig(**table))
+        return MADDPGTeam(config=MADDPGConfig(**table, **RECIPES[recipe].get("maddpg", {})))
     return MASACTeam(config=MASACConfig(**table))
 
 
-def run_config(algorithm: str, episodes: int, seed: int, recipe: str = "paper") -> RunConfig:
+def run_config(
+    algorithm: str,
+    episodes: int,
+    seed: int,
+    recipe: str = "paper",
+    rewards: dict[str, float] | None = None,
+) -> RunConfig:
+    """The run; ``rewards`` overrides reward weights of the training scenario."""
     r = RECIPES[recipe]
     team = recipe_team(algorithm, recipe)
     return RunConfig(
-        name=f"vs-greedy-{algorithm}" + ("" if recipe == "paper" else f"-{recipe}"),
-        scenario=ScenarioConfig(rewards=RewardConfig(boundary=r["boundary"])),
+        name=f"vs-greedy-{algorithm}"
+        + ("" if recipe == "paper" else f"-{recipe}")
+        + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items())),
+        scenario=ScenarioConfig(
+            rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})})
+        ),
         red=team,
         blue=ScriptedTeam(name="greedy"),
         episodes=episodes,
@@ -88,9 +115,17 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
     ap.add_argument("--figures", type=Path, default=FIGURES, help="where figures go")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument(
+        "--reward",
+        action="append",
+        default=[],
+        metavar="TERM=WEIGHT",
+        help="override a training reward weight (envs.config.RewardConfig), e.g. closing=0",
+    )
     args = ap.parse_args()
+    rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
     torch.set_num_threads(args.threads)
-    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe)
+    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards)
     out = args.out / run.name
     t0 = time.perf_counter()
     trainer = LocalTrainer(run, out)
