@@ -104,6 +104,11 @@ def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
     for b in data["exploitability"]:
         assert b["vs_target"]["episodes"] == 200  # 100 greedy battles on each side
         assert b["train_rewards"]["boundary"] > 0  # trained on the shaped reward
+        # The best of the default 4 stages, chosen on other battles, is the one reported.
+        assert len(b["snapshots"]) == 4 and b["chosen_episode"] in {
+            s["episode"] for s in b["snapshots"]
+        }
+        assert f"episode {b['chosen_episode']} of 4 stages" in text
         # The table's best against the target: highest payoff, never the target's own run.
         best = report_module.table_best_response(table, b["target"])
         t = table["names"].index(b["target"])

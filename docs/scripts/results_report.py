@@ -199,12 +199,13 @@ def br_targets(entries: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def exploitability(
-    target: dict[str, Any], algorithm: str, episodes: int, seed: int
+    target: dict[str, Any], algorithm: str, episodes: int, seed: int, snapshots: int = 1
 ) -> dict[str, Any]:
     """A fresh best response, the learning tests' recipe, trained against ``target``'s team.
 
     It trains with the recipe's boundary reward term (the same battles, a shaped reward); the
-    evaluation and the reward gap use the runs' own scenario.
+    evaluation and the reward gap use the runs' own scenario.  With ``snapshots > 1`` the
+    stage evaluated is the best of that many, chosen on other battles (``best_response``).
     """
     import torch
     from learn_vs_greedy import RECIPES, recipe_team
@@ -226,6 +227,7 @@ def exploitability(
         seed=seed,
         eval_episodes=100,
         train_rewards=scenario.rewards.model_copy(update={"boundary": recipe["boundary"]}),
+        snapshots=snapshots,
     )
     print(f"best response to {target['name']}: {time.perf_counter() - t0:.0f} s", flush=True)
     return {**r.as_dict(), "target": target["name"], "group": target["group"]}
@@ -487,21 +489,30 @@ def write_report(out: Path, data: dict[str, Any], figures: Path) -> None:
             if br
             else ""
         )
-        + "It is then evaluated greedily on both sides, over 100 battles per side, on the "
-        "runs' own scenario and reward. Its win rate is a lower bound on how exploitable the "
-        "team is.",
+        + (
+            "The budget is trained in equal legs; after each, the learner plays the target on "
+            "other battles (seed 7000), and the stage with the best payoff there is the one "
+            "evaluated. "
+            if any(b.get("snapshots") for b in br)
+            else ""
+        )
+        + "It is then evaluated greedily on both sides, over 100 battles per side, "
+        "on the runs' own scenario and reward. Its win rate is a lower bound on how "
+        "exploitable the team is.",
         "",
         "| target | best response win rate (95% CI) | untrained | target vs itself "
-        "| reward gap | budget | wall |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| reward gap | budget | stage evaluated | wall |",
+        "|---|---|---:|---:|---:|---:|---|---:|",
     ]
     for b in br:
         w = b["vs_target"]
+        stages = b.get("snapshots") or []
+        chosen = f"episode {b['chosen_episode']} of {len(stages)} stages" if stages else "the last"
         L.append(
             f"| {b['target']} | {_pct(w['win_rate'])} ({_ci(w['win_rate_ci95'])}) | "
             f"{_pct(b['untrained_vs_target']['win_rate'])} | "
             f"{_pct(b['target_self_play']['win_rate'])} | {b['reward_gap']:+.1f} | "
-            f"{b['episodes']} episodes | {b['wall_s']:.0f} s |"
+            f"{b['episodes']} episodes | {chosen} | {b['wall_s']:.0f} s |"
         )
     L += [
         "",
@@ -537,6 +548,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--br-episodes", type=int, default=1536, help="best-response budget")
     ap.add_argument("--br-algorithm", choices=("maddpg", "masac"), default="maddpg")
     ap.add_argument(
+        "--br-snapshots",
+        type=int,
+        default=4,
+        help="training stages of the best response to choose from (on other battles)",
+    )
+    ap.add_argument(
         "--only",
         choices=("exploitability", "crossplay"),
         help="compute (and store) this step only, without writing the report",
@@ -558,8 +575,11 @@ def main(argv: list[str] | None = None) -> int:
                 "algorithm": args.br_algorithm,
                 "episodes": args.br_episodes,
                 "seed": 0,
+                "snapshots": args.br_snapshots,
             }
-            compute = partial(exploitability, t, args.br_algorithm, args.br_episodes, 0)
+            compute = partial(
+                exploitability, t, args.br_algorithm, args.br_episodes, 0, args.br_snapshots
+            )
             br.append(cached(store / f"exploitability-{t['name']}.json", key, compute))
         if args.only:
             return 0
