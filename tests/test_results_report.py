@@ -53,7 +53,7 @@ def runs(tmp_path_factory) -> Path:
 
 
 def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
-    runs, report_module, tmp_path, capsys
+    runs, report_module, tmp_path, capsys, monkeypatch
 ):
     saved = sorted(int(p.stem[5:]) for p in (runs / "mixed-s0" / "checkpoints").glob("*.pt"))
     assert len(saved) >= 2 and saved[-1] >= 32
@@ -118,8 +118,10 @@ def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
         assert best["payoff"] == max(others) and "mixed-s0" not in best["name"]
         assert f"| {b['target']} | {best['name']} |" in text
 
-    # The same inputs: both slow steps are read back, and the report is the same.
-    assert report_module.main(argv) == 0
+    # The same inputs, the runs folder named relative to the working directory this time:
+    # both slow steps are read back, and the report is the same.
+    monkeypatch.chdir(runs.parent)
+    assert report_module.main(["--runs", runs.name, *argv[2:]]) == 0
     out_again = capsys.readouterr().out
     assert out_again.count("reused") == 3  # two best responses, the table's pairs
     assert "reused 21 of 21 pairs" in out_again  # 7 policies

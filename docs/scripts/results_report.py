@@ -114,11 +114,12 @@ def collect_policies(
 
 
 def file_stamp(path: str | None) -> list[Any] | None:
-    """What identifies a checkpoint file's contents for the cache: path, size, mtime."""
+    """What identifies a checkpoint file's contents for the cache: its absolute path, size
+    and mtime (absolute, so ``--runs runs/repro`` and the default find the same entries)."""
     if path is None:
         return None
     st = Path(path).stat()
-    return [path, st.st_size, st.st_mtime_ns]
+    return [str(Path(path).resolve()), st.st_size, st.st_mtime_ns]
 
 
 def cached(path: Path, key: dict[str, Any], compute: Callable[[], Any]) -> Any:
