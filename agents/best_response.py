@@ -122,7 +122,7 @@ def best_response(
         if snapshots == 1:
             break
         sel = play_pair(LearnerPolicy(red), them, scenario, eval_episodes, select_seeds)
-        score = ((sel.wins - sel.losses) / sel.episodes, sel.reward_diff)
+        score = (sel.payoff, sel.reward_diff)
         stages.append({"episode": trainer.episodes, **sel.as_dict()})
         if best is None or score > best[0]:  # copies: training updates the weights in place
             best = (score, {k: v.copy() for k, v in red.get_weights().items()})

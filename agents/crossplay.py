@@ -42,6 +42,11 @@ class PairResult:
         return self.wins + self.draws + self.losses
 
     @property
+    def payoff(self) -> float:
+        """Win rate minus loss rate: the zero-sum value of the pair to A."""
+        return (self.wins - self.losses) / self.episodes if self.episodes else math.nan
+
+    @property
     def reward_diff(self) -> float:
         return self.reward_diff_sum / self.episodes if self.episodes else math.nan
 
@@ -140,7 +145,7 @@ class PayoffTable:
                 if r is None or r.episodes == 0:
                     continue
                 if value == "payoff":
-                    m[i, j] = (r.wins - r.losses) / r.episodes
+                    m[i, j] = r.payoff
                 elif value == "win_rate":
                     m[i, j] = r.wins / r.episodes
                 elif value == "reward_diff":

@@ -34,7 +34,6 @@ class LearnerActor:
         import torch
 
         torch.set_num_threads(max(1, threads))
-        self.asked_device = device
         self.device_note: str | None = None
         if device.startswith("cuda") and not torch.cuda.is_available():
             # Ray gave this actor a GPU slot, but its process sees no CUDA device (a cluster

@@ -37,9 +37,9 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"
 # gives about 9400, which a 2-core CPU runs in well under an hour).  "learning-test": what
 # made the small learning tests reach 90% against random (tests/test_learning.py): learning
 # rates 1e-3, gamma 0.98, the boundary reward term, more battles at once and one update per
-# 32 environment steps (about 18,700).  "batched": the learning tests' whole recipe as it
-# stands (256 battles at once, batch 256, 8 updates per 128 steps: about 37,500 updates),
-# which also made the best response to the tactical rung beat its self-play.
+# 32 environment steps (about 18,700).  "batched": the learning tests' recipe with twice
+# their update ratio (256 battles at once, batch 256, 8 updates per 128 steps: about 37,500
+# updates in 6000 episodes).
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(learner={"update_every": 64}, n_battles=32, boundary=0.0),
     "learning-test": dict(

@@ -492,8 +492,8 @@ def write_report(out: Path, data: dict[str, Any], figures: Path) -> None:
         )
         + (
             "The budget is trained in equal legs; after each, the learner plays the target on "
-            "other battles (seed 7000), and the stage with the best payoff there is the one "
-            "evaluated. "
+            "other battles than the evaluation's, and the stage with the best payoff there is "
+            "the one evaluated. "
             if any(b.get("snapshots") for b in br)
             else ""
         )
