@@ -20,6 +20,7 @@ from envs.validation import FrozenModel
 
 CriticInput = Literal["team", "team_obs_opponent_obs", "all", "state"]
 CRITIC_INPUTS: tuple[str, ...] = ("team", "team_obs_opponent_obs", "all", "state")
+Precision = Literal["float32", "bfloat16"]
 
 
 class LearnerConfig(FrozenModel):
@@ -61,6 +62,14 @@ class LearnerConfig(FrozenModel):
     )
     share_parameters: bool = Field(
         False, description="One actor and one critic for the whole team, with an agent-id input"
+    )
+    precision: Precision = Field(
+        "float32",
+        description=(
+            "Matmul precision of the gradient update: 'bfloat16' runs its forward passes under "
+            "torch autocast (weights, optimiser state, losses and acting stay float32). Fast on "
+            "GPUs and on CPUs with AMX or AVX512-BF16; several times slower on CPUs without"
+        ),
     )
 
     @model_validator(mode="after")

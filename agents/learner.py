@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+import warnings
 from collections.abc import Iterator
 from typing import Any
 
@@ -29,6 +30,19 @@ class TrainingDiverged(RuntimeError):
 
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def native_bfloat16(device: torch.device) -> bool:
+    """Whether ``device`` runs bfloat16 matmuls natively (a GPU, or a CPU with AMX/AVX512-BF16).
+
+    Elsewhere torch converts and falls back, and a bfloat16 update is several times slower
+    than a float32 one (``benchmarks/RESULTS.md``).
+    """
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    cpu = torch.cpu
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # private; may move
+    return any(bool(getattr(cpu, name, lambda: False)()) for name in checks)
 
 
 def clip_grad_per_agent(module: nn.Module, max_norm: float) -> Tensor:
@@ -79,6 +93,13 @@ class TeamLearner:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self._build()
+        self.precision_note: str | None = None  # why the chosen precision may be a poor fit
+        if config.precision == "bfloat16" and not native_bfloat16(self.device):
+            self.precision_note = (
+                f"precision='bfloat16' on {self.device.type} without native bfloat16 "
+                "(no AMX or AVX512-BF16): updates run several times slower than float32"
+            )
+            warnings.warn(self.precision_note, RuntimeWarning, stacklevel=2)
 
     # -- construction -----------------------------------------------------------------
     def _mlp(self, in_dim: int, out_dim: int) -> nn.Module:
@@ -120,7 +141,8 @@ class TeamLearner:
     def update(self, sample: dict[str, np.ndarray]) -> dict[str, float]:
         """One gradient update of every agent's critic(s) and actor from a joint sample."""
         batch = team_batch(sample, self.spec, self.config.critic_input, self.device)
-        metrics = self._update(batch)
+        with self._autocast():
+            metrics = self._update(batch)
         self.updates += 1
         if self.updates % self.config.target_update_interval == 0:
             self._update_targets()
@@ -132,6 +154,16 @@ class TeamLearner:
     def _update_targets(self) -> None:
         raise NotImplementedError
 
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+        """The update's forward passes: bfloat16 matmuls under autocast, or plain float32."""
+        enabled = self.config.precision == "bfloat16"
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=enabled)
+
+    def _backward(self, loss: Tensor) -> None:
+        """Backward outside autocast (as torch advises): each op runs in its forward's dtype."""
+        with torch.autocast(self.device.type, enabled=False):
+            loss.backward()
+
     def _step(
         self, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module, what: str
     ) -> float:
@@ -139,7 +171,7 @@ class TeamLearner:
         if not torch.isfinite(loss):
             raise TrainingDiverged(f"{what} loss is {loss.item()} at update {self.updates}")
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self._backward(loss)
         norms = clip_grad_per_agent(module, self.config.grad_clip)
         if not torch.isfinite(norms).all():
             raise TrainingDiverged(f"{what} gradient is not finite at update {self.updates}")

@@ -121,7 +121,7 @@ class MASAC(TeamLearner):
         if c.learn_alpha:
             a_loss, a_metrics = alpha_loss(self.log_alpha, logp, self.target_entropy, b.mask)
             self.alpha_opt.zero_grad(set_to_none=True)
-            a_loss.backward()
+            self._backward(a_loss)
             self.alpha_opt.step()
             metrics.update(a_metrics)
         else:

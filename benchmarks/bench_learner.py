@@ -16,8 +16,15 @@ target update.
   temperature and Adam optimisers, the update a Python loop over agents with the same maths
   (critic inputs of the chosen ``critic_input`` mode, masking by ``active``, per-network grad
   norm clipping). It starts from our learner's weights, so both run the same numbers.
-* ``fused bf16``: the fused update under ``torch.autocast(dtype=bfloat16)``; a speed probe
-  only, NOT validated for learning.
+* ``fused_bf16``: our learner with ``precision="bfloat16"`` (its forward passes under
+  ``torch.autocast(dtype=bfloat16)``; weights, Adam state and losses stay float32).  Its
+  learning is checked by ``tests/test_learning.py`` on CPUs with native bfloat16.
+* ``loop_bf16``: the loop under the same autocast, so the fused-against-loop ratio is also
+  given at equal precision.
+
+The targets (2x): ``fused/loop`` at float32, and ``fused_bf16/loop``, the learner's bfloat16
+option against the float32 loop.  ``fused_bf16/loop_bf16`` and ``bf16/fp32`` are given
+without a target, to show where the speed comes from.
 
 Rows are timed interleaved (fused chunk, loop chunk, ...) and each keeps its best chunk, which
 keeps bursts of other load on a shared machine out of the ratio. On a machine whose cores
@@ -35,7 +42,7 @@ grads down to the actions (critic frozen). MASAC: the same with two critics and 
 critics, the current actor (no grad) for the next actions instead of a target actor.
 
     python -m benchmarks.bench_learner [--seconds S] [--warmup W] [--json PATH]
-        [--torch-threads N] [--no-bf16]
+        [--torch-threads N] [--no-bf16] [--device cpu|cuda]
 """
 
 from __future__ import annotations
@@ -56,7 +63,7 @@ from torch import Tensor, nn
 
 from agents.batch import TeamBatch, TeamSpec, team_batch
 from agents.config import CriticInput, MADDPGConfig, MASACConfig
-from agents.learner import TeamLearner
+from agents.learner import TeamLearner, native_bfloat16
 from agents.losses import squashed_gaussian_log_prob
 from agents.maddpg import MADDPG
 from agents.masac import LOG_STD_MAX, LOG_STD_MIN, MASAC
@@ -329,6 +336,7 @@ def make_pair(
     hidden: Sequence[int] = HIDDEN,
     device: torch.device | str = "cpu",
     seed: int = 0,
+    precision: str = "float32",
 ) -> tuple[TeamLearner, Learner]:
     """Our learner of ``algorithm`` ("maddpg" / "masac") and its loop peer, holding the same
     initial weights (and, for MASAC, the same noise generator)."""
@@ -339,7 +347,7 @@ def make_pair(
     if algorithm not in kinds:
         raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
     cfg_cls, cls, loop_cls = kinds[algorithm]
-    cfg = cfg_cls(critic_input=mode, batch_size=batch, hidden=tuple(hidden))
+    cfg = cfg_cls(critic_input=mode, batch_size=batch, hidden=tuple(hidden), precision=precision)
     ours = cls(cfg, spec, seed=seed, device=device)
     return ours, loop_cls(ours)
 
@@ -373,7 +381,8 @@ def update_flops(
 
 # ------------------------------------------------------------------ timing
 def timer(learner: Learner, pool: Sequence[Sample], device: torch.device, bf16: bool = False):
-    """A step function: one update on the next batch of the pool."""
+    """A step function: one update on the next batch of the pool (``bf16``: under autocast,
+    for the loop peer; our learner's own ``precision`` needs none)."""
     state = {"k": 0}
     autocast = (
         (lambda: torch.autocast(device.type, dtype=torch.bfloat16))
@@ -463,13 +472,14 @@ def measure_case(
     device: torch.device,
     bf16: bool,
 ) -> list[dict[str, Any]]:
-    """Rows fused / loop (/ fused bf16) of one (algorithm, critic input)."""
+    """Rows fused / loop (/ fused_bf16 / loop_bf16) of one (algorithm, critic input)."""
     batch = len(pool[0]["obs"])
     ours, loop = make_pair(algorithm, mode, spec, batch, hidden, device)
     steps = {"fused": timer(ours, pool, device), "loop": timer(loop, pool, device)}
     if bf16:
-        ours_bf16, _ = make_pair(algorithm, mode, spec, batch, hidden, device, seed=1)
-        steps["fused_bf16"] = timer(ours_bf16, pool, device, bf16=True)
+        pair = make_pair(algorithm, mode, spec, batch, hidden, device, 1, "bfloat16")
+        steps["fused_bf16"] = timer(pair[0], pool, device)
+        steps["loop_bf16"] = timer(pair[1], pool, device, bf16=True)
     flops = update_flops(algorithm, spec, mode, batch, hidden)
     results = measure_interleaved(steps, timing)
     return [
@@ -497,26 +507,28 @@ def time_team_batch(spec: TeamSpec, pool: Sequence[Sample], device: torch.device
 
 
 def _ratio(algo: str, mode: str, name: str, value: float, target: float | None) -> dict:
-    if target is None:
-        verdict = "not validated for learning"
-    else:
-        verdict = "PASS" if value >= target else "FAIL"
+    verdict = "" if target is None else ("PASS" if value >= target else "FAIL")
     row = {"algorithm": algo, "critic": mode, "name": name, "value": value}
     return row | {"target": target, "verdict": verdict}
 
 
 def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """fused / loop (target >= 2x) and bf16 / fused float32, per (algorithm, critic input)."""
+    """Per (algorithm, critic input): the two targeted ratios (fused / loop at float32, and
+    the bfloat16 learner against the float32 loop) and the two untargeted ones."""
     by = {(r["algorithm"], r["critic"], r["kind"]): r["updates_per_s"] for r in rows}
-    out = []
-    for algo, mode, kind in by:
-        if kind == "fused" and (algo, mode, "loop") in by:
-            value = by[algo, mode, "fused"] / by[algo, mode, "loop"]
-            out.append(_ratio(algo, mode, "fused/loop", value, TARGET))
-        if kind == "fused_bf16":
-            value = by[algo, mode, "fused_bf16"] / by[algo, mode, "fused"]
-            out.append(_ratio(algo, mode, "bf16/fp32", value, None))
-    return out
+    wanted = (  # name, numerator, denominator, target
+        ("fused/loop", "fused", "loop", TARGET),
+        ("fused_bf16/loop", "fused_bf16", "loop", TARGET),
+        ("fused_bf16/loop_bf16", "fused_bf16", "loop_bf16", None),
+        ("bf16/fp32", "fused_bf16", "fused", None),
+    )
+    cases = dict.fromkeys((algo, mode) for algo, mode, _ in by)
+    return [
+        _ratio(algo, mode, name, by[algo, mode, num] / by[algo, mode, den], target)
+        for algo, mode in cases
+        for name, num, den, target in wanted
+        if (algo, mode, num) in by and (algo, mode, den) in by
+    ]
 
 
 def _reporter(progress: Callable[[str], None] | bool | None) -> Callable[[str], None]:
@@ -575,6 +587,7 @@ def run(
             "chunks": chunks,
         },
         "peak": {"size": size, "gflops": peak},
+        "native_bf16": native_bfloat16(dev),
         "team_batch_ms": time_team_batch(spec, pool, dev),
         "rows": rows,
         "ratios": ratios(rows),
@@ -589,8 +602,8 @@ def format_report(report: dict[str, Any]) -> str:
     )
     lines = [
         f"Learner update (team of {cfg['spec']['n_agents']} of 10 learning), batch {cfg['batch']},"
-        f" hidden {cfg['hidden']}, float32 on {m['device']} ({m['device_name']}, "
-        f"{m['torch_threads']} torch threads)",
+        f" hidden {cfg['hidden']}, on {m['device']} ({m['device_name']}, "
+        f"{m['torch_threads']} torch threads; native bfloat16: {report['native_bf16']})",
         f"float32 matmul peak ({peak['size']}^3): {peak['gflops']:.1f} GFLOP/s; team_batch "
         f"(inside every update, both kinds): {report['team_batch_ms']:.2f} ms",
         "",
@@ -608,7 +621,7 @@ def format_report(report: dict[str, Any]) -> str:
     for q in report["ratios"]:
         target = f"target >= {q['target']:.0f}x  " if q["target"] else ""
         label = f"{q['algorithm']} {q['critic']} {q['name']}"
-        lines.append(f"{label:<28} {q['value']:>6.2f}x  {target}{q['verdict']}")
+        lines.append(f"{label:<34} {q['value']:>6.2f}x  {target}{q['verdict']}")
     lines += [
         "",
         "Best of the timed chunks, rows interleaved. GFLOP/upd: matmul flops of one update,",
@@ -616,7 +629,8 @@ def format_report(report: dict[str, Any]) -> str:
         "learn and for input grads where needed upstream (none into data; the actor step's",
         "critic pass counts all D input columns, as autograd runs them); rows = agents x batch.",
         "GFLOP/s = GFLOP/upd x updates/s, the same count for fused and loop.",
-        "fused_bf16: CPU/GPU autocast bfloat16, a speed probe only, not validated for learning.",
+        "fused_bf16: the learner's precision='bfloat16' (autocast matmuls; float32 weights,",
+        "optimiser and losses); loop_bf16: the loop under the same autocast.",
     ]
     return "\n".join(lines)
 
@@ -628,7 +642,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--device", default=None, help="cpu / cuda (default: cuda if available)")
     ap.add_argument("--json", default=None, help="also write the report here")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch threads (default: own)")
-    ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 autocast rows")
+    ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 rows")
     return ap.parse_args(argv)
 
 

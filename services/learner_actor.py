@@ -180,7 +180,8 @@ class LearnerActor:
             "pid": os.getpid(),
             "gpu_ids": _gpu_ids(),
             "device": str(self.learner.device),
-            "note": self.device_note,
+            "note": "; ".join(n for n in (self.device_note, self.learner.precision_note) if n)
+            or None,
         }
 
 

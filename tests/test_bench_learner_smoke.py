@@ -52,7 +52,7 @@ def test_report_structure(one_thread) -> None:
     report = bl.run(
         0.01, 0.0, torch_threads=one_thread, chunks=1, peak_size=64, batch=BATCH, hidden=HIDDEN
     )
-    kinds = ["fused", "loop", "fused_bf16"]
+    kinds = ["fused", "loop", "fused_bf16", "loop_bf16"]
     cases = [(a, m) for a in bl.ALGORITHMS for m in bl.MODES]
     assert [(r["algorithm"], r["critic"], r["kind"]) for r in report["rows"]] == [
         (a, m, k) for a, m in cases for k in kinds
@@ -62,12 +62,16 @@ def test_report_structure(one_thread) -> None:
         assert row["updates"] >= 1 and row["seconds"] > 0 and row["updates_per_s"] > 0
         assert row["critic_in"] == {"team": 430, "all": 860}[row["critic"]]
     names = [(q["algorithm"], q["critic"], q["name"]) for q in report["ratios"]]
-    assert names == [(a, m, n) for a, m in cases for n in ("fused/loop", "bf16/fp32")]
+    ratio_names = ("fused/loop", "fused_bf16/loop", "fused_bf16/loop_bf16", "bf16/fp32")
+    assert names == [(a, m, n) for a, m in cases for n in ratio_names]
+    targets = {q["name"]: q["target"] for q in report["ratios"]}
+    assert targets["fused/loop"] == targets["fused_bf16/loop"] == bl.TARGET
+    assert targets["bf16/fp32"] is None
     assert report["peak"]["gflops"] > 0 and report["team_batch_ms"] > 0
     assert report["config"]["spec"]["obs_dim"] == 83
     json.dumps(report)  # JSON-ready as it is
     text = bl.format_report(report)
-    assert "fused/loop" in text and "not validated for learning" in text
+    assert "fused_bf16/loop " in text and "precision='bfloat16'" in text
 
 
 def test_listed_in_run_all() -> None:

@@ -167,3 +167,40 @@ def test_a_best_response_to_the_random_team_wins_most_battles_quickly():
     assert r.vs_target["win_rate"] >= r.untrained_vs_target["win_rate"] + 0.15
     assert r.vs_target["win_rate"] >= r.target_self_play["win_rate"] + 0.3
     assert r.reward_gap > 50.0
+
+
+# The learning tests' scenario with one UAV a side: the tactical rung's duel, without the
+# team play (allies' jamming cover) that a short 2 vs 2 training did not learn to beat.
+DUEL = LEARNING_SCENARIO.model_copy(update={"n_red": 1, "n_blue": 1})
+
+
+@pytest.mark.slow
+def test_a_best_response_to_the_tactical_rung_beats_its_self_play():
+    """A fresh MADDPG best response to the strongest scripted rung, 1 vs 1 on the learning
+    tests' scenario (200 steps), the learning test's MADDPG team and recipe, 4400 episodes
+    (0.88M steps, 27k updates, about 2 CPU minutes) in 4 stages, the best stage chosen on
+    600 other battles: it wins more of 600 battles against tactical (100 per side on each
+    of three seeds) than tactical wins against itself, and takes more reward than it gives.
+
+    Measured on this 2-core machine (2026-12-15, Intel, one torch thread): see
+    docs/agents.md ("Best response to the tactical rung") for four training seeds.
+    """
+    from tests.test_learning import TEAMS
+
+    torch.set_num_threads(1)
+    r = best_response(
+        ScriptedTeam(name="tactical"),
+        TEAMS["maddpg"],
+        DUEL,
+        4400,
+        n_battles=256,
+        eval_seeds=(1000, 2000, 3000),
+        snapshots=4,
+        select_seeds=(7000, 7001, 7002),
+    )
+    print(r.vs_target, r.untrained_vs_target, r.target_self_play, r.reward_gap, r.snapshots)
+    mine, itself = r.vs_target, r.target_self_play
+    assert mine["episodes"] == itself["episodes"] == 600
+    assert mine["win_rate"] >= itself["win_rate"] + 0.05, (mine, itself)
+    assert mine["wins"] > mine["losses"] + 50, mine
+    assert r.reward_gap > 10.0

@@ -178,3 +178,53 @@ def test_state_dict_round_trip_and_refusals():
 def test_out_of_range_hyperparameters_are_refused(kw, message):
     with pytest.raises(ValueError, match=message):
         MADDPGConfig(**kw)
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_bfloat16_precision_runs_the_update_matmuls_in_bfloat16_and_keeps_float32_state(
+    cls, cfg_cls, monkeypatch
+):
+    import agents.learner as learner_module
+
+    monkeypatch.setattr(learner_module, "native_bfloat16", lambda device: True)  # no warning
+    runs = {}
+    for precision in ("float32", "bfloat16"):
+        learner = cls(cfg_cls(precision=precision, **SMALL), SPEC, seed=3, device="cpu")
+        seen: list[torch.dtype] = []
+        critic = learner.critic if cls is MADDPG else learner.critic1
+        hook = critic.register_forward_hook(lambda m, i, out, seen=seen: seen.append(out.dtype))
+        before = params(learner.actor) + params(critic)
+        metrics = learner.update(sample())
+        hook.remove()
+        assert not same(before, params(learner.actor) + params(critic))  # both steps ran
+        state = [*learner.actor.parameters(), *critic.parameters()]
+        assert all(p.dtype == torch.float32 for p in state)
+        assert all(
+            v.dtype == torch.float32
+            for s in learner.actor_opt.state.values()
+            for v in s.values()
+            if torch.is_tensor(v) and v.dim() > 0
+        )
+        assert learner.last_td_errors is not None and learner.last_td_errors.dtype == np.float32
+        # Acting, for rollouts and evaluation, stays float32 whatever the update precision.
+        assert (
+            learner.act(sample()["obs"][:, :3], False, np.random.default_rng(0)).dtype == np.float32
+        )
+        runs[precision] = (seen, metrics)
+    assert set(runs["float32"][0]) == {torch.float32}
+    assert set(runs["bfloat16"][0]) == {torch.bfloat16}
+    # The same update from the same weights, rounded differently: close, not equal.
+    fp32, bf16 = runs["float32"][1]["critic_loss"], runs["bfloat16"][1]["critic_loss"]
+    assert fp32 != bf16 and bf16 == pytest.approx(fp32, rel=0.02)
+
+
+def test_bfloat16_without_native_support_warns_and_says_why(monkeypatch):
+    import agents.learner as learner_module
+
+    monkeypatch.setattr(learner_module, "native_bfloat16", lambda device: False)
+    with pytest.warns(RuntimeWarning, match="without native bfloat16"):
+        learner = MADDPG(MADDPGConfig(precision="bfloat16", **SMALL), SPEC, device="cpu")
+    assert learner.precision_note is not None and "several times slower" in learner.precision_note
+    assert MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu").precision_note is None
+    with pytest.raises(ValueError, match="precision"):
+        MADDPGConfig(precision="float16")
