@@ -63,6 +63,15 @@ class LearnerConfig(FrozenModel):
     share_parameters: bool = Field(
         False, description="One actor and one critic for the whole team, with an agent-id input"
     )
+    split_critic_input: bool = Field(
+        False,
+        description=(
+            "In the actor update, run each critic's first layer as two matmuls so that no "
+            "input gradient is formed for the context columns (only the actions need one): "
+            "the same function with 11-16% fewer update flops in 5 vs 5, but other float "
+            "rounding, hence another run, than the default concatenated input"
+        ),
+    )
     precision: Precision = Field(
         "float32",
         description=(

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from agents.batch import TeamBatch, TeamSpec, team_batch
+from agents.batch import TeamBatch, TeamSpec, critic_input, team_batch, with_own_actions
 from agents.config import LearnerConfig
-from agents.networks import StackedMLP, make_mlp, polyak_update
+from agents.networks import SharedMLP, StackedMLP, forward_split, make_mlp, polyak_update
 
 
 class TrainingDiverged(RuntimeError):
@@ -102,7 +102,7 @@ class TeamLearner:
             warnings.warn(self.precision_note, RuntimeWarning, stacklevel=2)
 
     # -- construction -----------------------------------------------------------------
-    def _mlp(self, in_dim: int, out_dim: int) -> nn.Module:
+    def _mlp(self, in_dim: int, out_dim: int) -> StackedMLP | SharedMLP:
         return make_mlp(
             self.spec.n_agents,
             in_dim,
@@ -177,6 +177,14 @@ class TeamLearner:
             raise TrainingDiverged(f"{what} gradient is not finite at update {self.updates}")
         optimizer.step()
         return float(norms.mean())
+
+    def _policy_q(self, critic: StackedMLP | SharedMLP, b: TeamBatch, actions: Tensor) -> Tensor:
+        """Each agent's critic (n, B) at the team's taken actions with its own replaced by
+        ``actions`` (n, B, 3) from its actor (paper eq. 6), for the actor update."""
+        own = with_own_actions(b.actions, actions)  # (n, B, n, 3)
+        if self.config.split_critic_input:
+            return forward_split(critic, b.context, own.flatten(2)).squeeze(-1)
+        return critic(critic_input(b.context, own)).squeeze(-1)
 
     @staticmethod
     @contextlib.contextmanager

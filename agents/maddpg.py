@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from agents.batch import TeamBatch, critic_input, with_own_actions
+from agents.batch import TeamBatch, critic_input
 from agents.config import MADDPGConfig
 from agents.learner import TeamLearner
 from agents.losses import maddpg_actor_loss, maddpg_critic_loss, td_errors, td_target
@@ -73,8 +73,7 @@ class MADDPG(TeamLearner):
         pre = self.actor(b.obs)  # (n, B, 3) before the tanh
         mu = torch.tanh(pre)
         with self._frozen(self.critic):
-            x_pi = critic_input(b.context, with_own_actions(b.actions, mu))
-            q_pi = self.critic(x_pi).squeeze(-1)
+            q_pi = self._policy_q(self.critic, b, mu)
         actor_loss, actor_metrics = maddpg_actor_loss(q_pi, b.mask, pre, c.action_reg)
         metrics.update(actor_metrics)
         metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from agents.batch import TeamBatch, critic_input, with_own_actions
+from agents.batch import TeamBatch, critic_input
 from agents.config import MASACConfig
 from agents.learner import TeamLearner
 from agents.losses import (
@@ -112,8 +112,9 @@ class MASAC(TeamLearner):
 
         a, logp = self._sample(b.obs)
         with self._frozen(self.critic1, self.critic2):
-            x_pi = critic_input(b.context, with_own_actions(b.actions, a))
-            q_pi = torch.minimum(self.critic1(x_pi), self.critic2(x_pi)).squeeze(-1)
+            q_pi = torch.minimum(
+                self._policy_q(self.critic1, b, a), self._policy_q(self.critic2, b, a)
+            )
         actor_loss, actor_metrics = masac_actor_loss(q_pi, logp, alpha, b.mask)
         metrics.update(actor_metrics)
         metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")

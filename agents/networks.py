@@ -10,6 +10,8 @@ input), and broadcasts it to the N agents without copying it N times.
 * :class:`SharedMLP`: parameter sharing, ONE network for all agents, whose input is the agent's
   features followed by a one-hot agent id; same call and output shape as StackedMLP.
 * :func:`make_mlp`: StackedMLP or SharedMLP by a flag.
+* :func:`forward_split`: the network on ``[shared context, per-agent tail]`` without forming
+  the context's input gradient (a critic during the actor update).
 * :func:`from_modules` / :func:`to_modules`: copy weights between N per-agent
   ``nn.Sequential(nn.Linear, act, ..., nn.Linear)`` and a StackedMLP (``nn.Linear`` stores its
   weight as ``(out, in)``, StackedLinear as ``(in, out)`` per agent).
@@ -231,6 +233,40 @@ def make_mlp(
     """n agents' MLPs: one shared network (``shared=True``) or n independent stacked ones."""
     cls = SharedMLP if shared else StackedMLP
     return cls(n, in_dim, out_dim, hidden, activation, device=device, dtype=dtype)
+
+
+def forward_split(module: StackedMLP | SharedMLP, context: Tensor, tail: Tensor) -> Tensor:
+    """``module(cat([context, tail], -1))`` with the first layer as two matmuls.
+
+    ``context`` is ``(B, Dc)``, the same rows for every agent, and ``tail`` ``(n, B, Dt)``,
+    each agent's own.  The same function as the concatenated call up to float rounding, but
+    cheaper where only ``tail`` needs a gradient (a critic's input during the actor update:
+    the context is data, the actions come from the actors): autograd forms the input
+    gradient of the ``Dt`` tail columns only, not of all ``Dc + Dt``, and a shared network
+    runs the context's matmul once for the n agents instead of n times.
+    """
+    dc = context.shape[-1]
+    if context.dim() != 2 or tail.dim() != 3 or dc + tail.shape[-1] != module.in_dim:
+        raise ValueError(
+            f"expected context (B, Dc) and tail (n, B, Dt) with Dc + Dt = {module.in_dim}, "
+            f"got {tuple(context.shape)} and {tuple(tail.shape)}"
+        )
+    if isinstance(module, SharedMLP):
+        lin = cast(nn.Linear, module.net[0])
+        w = lin.weight  # (h, in_dim + n): context, tail, one-hot id columns
+        agent_bias = w[:, module.in_dim :].t().unsqueeze(1)  # (n, 1, h)
+        if lin.bias is not None:
+            agent_bias = agent_bias + lin.bias
+        h = nn.functional.linear(context, w[:, :dc]) + (
+            nn.functional.linear(tail, w[:, dc : module.in_dim]) + agent_bias
+        )
+        return module.net[1:](h)
+    first, *rest = module.linears
+    ctx = context.unsqueeze(0).expand(module.n, -1, -1)
+    x = torch.baddbmm(first.bias, ctx, first.weight[:, :dc]) + torch.bmm(tail, first.weight[:, dc:])
+    for layer in rest:
+        x = layer(module.act(x))
+    return x
 
 
 def split_sequential(module: nn.Sequential) -> tuple[list[nn.Linear], str]:

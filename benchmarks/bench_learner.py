@@ -16,15 +16,17 @@ target update.
   temperature and Adam optimisers, the update a Python loop over agents with the same maths
   (critic inputs of the chosen ``critic_input`` mode, masking by ``active``, per-network grad
   norm clipping). It starts from our learner's weights, so both run the same numbers.
-* ``fused_bf16``: our learner with ``precision="bfloat16"`` (its forward passes under
-  ``torch.autocast(dtype=bfloat16)``; weights, Adam state and losses stay float32).  Its
-  learning is checked by ``tests/test_learning.py`` on CPUs with native bfloat16.
+* ``fused_split``: our learner with ``split_critic_input=True`` (the actor update's critic
+  pass forms no input gradient for the context columns, ``agents.networks.forward_split``).
+* ``fused_bf16``: that and ``precision="bfloat16"`` (forward passes under
+  ``torch.autocast(dtype=bfloat16)``; weights, Adam state and losses stay float32): the fast
+  recipe, whose learning ``tests/test_learning.py`` checks on CPUs with native bfloat16.
 * ``loop_bf16``: the loop under the same autocast, so the fused-against-loop ratio is also
   given at equal precision.
 
-The targets (2x): ``fused/loop`` at float32, and ``fused_bf16/loop``, the learner's bfloat16
-option against the float32 loop.  ``fused_bf16/loop_bf16`` and ``bf16/fp32`` are given
-without a target, to show where the speed comes from.
+The targets (2x): ``fused/loop`` and ``fused_split/loop`` at float32, and ``fused_bf16/loop``,
+the fast recipe against the float32 loop.  ``fused_bf16/loop_bf16`` and ``bf16/fp32`` are
+given without a target, to show where the speed comes from.
 
 Rows are timed interleaved (fused chunk, loop chunk, ...) and each keeps its best chunk, which
 keeps bursts of other load on a shared machine out of the ratio. On a machine whose cores
@@ -32,13 +34,15 @@ other processes also use, torch's default threads (one per core) make every para
 for a descheduled thread, slowing the loop (more ops) far more than the fused update; the ratio
 then measures contention, not fusion, and ``--torch-threads 1`` is the steady measurement.
 
-FLOP counting rule (matmuls only, per update, the same count for both implementations): a
+FLOP counting rule (matmuls only, per update, each implementation's own work): a
 linear layer on R rows costs ``2 R in out`` forward; its backward costs the same again for
 the weight gradient when its parameters learn and the same again for its input gradient when
 something upstream needs it (not at a first layer whose input is data). Rows are
 ``n_agents x batch`` for every network. MADDPG: target actor and target critic forward;
 critic forward + weight and input grads; actor forward + backward; critic forward + input
-grads down to the actions (critic frozen). MASAC: the same with two critics and two target
+grads down to the actions (critic frozen; the loop forms the first layer's input gradient for
+all D columns, as autograd runs a concatenated input, the fused learner for the team's action
+columns only, ``agents.networks.forward_split``). MASAC: the same with two critics and two target
 critics, the current actor (no grad) for the next actions instead of a target actor.
 
     python -m benchmarks.bench_learner [--seconds S] [--warmup W] [--json PATH]
@@ -337,6 +341,7 @@ def make_pair(
     device: torch.device | str = "cpu",
     seed: int = 0,
     precision: str = "float32",
+    split: bool = False,
 ) -> tuple[TeamLearner, Learner]:
     """Our learner of ``algorithm`` ("maddpg" / "masac") and its loop peer, holding the same
     initial weights (and, for MASAC, the same noise generator)."""
@@ -347,7 +352,13 @@ def make_pair(
     if algorithm not in kinds:
         raise ValueError(f"unknown algorithm {algorithm!r}; expected one of {ALGORITHMS}")
     cfg_cls, cls, loop_cls = kinds[algorithm]
-    cfg = cfg_cls(critic_input=mode, batch_size=batch, hidden=tuple(hidden), precision=precision)
+    cfg = cfg_cls(
+        critic_input=mode,
+        batch_size=batch,
+        hidden=tuple(hidden),
+        precision=precision,
+        split_critic_input=split,
+    )
     ours = cls(cfg, spec, seed=seed, device=device)
     return ours, loop_cls(ours)
 
@@ -363,19 +374,30 @@ def mlp_flops(rows: int, dims: Sequence[tuple[int, int]], params: bool, inp: boo
 
 
 def update_flops(
-    algorithm: str, spec: TeamSpec, mode: CriticInput, batch: int, hidden: Sequence[int]
+    algorithm: str,
+    spec: TeamSpec,
+    mode: CriticInput,
+    batch: int,
+    hidden: Sequence[int],
+    split: bool = False,
 ) -> int:
-    """Matmul flops one update needs (the same count for fused and loop)."""
+    """Matmul flops one update needs.  ``split``: the fused learner's actor step, whose
+    critic pass (``agents.networks.forward_split``) forms the first layer's input gradient
+    for the team's action columns only; the loop peer forms it for all D columns."""
     rows, twins = spec.n_agents * batch, 1 if algorithm == "maddpg" else 2
     act_out = spec.action_dim * (1 if algorithm == "maddpg" else 2)
     actor = layer_dims(spec.obs_dim, act_out, hidden)
     critic = layer_dims(spec.critic_dim(mode), 1, hidden)
+    q_pi = mlp_flops(rows, critic, params=False, inp=True)  # Q of the policy's action
+    if split:
+        d, h = critic[0]
+        q_pi -= 2 * rows * (d - spec.n_agents * spec.action_dim) * h
     return (
         mlp_flops(rows, actor, params=False, inp=False)  # next actions
         + twins * mlp_flops(rows, critic, params=False, inp=False)  # target critic(s)
         + twins * mlp_flops(rows, critic, params=True, inp=False)  # critic step
         + mlp_flops(rows, actor, params=True, inp=False)  # actor step
-        + twins * mlp_flops(rows, critic, params=False, inp=True)  # Q of the policy's action
+        + twins * q_pi
     )
 
 
@@ -475,25 +497,33 @@ def measure_case(
     """Rows fused / loop (/ fused_bf16 / loop_bf16) of one (algorithm, critic input)."""
     batch = len(pool[0]["obs"])
     ours, loop = make_pair(algorithm, mode, spec, batch, hidden, device)
-    steps = {"fused": timer(ours, pool, device), "loop": timer(loop, pool, device)}
+    split, _ = make_pair(algorithm, mode, spec, batch, hidden, device, 1, split=True)
+    steps = {
+        "fused": timer(ours, pool, device),
+        "fused_split": timer(split, pool, device),
+        "loop": timer(loop, pool, device),
+    }
     if bf16:
-        pair = make_pair(algorithm, mode, spec, batch, hidden, device, 1, "bfloat16")
+        pair = make_pair(algorithm, mode, spec, batch, hidden, device, 2, "bfloat16", True)
         steps["fused_bf16"] = timer(pair[0], pool, device)
         steps["loop_bf16"] = timer(pair[1], pool, device, bf16=True)
-    flops = update_flops(algorithm, spec, mode, batch, hidden)
     results = measure_interleaved(steps, timing)
-    return [
-        {
-            "algorithm": algorithm,
-            "critic": mode,
-            "critic_in": spec.critic_dim(mode),
-            "kind": kind,
-            **r,
-            "gflop_per_update": flops / 1e9,
-            "gflops": r["updates_per_s"] * flops / 1e9,
-        }
-        for kind, r in results.items()
-    ]
+    rows = []
+    for kind, r in results.items():
+        split_kind = kind in ("fused_split", "fused_bf16")
+        flops = update_flops(algorithm, spec, mode, batch, hidden, split=split_kind)
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "critic": mode,
+                "critic_in": spec.critic_dim(mode),
+                "kind": kind,
+                **r,
+                "gflop_per_update": flops / 1e9,
+                "gflops": r["updates_per_s"] * flops / 1e9,
+            }
+        )
+    return rows
 
 
 def time_team_batch(spec: TeamSpec, pool: Sequence[Sample], device: torch.device) -> float:
@@ -518,9 +548,10 @@ def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     by = {(r["algorithm"], r["critic"], r["kind"]): r["updates_per_s"] for r in rows}
     wanted = (  # name, numerator, denominator, target
         ("fused/loop", "fused", "loop", TARGET),
+        ("fused_split/loop", "fused_split", "loop", TARGET),
         ("fused_bf16/loop", "fused_bf16", "loop", TARGET),
         ("fused_bf16/loop_bf16", "fused_bf16", "loop_bf16", None),
-        ("bf16/fp32", "fused_bf16", "fused", None),
+        ("bf16/fp32", "fused_bf16", "fused_split", None),
     )
     cases = dict.fromkeys((algo, mode) for algo, mode, _ in by)
     return [
@@ -569,6 +600,7 @@ def run(
     size = peak_size or (8192 if dev.type == "cuda" else 2048)
     say(f"float32 matmul peak ({size}^3)")
     peak = matmul_peak(dev, size)
+    peak_bf16 = matmul_peak(dev, size, dtype=torch.bfloat16) if bf16 else None
     rows: list[dict[str, Any]] = []
     for algorithm in algorithms:
         for mode in modes:
@@ -586,7 +618,7 @@ def run(
             "warmup": warmup,
             "chunks": chunks,
         },
-        "peak": {"size": size, "gflops": peak},
+        "peak": {"size": size, "gflops": peak, "gflops_bf16": peak_bf16},
         "native_bf16": native_bfloat16(dev),
         "team_batch_ms": time_team_batch(spec, pool, dev),
         "rows": rows,
@@ -604,18 +636,21 @@ def format_report(report: dict[str, Any]) -> str:
         f"Learner update (team of {cfg['spec']['n_agents']} of 10 learning), batch {cfg['batch']},"
         f" hidden {cfg['hidden']}, on {m['device']} ({m['device_name']}, "
         f"{m['torch_threads']} torch threads; native bfloat16: {report['native_bf16']})",
-        f"float32 matmul peak ({peak['size']}^3): {peak['gflops']:.1f} GFLOP/s; team_batch "
-        f"(inside every update, both kinds): {report['team_batch_ms']:.2f} ms",
+        f"matmul peak ({peak['size']}^3): float32 {peak['gflops']:.1f} GFLOP/s"
+        + (f", bfloat16 {peak['gflops_bf16']:.1f}" if peak.get("gflops_bf16") else "")
+        + f" (% peak: the row's own precision); team_batch (inside every update, all kinds): "
+        f"{report['team_batch_ms']:.2f} ms",
         "",
         head,
         "|" + "|".join("-" * len(c) for c in head.split("|")[1:-1]) + "|",
     ]
     for r in report["rows"]:
+        row_peak = peak["gflops_bf16"] if r["kind"].endswith("bf16") else peak["gflops"]
         lines.append(
             f"| {r['algorithm']:<9} | {r['critic'] + ' (' + str(r['critic_in']) + ')':<12} "
             f"| {r['kind']:<10} | {r['updates_per_s']:>9.2f} | {r['ms_per_update']:>9.1f} "
             f"| {r['gflop_per_update']:>9.2f} | {r['gflops']:>7.1f} "
-            f"| {100 * r['gflops'] / peak['gflops']:>5.1f}% |"
+            f"| {100 * r['gflops'] / row_peak:>5.1f}% |"
         )
     lines.append("")
     for q in report["ratios"]:
@@ -626,11 +661,12 @@ def format_report(report: dict[str, Any]) -> str:
         "",
         "Best of the timed chunks, rows interleaved. GFLOP/upd: matmul flops of one update,",
         "2*rows*in*out per layer forward, the same again for weight grads where parameters",
-        "learn and for input grads where needed upstream (none into data; the actor step's",
-        "critic pass counts all D input columns, as autograd runs them); rows = agents x batch.",
-        "GFLOP/s = GFLOP/upd x updates/s, the same count for fused and loop.",
-        "fused_bf16: the learner's precision='bfloat16' (autocast matmuls; float32 weights,",
-        "optimiser and losses); loop_bf16: the loop under the same autocast.",
+        "learn and for input grads where needed upstream (none into data; in the actor step's",
+        "critic pass the loop forms all D input columns' gradient, the fused learner the action",
+        "columns' only); rows = agents x batch. GFLOP/s = GFLOP/upd x updates/s.",
+        "fused: the default learner; fused_split: split_critic_input=True; fused_bf16: that",
+        "and precision='bfloat16' (autocast matmuls; float32 weights, optimiser and losses);",
+        "loop_bf16: the loop under the same autocast. bf16/fp32 = fused_bf16 / fused_split.",
     ]
     return "\n".join(lines)
 

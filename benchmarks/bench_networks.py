@@ -59,10 +59,12 @@ def time_calls(fn: Step, seconds: float, device: torch.device) -> tuple[int, flo
             return calls, elapsed
 
 
-def matmul_peak(device: torch.device, size: int, reps: int = 5) -> float:
-    """Best float32 GFLOP/s of ``reps`` timed ``size x size`` matmuls (after one untimed)."""
-    a = torch.randn(size, size, device=device)
-    b = torch.randn(size, size, device=device)
+def matmul_peak(
+    device: torch.device, size: int, reps: int = 5, dtype: torch.dtype = torch.float32
+) -> float:
+    """Best GFLOP/s of ``reps`` timed ``size x size`` matmuls in ``dtype`` (after two untimed)."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
     for _ in range(2):  # untimed: thread pool start, page faults, kernel selection
         torch.mm(a, b)
     best = float("inf")

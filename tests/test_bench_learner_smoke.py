@@ -52,7 +52,7 @@ def test_report_structure(one_thread) -> None:
     report = bl.run(
         0.01, 0.0, torch_threads=one_thread, chunks=1, peak_size=64, batch=BATCH, hidden=HIDDEN
     )
-    kinds = ["fused", "loop", "fused_bf16", "loop_bf16"]
+    kinds = ["fused", "fused_split", "loop", "fused_bf16", "loop_bf16"]
     cases = [(a, m) for a in bl.ALGORITHMS for m in bl.MODES]
     assert [(r["algorithm"], r["critic"], r["kind"]) for r in report["rows"]] == [
         (a, m, k) for a, m in cases for k in kinds
@@ -62,7 +62,13 @@ def test_report_structure(one_thread) -> None:
         assert row["updates"] >= 1 and row["seconds"] > 0 and row["updates_per_s"] > 0
         assert row["critic_in"] == {"team": 430, "all": 860}[row["critic"]]
     names = [(q["algorithm"], q["critic"], q["name"]) for q in report["ratios"]]
-    ratio_names = ("fused/loop", "fused_bf16/loop", "fused_bf16/loop_bf16", "bf16/fp32")
+    ratio_names = (
+        "fused/loop",
+        "fused_split/loop",
+        "fused_bf16/loop",
+        "fused_bf16/loop_bf16",
+        "bf16/fp32",
+    )
     assert names == [(a, m, n) for a, m in cases for n in ratio_names]
     targets = {q["name"]: q["target"] for q in report["ratios"]}
     assert targets["fused/loop"] == targets["fused_bf16/loop"] == bl.TARGET
@@ -72,6 +78,8 @@ def test_report_structure(one_thread) -> None:
     json.dumps(report)  # JSON-ready as it is
     text = bl.format_report(report)
     assert "fused_bf16/loop " in text and "precision='bfloat16'" in text
+    flops = {r["kind"]: r["gflop_per_update"] for r in report["rows"][:5]}
+    assert flops["fused"] == flops["loop"] > flops["fused_split"] == flops["fused_bf16"]
 
 
 def test_listed_in_run_all() -> None:
@@ -85,6 +93,15 @@ def test_flop_count_of_one_layer() -> None:
     assert bl.mlp_flops(10, dims, params=True, inp=False) == 320  # + weight grads
     assert bl.mlp_flops(10, dims, params=False, inp=True) == 320  # + input grads
     assert bl.mlp_flops(10, dims, params=True, inp=True) == 480
+
+
+@pytest.mark.parametrize(("algorithm", "twins"), [("maddpg", 1), ("masac", 2)])
+def test_the_fused_actor_step_skips_the_context_input_gradient(spec, algorithm, twins) -> None:
+    rows, h = spec.n_agents * BATCH, HIDDEN[0]
+    context_cols = spec.critic_dim("all") - spec.n_agents * spec.action_dim  # 845
+    loop = bl.update_flops(algorithm, spec, "all", BATCH, HIDDEN)
+    fused = bl.update_flops(algorithm, spec, "all", BATCH, HIDDEN, split=True)
+    assert loop - fused == twins * 2 * rows * context_cols * h
 
 
 def test_loop_starts_from_our_weights(spec) -> None:

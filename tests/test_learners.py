@@ -228,3 +228,22 @@ def test_bfloat16_without_native_support_warns_and_says_why(monkeypatch):
     assert MADDPG(MADDPGConfig(**SMALL), SPEC, device="cpu").precision_note is None
     with pytest.raises(ValueError, match="precision"):
         MADDPGConfig(precision="float16")
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+@pytest.mark.parametrize("shared", [False, True])
+def test_split_critic_input_is_the_same_update_up_to_rounding(cls, cfg_cls, shared):
+    runs = []
+    for split in (False, True):
+        cfg = cfg_cls(
+            critic_input="all", share_parameters=shared, split_critic_input=split, **SMALL
+        )
+        learner = cls(cfg, SPEC, seed=5, device="cpu")
+        metrics = [learner.update(sample(seed=k)) for k in range(3)]
+        runs.append((metrics, params(learner.actor)))
+    (m0, actor0), (m1, actor1) = runs
+    for a, b in zip(m0, m1, strict=True):
+        assert b["actor_loss"] == pytest.approx(a["actor_loss"], rel=1e-4, abs=1e-6)
+        assert b["actor_grad_norm"] == pytest.approx(a["actor_grad_norm"], rel=1e-4, abs=1e-6)
+    for p, q in zip(actor0, actor1, strict=True):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)

@@ -22,6 +22,7 @@ import torch
 
 from agents.config import MADDPGConfig, MASACConfig
 from agents.evaluate import LearnerPolicy, evaluate
+from agents.learner import native_bfloat16
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs import core
@@ -107,13 +108,39 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+# The fast update recipe (docs/agents.md, "Update precision"): bfloat16 matmuls and the
+# split critic input; benchmarks/bench_learner.py times it as ``fused_bf16``.
+UPDATES = {"float32": {}, "bfloat16": {"precision": "bfloat16", "split_critic_input": True}}
+
+
+def with_update(team, update: str):
+    config = team.config.model_copy(update=UPDATES[update])
+    return team.model_copy(update={"config": config})
+
+
+NATIVE_BF16 = native_bfloat16(torch.device("cpu"))
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize(
+    "update",
+    [
+        "float32",
+        pytest.param(
+            "bfloat16",
+            marks=pytest.mark.skipif(
+                not NATIVE_BF16, reason="no native bfloat16 on this CPU (AMX or AVX512-BF16)"
+            ),
+        ),
+    ],
+)
 @pytest.mark.parametrize("algorithm", sorted(TEAMS))
-def test_short_training_beats_the_random_opponent(algorithm, one_thread):
+def test_short_training_beats_the_random_opponent(algorithm, update, one_thread):
+    """The same bar for both update recipes: the fast one must learn as well as float32."""
     scenario = SCENARIOS[algorithm]
     run = RunConfig(
         scenario=scenario,
-        red=TEAMS[algorithm],
+        red=with_update(TEAMS[algorithm], update),
         blue=ScriptedTeam(name="random"),
         episodes=10**6,
         n_battles=N_BATTLES,
@@ -132,7 +159,7 @@ def test_short_training_beats_the_random_opponent(algorithm, one_thread):
     kills = missile_kills(LearnerPolicy(learner), random_team, scenario)
     ev = against_random(LearnerPolicy(learner), scenario)
     print(
-        f"{algorithm}: W/D/L against random untrained {untrained.as_red.wins}/"
+        f"{algorithm} ({update}): W/D/L against random untrained {untrained.as_red.wins}/"
         f"{untrained.as_red.draws}/{untrained.as_red.losses}, trained {ev.as_red.wins}/"
         f"{ev.as_red.draws}/{ev.as_red.losses} after {trainer.env_steps} steps; missile kills "
         f"in 100 battles {untrained_kills} -> {kills}"

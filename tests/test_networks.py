@@ -12,6 +12,7 @@ from agents.networks import (
     SharedMLP,
     StackedLinear,
     StackedMLP,
+    forward_split,
     from_modules,
     make_mlp,
     polyak_update,
@@ -214,3 +215,26 @@ def test_benchmark_smoke() -> None:
     assert [q["kind"] for q in report["ratios"]] == ["stacked", "stacked"]
     assert report["peak"]["gflops"] > 0
     assert "vs loop" in bench_networks.format_report(report)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("shared", [False, True])
+def test_forward_split_equals_the_concatenated_call_and_its_tail_gradient(
+    device: str, shared: bool
+) -> None:
+    """A critic on [shared context, each agent's actions]: same outputs and action gradients
+    as the concatenated input, in float64 (only the rounding differs)."""
+    torch.manual_seed(3)
+    net = make_mlp(N, IN, OUT, HIDDEN, shared=shared, device=device, dtype=torch.float64)
+    net.requires_grad_(False)  # as during the actor update: only the actions learn
+    dc = IN - 5
+    context = torch.randn(B, dc, dtype=torch.float64, device=device)
+    tail = torch.randn(N, B, 5, dtype=torch.float64, device=device, requires_grad=True)
+    whole = net(torch.cat([context.expand(N, -1, -1), tail], dim=-1))
+    (g_whole,) = torch.autograd.grad(whole.square().sum(), tail)
+    split = forward_split(net, context, tail)
+    (g_split,) = torch.autograd.grad(split.square().sum(), tail)
+    torch.testing.assert_close(split, whole, **F64)
+    torch.testing.assert_close(g_split, g_whole, **F64)
+    with pytest.raises(ValueError, match=r"Dc \+ Dt = 11"):
+        forward_split(net, context, tail[..., :4])

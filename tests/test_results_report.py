@@ -136,3 +136,15 @@ def test_stages_join_the_table_and_slow_steps_are_reused_until_inputs_change(
     # Both best responses' target is the final file; of the pairs, only the 10 among the
     # five policies that do not play from it (the two earlier teams and three rungs) stay.
     assert again.count("reused") == 1 and "reused 10 of 21 pairs" in again
+
+
+def test_learn_vs_greedy_learner_overrides_are_validated_and_named(report_module):
+    import learn_vs_greedy  # on the path while report_module is
+
+    fast = {"precision": "bfloat16", "split_critic_input": "true"}
+    run = learn_vs_greedy.run_config("masac", 10, 0, "batched", None, fast)
+    assert run.red.config.precision == "bfloat16" and run.red.config.split_critic_input is True
+    assert run.red.config.batch_size == 256  # the recipe's other settings stay
+    assert run.name == "vs-greedy-masac-batched-precision-bfloat16-split_critic_input-true"
+    with pytest.raises(ValueError, match="precision"):
+        learn_vs_greedy.run_config("masac", 10, 0, "batched", None, {"precision": "fp8"})

@@ -85,14 +85,20 @@ def run_config(
     seed: int,
     recipe: str = "paper",
     rewards: dict[str, float] | None = None,
+    learner: dict[str, Any] | None = None,
 ) -> RunConfig:
-    """The run; ``rewards`` overrides reward weights of the training scenario."""
+    """The run; ``rewards`` overrides reward weights of the training scenario and
+    ``learner`` fields of the learner's config (validated like any config)."""
     r = RECIPES[recipe]
     team = recipe_team(algorithm, recipe)
+    if learner:
+        config = type(team.config).model_validate({**team.config.model_dump(), **learner})
+        team = team.model_copy(update={"config": config})
     return RunConfig(
         name=f"vs-greedy-{algorithm}"
         + ("" if recipe == "paper" else f"-{recipe}")
-        + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items())),
+        + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items()))
+        + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items())),
         scenario=ScenarioConfig(
             rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})})
         ),
@@ -122,10 +128,18 @@ def main() -> None:
         metavar="TERM=WEIGHT",
         help="override a training reward weight (envs.config.RewardConfig), e.g. closing=0",
     )
+    ap.add_argument(
+        "--learner",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a learner config field, e.g. precision=bfloat16 split_critic_input=true",
+    )
     args = ap.parse_args()
     rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
+    learner = dict(item.split("=", 1) for item in args.learner)
     torch.set_num_threads(args.threads)
-    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards)
+    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner)
     out = args.out / run.name
     t0 = time.perf_counter()
     trainer = LocalTrainer(run, out)
