@@ -629,7 +629,7 @@ def run(
 def format_report(report: dict[str, Any]) -> str:
     m, cfg, peak = report["machine"], report["config"], report["peak"]
     head = (
-        f"| {'algorithm':<9} | {'critic input':<12} | {'kind':<10} | {'updates/s':>9} "
+        f"| {'algorithm':<9} | {'critic input':<12} | {'kind':<11} | {'updates/s':>9} "
         f"| {'ms/update':>9} | {'GFLOP/upd':>9} | {'GFLOP/s':>7} | {'% peak':>6} |"
     )
     lines = [
@@ -648,7 +648,7 @@ def format_report(report: dict[str, Any]) -> str:
         row_peak = peak["gflops_bf16"] if r["kind"].endswith("bf16") else peak["gflops"]
         lines.append(
             f"| {r['algorithm']:<9} | {r['critic'] + ' (' + str(r['critic_in']) + ')':<12} "
-            f"| {r['kind']:<10} | {r['updates_per_s']:>9.2f} | {r['ms_per_update']:>9.1f} "
+            f"| {r['kind']:<11} | {r['updates_per_s']:>9.2f} | {r['ms_per_update']:>9.1f} "
             f"| {r['gflop_per_update']:>9.2f} | {r['gflops']:>7.1f} "
             f"| {100 * r['gflops'] / row_peak:>5.1f}% |"
         )
