@@ -69,6 +69,39 @@ def save(payload: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def episode_of(path: Path) -> int | None:
+    """The episode in a checkpoint file name ``ckpt-00001000.pt``; None for other files."""
+    stem = path.name.removesuffix(".pt")
+    if path.suffix != ".pt" or not stem.startswith("ckpt-") or not stem[5:].isdigit():
+        return None
+    return int(stem[5:])
+
+
+def prune(directory: Path, keep: int, keep_every: int = 0) -> list[Path]:
+    """Delete all but the newest ``keep`` checkpoints in ``directory`` (``keep`` 0: delete
+    none); the deleted paths.
+
+    With ``keep_every`` the first checkpoint at or after each positive multiple of it also
+    stays (a distributed run checkpoints at the first episode count past its cadence, not on
+    it), so a run keeps its training stages for cross-play.  Only ``ckpt-<episode>.pt``
+    files are considered; a user's other files stay.
+    """
+    if keep <= 0 or not directory.is_dir():
+        return []
+    found = sorted((e, p) for p in directory.iterdir() if (e := episode_of(p)) is not None)
+    stages: set[Path] = set()
+    if keep_every > 0:
+        firsts: dict[int, Path] = {}
+        for e, p in found:
+            if e >= keep_every:
+                firsts.setdefault(e // keep_every, p)
+        stages = set(firsts.values())
+    doomed = [p for _, p in found[:-keep] if p not in stages]
+    for p in doomed:
+        p.unlink(missing_ok=True)
+    return doomed
+
+
 def load(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():

@@ -128,6 +128,21 @@ class RunConfig(FrozenModel):
     checkpoint_replay: bool = Field(
         False, description="Save the replay contents with checkpoints (exact resume)"
     )
+    keep_checkpoints: int = Field(
+        0,
+        ge=0,
+        le=1_000_000,
+        description="Keep only the newest this many checkpoints of the run (0: keep all)",
+    )
+    keep_checkpoint_every: int = Field(
+        0,
+        ge=0,
+        le=100_000_000,
+        description=(
+            "With keep_checkpoints, also keep the first checkpoint at or after each multiple "
+            "of this many episodes (training stages for cross-play; 0: none)"
+        ),
+    )
     metrics_window: int = Field(
         100, ge=1, le=100_000, description="Episodes in the moving win-rate window"
     )

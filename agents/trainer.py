@@ -43,7 +43,7 @@ class TrainResult:
 
 
 # Fields a resumed run may change: a run can be extended, or resumed with more workers.
-RESUMABLE = ("episodes", "distributed")
+RESUMABLE = ("episodes", "distributed", "keep_checkpoints", "keep_checkpoint_every")
 
 
 class LocalTrainer:
@@ -195,7 +195,9 @@ class LocalTrainer:
     def save_checkpoint(self) -> Path:
         assert self.out_dir is not None
         path = self.out_dir / "checkpoints" / f"ckpt-{self.episodes:08d}.pt"
-        return checkpoint.save(self.checkpoint_payload(), path)
+        checkpoint.save(self.checkpoint_payload(), path)
+        checkpoint.prune(path.parent, self.run.keep_checkpoints, self.run.keep_checkpoint_every)
+        return path
 
     def restore(self, payload: dict[str, Any]) -> None:
         """Continue exactly where a checkpoint of the same run left off.
@@ -226,8 +228,16 @@ class LocalTrainer:
 
 
 def check_resumable(payload: dict[str, Any], run: RunConfig) -> None:
-    """Refuse a checkpoint of another run; only ``RESUMABLE`` fields may differ."""
+    """Refuse a checkpoint of another run; only ``RESUMABLE`` fields may differ.
+
+    The saved configuration is read through today's model first, so a checkpoint written
+    before a field was added (with its default) is the same run, not another one.
+    """
     saved = json.loads(payload["run_config"])
+    try:
+        saved = RunConfig.model_validate(saved).model_dump(mode="json")
+    except ValueError:
+        pass  # compared as written: the fields that differ are named below
     mine = run.model_dump(mode="json")
     diff = sorted(k for k in mine if k not in RESUMABLE and saved.get(k) != mine[k])
     if diff:

@@ -568,7 +568,10 @@ class RunCoordinator:
         assert self.out_dir is not None
         payload = self.checkpoint_payload()
         path = self.out_dir / "checkpoints" / f"ckpt-{payload['episodes']:08d}.pt"
-        return checkpoint.save(payload, path)
+        checkpoint.save(payload, path)
+        run = self.run_config
+        checkpoint.prune(path.parent, run.keep_checkpoints, run.keep_checkpoint_every)
+        return path
 
     def restore(self, payload: dict[str, Any]) -> None:
         """Continue a run from one of its checkpoints (before ``run``).

@@ -130,7 +130,10 @@ def test_scale_up_and_down_and_a_killed_worker_keep_the_count_exact(tmp_path):
 
 
 def test_a_killed_learner_restarts_from_the_last_checkpoint(tmp_path):
-    run = small_run(episodes=300, checkpoint_every=60)
+    # Retention on: the restart needs only the newest checkpoint, and pruning must spare it.
+    run = small_run(
+        episodes=300, checkpoint_every=60, keep_checkpoints=1, keep_checkpoint_every=120
+    )
     coordinator = RunCoordinator(run, tmp_path)
     ckpts = tmp_path / "checkpoints"
     with in_background(coordinator) as (thread, box):
@@ -146,6 +149,10 @@ def test_a_killed_learner_restarts_from_the_last_checkpoint(tmp_path):
     assert died and "restarted from the last checkpoint" in died[0]
     assert result.updates["red"] > saved_updates
     assert result.stopped_reason is None
+    # Left: the final checkpoint and the first past each of 120 and 240 episodes.
+    episodes = sorted(checkpoint.episode_of(p) or 0 for p in ckpts.glob("ckpt-*.pt"))
+    assert episodes[-1] == result.episodes and len(episodes) <= 3
+    assert [e // 120 for e in episodes[:-1]] == sorted({e // 120 for e in episodes[:-1]})
 
 
 @pytest.mark.parametrize("shards", [1, 2])

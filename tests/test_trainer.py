@@ -179,3 +179,40 @@ def test_resume_drops_metrics_rows_written_after_the_checkpoint(tmp_path):
     resumed.train()
     rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(1, 25))
+
+
+def test_old_checkpoints_are_pruned_but_stages_and_other_files_stay(tmp_path):
+    run = small_run(episodes=40, keep_checkpoints=1, keep_checkpoint_every=16)
+    (tmp_path / "checkpoints").mkdir(parents=True)
+    (tmp_path / "checkpoints" / "notes.txt").write_text("mine")
+    trainer = LocalTrainer(run, tmp_path)
+    trainer.train(stop_at=32)
+    names = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    # Saved at 8, 16, 24, 32: the newest, and the first at or after each multiple of 16.
+    assert names == ["ckpt-00000016.pt", "ckpt-00000032.pt", "notes.txt"]
+    # Retention is not part of the run: a resume may change it.
+    resumed = LocalTrainer(run.model_copy(update={"keep_checkpoints": 2}), tmp_path / "b")
+    resumed.restore(checkpoint.load(tmp_path / "checkpoints" / "ckpt-00000032.pt"))
+    assert resumed.train().episodes == 40
+    names = sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir())
+    assert names == ["ckpt-00000040.pt"]
+
+
+def test_prune_keeps_the_first_checkpoint_past_each_stage(tmp_path):
+    for e in (61, 124, 183, 245, 300):
+        (tmp_path / f"ckpt-{e:08d}.pt").write_bytes(b"x")
+    gone = checkpoint.prune(tmp_path, keep=1, keep_every=120)
+    assert sorted(p.name for p in gone) == ["ckpt-00000061.pt", "ckpt-00000183.pt"]
+    assert checkpoint.prune(tmp_path, keep=0) == []  # 0 keeps everything
+
+
+def test_a_checkpoint_from_before_a_field_existed_still_resumes(tmp_path):
+    run = small_run()
+    LocalTrainer(run, tmp_path).train(stop_at=8)
+    payload = checkpoint.load(tmp_path / "checkpoints" / "ckpt-00000008.pt")
+    saved = json.loads(payload["run_config"])
+    del saved["keep_checkpoints"], saved["red"]["config"]["precision"]  # as an older release
+    payload["run_config"] = json.dumps(saved)
+    resumed = LocalTrainer(run, tmp_path / "b")
+    resumed.restore(payload)
+    assert resumed.train().episodes == run.episodes
