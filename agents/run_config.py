@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import Discriminator, Field, Tag
+from pydantic import Discriminator, Field, Tag, model_validator
 
 from agents.config import (
     PAPER_TABLE_1,
@@ -38,6 +38,31 @@ class ScriptedTeam(FrozenModel):
         "greedy", description="Rung of the scripted ladder"
     )
     strength: float = Field(1.0, ge=0.0, le=1.0, description="Share of steps played by the rung")
+    strength_start: float | None = Field(
+        None,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "A curriculum: the strength at the run's start, moving linearly to 'strength' "
+            "over ramp_steps environment steps (None: 'strength' throughout)"
+        ),
+    )
+    ramp_steps: int = Field(
+        0, ge=0, le=1_000_000_000, description="Environment steps of the strength ramp"
+    )
+
+    @model_validator(mode="after")
+    def _check_ramp(self) -> ScriptedTeam:
+        if self.strength_start is not None and self.ramp_steps < 1:
+            raise ValueError("ramp_steps must be at least 1 when strength_start is set")
+        return self
+
+    def strength_at(self, env_steps: int) -> float:
+        """The rung's strength after ``env_steps`` environment steps of the run."""
+        if self.strength_start is None:
+            return self.strength
+        frac = min(1.0, max(0, env_steps) / self.ramp_steps)
+        return self.strength_start + frac * (self.strength - self.strength_start)
 
 
 class FrozenTeam(FrozenModel):

@@ -65,10 +65,22 @@ class Controller:
     learner: TeamLearner | None = None
     actor: TeamLearner | None = None  # a frozen learner used for acting only
     policy: Policy | None = None  # a scripted rung
+    scripted: ScriptedTeam | None = None  # the rung's config, whose strength may ramp
 
     @property
     def learns(self) -> bool:
         return self.learner is not None
+
+    def follow_run(self, env_steps: int) -> None:
+        """Follow the run's environment steps: a scripted rung's strength curriculum."""
+        rung = self.scripted
+        if rung is None or rung.strength_start is None:
+            return
+        strength = rung.strength_at(env_steps)
+        if getattr(self.policy, "strength", None) != strength:
+            from envs.scripted import make_policy
+
+            self.policy = make_policy(rung.name, strength)
 
     def act(
         self,
@@ -124,5 +136,6 @@ def build_controller(
     if isinstance(team_cfg, ScriptedTeam):
         from envs.scripted import make_policy
 
-        return Controller(team, spec, policy=make_policy(team_cfg.name, team_cfg.strength))
+        policy = make_policy(team_cfg.name, team_cfg.strength_at(0))
+        return Controller(team, spec, policy=policy, scripted=team_cfg)
     return Controller(team, spec, actor=load_frozen(team_cfg, spec, device))

@@ -133,6 +133,7 @@ class LocalTrainer:
         for c in self.teams.values():
             if c.learner is not None:
                 c.learner.observe_env_steps(self.run.n_battles)
+            c.follow_run(self.env_steps)
         recorded = [self.log.add(ep, self.env_steps, self.last_metrics) for ep in finished]
         return sum(r is not None for r in recorded)
 
@@ -209,6 +210,8 @@ class LocalTrainer:
             if c.learner is not None:
                 c.learner.load_state_dict(payload["teams"][t])
         self.env_steps = int(payload["env_steps"])
+        for c in self.teams.values():
+            c.follow_run(self.env_steps)
         runner = self.runner
         runner.rng = checkpoint.unpack_rng(payload["rng"])
         runner.state = checkpoint.unpack_state(payload["battles"])

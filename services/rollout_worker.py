@@ -88,9 +88,10 @@ class RolloutWorker:
         if replay is not None:
             self.replay = replay
         self._take_weights(weights)
-        for c in self.teams.values():
+        for c in self.teams.values():  # exploration and curricula follow the run
             if c.learner is not None:
-                c.learner.env_steps = env_steps  # the exploration schedule follows the run
+                c.learner.env_steps = env_steps
+            c.follow_run(env_steps)
         t0 = time.perf_counter()
         chunks, episodes = [], []
         for _ in range(self.run.distributed.steps_per_call):

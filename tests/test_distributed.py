@@ -220,3 +220,22 @@ def test_refusals_name_the_range(tmp_path):
         RunCoordinator(other).restore(
             {"run_config": run.model_dump_json(), "episodes": 0}  # only the config is read
         )
+
+
+def test_a_worker_plays_the_scripted_curriculum_at_the_runs_steps():
+    import ray
+
+    from services.rollout_worker import RolloutWorker
+
+    class Shard:  # takes every chunk, as a replay shard with room does
+        class insert:  # noqa: N801 - the shape of a Ray actor method
+            @staticmethod
+            def remote(chunk):
+                return ray.put(True)
+
+    ramp = ScriptedTeam(name="greedy", strength=1.0, strength_start=0.2, ramp_steps=1000)
+    worker = RolloutWorker(small_run(blue=ramp).model_dump_json(), 0, Shard())
+    for env_steps in (0, 500, 5000):  # what the coordinator passes with each call
+        out = worker.rollout({}, env_steps)
+        assert out["transitions"] > 0
+        assert worker.teams["blue"].policy.strength == pytest.approx(ramp.strength_at(env_steps))

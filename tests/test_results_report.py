@@ -148,3 +148,6 @@ def test_learn_vs_greedy_learner_overrides_are_validated_and_named(report_module
     assert run.name == "vs-greedy-masac-batched-precision-bfloat16-split_critic_input-true"
     with pytest.raises(ValueError, match="precision"):
         learn_vs_greedy.run_config("masac", 10, 0, "batched", None, {"precision": "fp8"})
+    ramped = learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, None, (0.2, 300))
+    assert ramped.blue.strength_at(0) == pytest.approx(0.2) and ramped.blue.strength_at(300) == 1
+    assert ramped.name == "vs-greedy-maddpg-batched-ramp0.2-300"

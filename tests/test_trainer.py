@@ -216,3 +216,43 @@ def test_a_checkpoint_from_before_a_field_existed_still_resumes(tmp_path):
     resumed = LocalTrainer(run, tmp_path / "b")
     resumed.restore(payload)
     assert resumed.train().episodes == run.episodes
+
+
+def test_a_scripted_curriculum_ramps_with_environment_steps_and_resumes_exactly(tmp_path):
+    ramp = ScriptedTeam(name="greedy", strength=0.9, strength_start=0.1, ramp_steps=160)
+    assert [ramp.strength_at(s) for s in (0, 80, 160, 10**6)] == pytest.approx([0.1, 0.5, 0.9, 0.9])
+    assert ScriptedTeam(name="greedy", strength=0.7).strength_at(10**6) == 0.7
+    run = small_run(blue=ramp)
+    trainer = LocalTrainer(run, tmp_path / "a")
+    blue = trainer.teams["blue"]
+    assert blue.policy.strength == pytest.approx(0.1)
+    seen = []
+    for _ in range(12):
+        trainer.collect()
+        seen.append((trainer.env_steps, blue.policy.strength))
+    assert all(s == pytest.approx(ramp.strength_at(steps)) for steps, s in seen)
+    # A resumed run plays the same curriculum from where it stopped.
+    straight = LocalTrainer(run, tmp_path / "b").train()
+    first = LocalTrainer(run, tmp_path / "c")
+    first.train(stop_at=8)
+    resumed = LocalTrainer(run, tmp_path / "d")
+    resumed.restore(checkpoint.load(tmp_path / "c" / "checkpoints" / "ckpt-00000008.pt"))
+    assert resumed.teams["blue"].policy.strength == pytest.approx(
+        ramp.strength_at(resumed.env_steps)
+    )
+    again = resumed.train()
+    a = [(r.episode, r.red_return, r.blue_return) for r in straight.history]
+    assert a == [(r.episode, r.red_return, r.blue_return) for r in again.history]
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"strength_start": 0.2}, "ramp_steps must be at least 1 when strength_start is set"),
+        ({"strength_start": 1.5, "ramp_steps": 10}, "strength_start"),
+        ({"ramp_steps": -1}, "ramp_steps"),
+    ],
+)
+def test_a_bad_curriculum_is_refused_with_the_field_named(kw, message):
+    with pytest.raises(ValueError, match=message):
+        ScriptedTeam(name="greedy", **kw)

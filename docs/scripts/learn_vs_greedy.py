@@ -86,9 +86,12 @@ def run_config(
     recipe: str = "paper",
     rewards: dict[str, float] | None = None,
     learner: dict[str, Any] | None = None,
+    curriculum: tuple[float, int] | None = None,
 ) -> RunConfig:
-    """The run; ``rewards`` overrides reward weights of the training scenario and
-    ``learner`` fields of the learner's config (validated like any config)."""
+    """The run; ``rewards`` overrides reward weights of the training scenario,
+    ``learner`` fields of the learner's config (validated like any config), and
+    ``curriculum = (start, steps)`` ramps greedy's strength from ``start`` to 1 over
+    ``steps`` environment steps (the rest of its moves random)."""
     r = RECIPES[recipe]
     team = recipe_team(algorithm, recipe)
     if learner:
@@ -98,12 +101,17 @@ def run_config(
         name=f"vs-greedy-{algorithm}"
         + ("" if recipe == "paper" else f"-{recipe}")
         + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items()))
-        + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items())),
+        + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items()))
+        + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}"),
         scenario=ScenarioConfig(
             rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})})
         ),
         red=team,
-        blue=ScriptedTeam(name="greedy"),
+        blue=ScriptedTeam(
+            name="greedy",
+            strength_start=None if curriculum is None else curriculum[0],
+            ramp_steps=0 if curriculum is None else curriculum[1],
+        ),
         episodes=episodes,
         n_battles=r["n_battles"],
         seed=seed,
@@ -135,11 +143,18 @@ def main() -> None:
         metavar="FIELD=VALUE",
         help="override a learner config field, e.g. precision=bfloat16 split_critic_input=true",
     )
+    ap.add_argument(
+        "--curriculum",
+        nargs=2,
+        metavar=("START", "STEPS"),
+        help="ramp greedy's strength from START to 1 over STEPS environment steps",
+    )
     args = ap.parse_args()
     rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
     learner = dict(item.split("=", 1) for item in args.learner)
+    ramp = None if args.curriculum is None else (float(args.curriculum[0]), int(args.curriculum[1]))
     torch.set_num_threads(args.threads)
-    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner)
+    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner, ramp)
     out = args.out / run.name
     t0 = time.perf_counter()
     trainer = LocalTrainer(run, out)
