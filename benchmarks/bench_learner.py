@@ -543,8 +543,9 @@ def _ratio(algo: str, mode: str, name: str, value: float, target: float | None) 
 
 
 def ratios(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (algorithm, critic input): the two targeted ratios (fused / loop at float32, and
-    the bfloat16 learner against the float32 loop) and the two untargeted ones."""
+    """Per (algorithm, critic input): the three targeted ratios against the float32 loop
+    (the default learner, the split critic input, the fast recipe) and the two untargeted
+    ones (the fast recipe against the loop at equal precision, and bfloat16 over float32)."""
     by = {(r["algorithm"], r["critic"], r["kind"]): r["updates_per_s"] for r in rows}
     wanted = (  # name, numerator, denominator, target
         ("fused/loop", "fused", "loop", TARGET),
