@@ -34,6 +34,7 @@ class TeamSpec:
     obs_dim: int
     state_dim: int
     action_dim: int = 3
+    slot_order: str = "index"  # ScenarioConfig.slot_order: what the observation slots mean
 
     @property
     def own(self) -> slice:

@@ -242,7 +242,12 @@ class TeamLearner:
             raise ValueError(
                 f"checkpoint is for algorithm {state.get('algorithm')!r}, this learner is {mine!r}"
             )
-        if state.get("spec") != self.spec.__dict__:
+        saved_spec: Any = state.get("spec")
+        try:  # fields added since (slot_order) read with their default
+            saved_spec = type(self.spec)(**saved_spec).__dict__
+        except TypeError:
+            pass  # not a spec of this kind: compared as written, and refused below
+        if saved_spec != self.spec.__dict__:
             raise ValueError(
                 f"checkpoint was made for team {state.get('spec')}, "
                 f"this learner is for {self.spec.__dict__}"

@@ -35,6 +35,7 @@ def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
         n_opponents=m,
         obs_dim=tb.obs_dim,
         state_dim=tb.state_dim,
+        slot_order=cfg.slot_order,
     )
 
 
@@ -119,7 +120,14 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
         if saved["algorithm"] == "maddpg"
         else MASACConfig(**saved["config"])
     )
-    learner = make_learner(algo_cfg, TeamSpec(**s), seed=0, device=device)
+    saved_spec = TeamSpec(**s)  # a checkpoint from before slot_order existed: "index"
+    if saved_spec.slot_order != spec.slot_order:
+        raise ValueError(
+            f"checkpoint {team_cfg.checkpoint} was trained with slot_order="
+            f"{saved_spec.slot_order!r}; this run's scenario has slot_order={spec.slot_order!r} "
+            "(the observation slots would mean other UAVs)"
+        )
+    learner = make_learner(algo_cfg, saved_spec, seed=0, device=device)
     learner.load_state_dict(saved)
     learner.actor.requires_grad_(False)
     return learner

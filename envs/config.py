@@ -134,6 +134,13 @@ class ScenarioConfig(FrozenModel):
         10.0, ge=0.0, le=1e4, description="Two UAVs closer than this collide and are destroyed"
     )
 
+    # Observations
+    slot_order: Literal["index", "nearest"] = Field(
+        "index",
+        description="Order of each UAV's ally and enemy observation slots: by UAV index, or "
+        "by range with the nearest first",
+    )
+
     rewards: RewardConfig = Field(default_factory=RewardConfig, description="Reward weights")
 
     @model_validator(mode="after")

@@ -438,6 +438,7 @@ def _observe(s: BattleState, pw: Pairwise, tb: Tables) -> np.ndarray:
         max_steps=cfg.max_steps,
         lock_steps=cfg.lock_steps,
         radar_range=cfg.radar_range,
+        nearest_first=cfg.slot_order == "nearest",
     )
 
 

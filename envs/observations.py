@@ -12,7 +12,9 @@ UAV's heading relative to the observer's.  Ranges appear twice for enemies: over
 arena (range/D) and finely inside radar range, where fights happen.  An ally slot is filled
 when the ally is alive and in the observer's communication component, an enemy slot when the
 enemy is in the team picture; a jammed observer sees enemies at its corrupted range (bearings
-stay true).
+stay true).  Slots are in UAV-index order, or with ``ScenarioConfig.slot_order = "nearest"``
+ordered by range, nearest first and empty slots last: slot 0 is then always the nearest
+enemy, which a network need not learn to find among K interchangeable slots.
 Empty slots and down UAVs are all zeros.  Every entry lies in [-1, 1].
 """
 
@@ -140,8 +142,12 @@ def observe(
     max_steps: int,
     lock_steps: int,
     radar_range: float,
+    nearest_first: bool = False,
 ) -> np.ndarray:
     """Observations (B, A, obs_dim) float32 of every UAV; zeros for UAVs that are down.
+
+    With ``nearest_first`` each UAV's ally and enemy slots are ordered by the range it
+    knows, nearest first, empty slots last (``sort_slots``); otherwise by UAV index.
 
     A pair (i, j) is either allies or enemies, never both, so one pairwise feature array
     holds the ally features on ally pairs and the enemy features on enemy pairs; each slot
@@ -205,7 +211,25 @@ def observe(
     ):
         if flat.shape[1]:
             block[...] = np.take(flat_pairs, flat, axis=1)[..., :width]
+    if nearest_first:
+        sort_slots(ally_block)
+        sort_slots(enemy_block)
     return obs
+
+
+def sort_slots(block: np.ndarray) -> None:
+    """Reorder a slot block (B, A, S, F) in place by range (feature 3), nearest first.
+
+    Filled slots (mask, feature 0, set) come before empty ones; ties keep the index order,
+    so two UAVs at the same range never swap from one step to the next.  An enemy's range
+    is the one the observer measures (a jammed observer may misorder them), an ally's the
+    true one.
+    """
+    if block.shape[2] < 2:
+        return
+    key = np.where(block[..., 0] > 0, block[..., 3], 2.0)  # ranges are at most 1
+    order = np.argsort(key, axis=2, kind="stable")
+    block[...] = np.take_along_axis(block, order[..., None], axis=2)
 
 
 def global_state(

@@ -241,3 +241,49 @@ def test_mirror_signs_turn_an_observation_into_that_of_the_mirrored_battle():
     np.testing.assert_allclose(
         core.observations(mirrored, cfg), core.observations(s, cfg) * signs, atol=1e-6
     )
+
+
+def _slot_blocks(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B, A, K-1, 7) ally and (B, A, K, 9) enemy slot blocks of observations."""
+    b, a = obs.shape[:2]
+    ally = obs[..., 10 : 10 + (k - 1) * 7].reshape(b, a, k - 1, 7)
+    return ally, obs[..., 10 + (k - 1) * 7 :].reshape(b, a, k, 9)
+
+
+def test_nearest_slot_order_sorts_each_uavs_slots_by_range_and_keeps_their_contents():
+    index = ScenarioConfig(n_red=3, n_blue=5)
+    nearest = index.model_copy(update={"slot_order": "nearest"})
+    s = core.reset(index, np.random.default_rng(4), 16)
+    contacts = 0.0
+    for t in range(60):
+        s, _ = core.step(s, greedy_actions(s, index), index)
+        if t % 10:
+            continue
+        by_index, by_range = core.observations(s, index), core.observations(s, nearest)
+        np.testing.assert_array_equal(by_range[..., :10], by_index[..., :10])  # own block
+        for blk_i, blk_r in zip(_slot_blocks(by_index, 5), _slot_blocks(by_range, 5), strict=True):
+            filled = blk_r[..., 0] > 0
+            # Filled slots first, then empty (all-zero) ones ...
+            assert not (np.diff(filled.astype(int), axis=2) > 0).any()
+            assert not blk_r[~filled].any()
+            # ... filled ones nearest first ...
+            rng = np.where(filled, blk_r[..., 3], np.inf)
+            assert (np.diff(rng, axis=2)[filled[..., 1:]] >= 0).all()
+            # ... and the same slots as in index order, only moved.
+            np.testing.assert_array_equal(np.sort(blk_r, axis=2), np.sort(blk_i, axis=2))
+        contacts += _slot_blocks(by_range, 5)[1][..., 0].sum()
+    assert contacts > 100  # the battles had contacts to sort
+
+
+def test_nearest_slot_order_puts_the_nearest_enemy_first_even_at_a_higher_index():
+    cfg = ScenarioConfig(n_red=1, n_blue=3, slot_order="nearest")
+    s = one_battle(cfg, [(0, 0), (0, 700), (0, 200), (0, 450)], [0.0, 0.0, 0.0, 0.0])
+    enemy = _slot_blocks(core.observations(s, cfg), 3)[1][0, 0]
+    diag = 2 * np.sqrt(2) * cfg.arena_size / 2
+    np.testing.assert_allclose(enemy[:, 3], np.array([200, 450, 700]) / diag, rtol=1e-5)
+    # Sorting is idempotent: already ordered slots stay as they are.
+    from envs.observations import sort_slots
+
+    block = enemy[None, None].copy()
+    sort_slots(block)
+    np.testing.assert_array_equal(block[0, 0], enemy)

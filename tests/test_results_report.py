@@ -151,3 +151,24 @@ def test_learn_vs_greedy_learner_overrides_are_validated_and_named(report_module
     ramped = learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, None, (0.2, 300))
     assert ramped.blue.strength_at(0) == pytest.approx(0.2) and ramped.blue.strength_at(300) == 1
     assert ramped.name == "vs-greedy-maddpg-batched-ramp0.2-300"
+
+
+def test_learn_vs_greedy_scenario_overrides_reach_the_run_and_long_names_stay_apart(
+    report_module,
+):
+    import learn_vs_greedy
+
+    nearest = {"slot_order": "nearest"}
+    run = learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, None, None, nearest)
+    assert run.scenario.slot_order == "nearest" and run.scenario.rewards.boundary == 0.5
+    assert run.name == "vs-greedy-maddpg-batched-slot_order-nearest"
+    with pytest.raises(ValueError, match="slot_order"):
+        learn_vs_greedy.run_config(
+            "maddpg", 10, 0, "batched", None, None, None, {"slot_order": "x"}
+        )
+    fast = {"precision": "bfloat16", "split_critic_input": "true", "critic_input": "all"}
+    names = {
+        learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, fast, None, s).name
+        for s in (nearest, {"slot_order": "index"})
+    }
+    assert len(names) == 2 and all(len(n) <= 100 for n in names)  # RunConfig's limit

@@ -105,6 +105,23 @@ def test_frozen_checkpoint_of_the_wrong_size_is_refused(tmp_path):
         LocalTrainer(small_run(red=FrozenTeam(checkpoint=str(tmp_path / "nope.pt"))))
 
 
+def test_frozen_checkpoint_of_another_slot_order_is_refused(tmp_path):
+    LocalTrainer(small_run(episodes=8, checkpoint_every=0), tmp_path / "src").train()
+    ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000008.pt"
+    nearest = SCEN.model_copy(update={"slot_order": "nearest"})
+    run = small_run(scenario=nearest, red=FrozenTeam(checkpoint=str(ckpt)), episodes=8)
+    with pytest.raises(ValueError, match="slot_order='index'.*slot_order='nearest'"):
+        LocalTrainer(run)
+    # A checkpoint from before slot_order existed is an index-order one, and loads.
+    payload = checkpoint.load(ckpt)
+    for team in payload["teams"].values():
+        del team["spec"]["slot_order"]
+    old = tmp_path / "old.pt"
+    torch.save(payload, old)
+    trainer = LocalTrainer(small_run(red=FrozenTeam(checkpoint=str(old)), episodes=8))
+    assert trainer.teams["red"].actor is not None
+
+
 def test_a_checkpoint_file_that_is_not_ours_is_refused(tmp_path):
     bogus = tmp_path / "bogus.pt"
     bogus.write_bytes(b"not a checkpoint")

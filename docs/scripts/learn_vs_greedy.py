@@ -13,6 +13,7 @@ summary next to them (``--figures`` elsewhere for a trial run).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -79,6 +80,14 @@ def recipe_team(algorithm: str, recipe: str = "paper") -> MADDPGTeam | MASACTeam
     return MASACTeam(config=MASACConfig(**table))
 
 
+def run_name(name: str, limit: int = 100) -> str:
+    """``name`` if it fits a run name, else its head and a hash of the whole, so that two
+    long names stay apart."""
+    if len(name) <= limit:
+        return name
+    return f"{name[: limit - 9]}-{hashlib.sha1(name.encode()).hexdigest()[:8]}"
+
+
 def run_config(
     algorithm: str,
     episodes: int,
@@ -87,24 +96,30 @@ def run_config(
     rewards: dict[str, float] | None = None,
     learner: dict[str, Any] | None = None,
     curriculum: tuple[float, int] | None = None,
+    scenario: dict[str, Any] | None = None,
 ) -> RunConfig:
     """The run; ``rewards`` overrides reward weights of the training scenario,
     ``learner`` fields of the learner's config (validated like any config), and
     ``curriculum = (start, steps)`` ramps greedy's strength from ``start`` to 1 over
-    ``steps`` environment steps (the rest of its moves random)."""
+    ``steps`` environment steps (the rest of its moves random); ``scenario`` overrides
+    scenario fields, in training and evaluation alike."""
     r = RECIPES[recipe]
     team = recipe_team(algorithm, recipe)
     if learner:
         config = type(team.config).model_validate({**team.config.model_dump(), **learner})
         team = team.model_copy(update={"config": config})
     return RunConfig(
-        name=f"vs-greedy-{algorithm}"
-        + ("" if recipe == "paper" else f"-{recipe}")
-        + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items()))
-        + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items()))
-        + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}"),
+        name=run_name(
+            f"vs-greedy-{algorithm}"
+            + ("" if recipe == "paper" else f"-{recipe}")
+            + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items()))
+            + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items()))
+            + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}")
+            + "".join(f"-{k}-{v}" for k, v in sorted((scenario or {}).items()))
+        ),
         scenario=ScenarioConfig(
-            rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})})
+            **(scenario or {}),
+            rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})}),
         ),
         red=team,
         blue=ScriptedTeam(
@@ -144,6 +159,13 @@ def main() -> None:
         help="override a learner config field, e.g. precision=bfloat16 split_critic_input=true",
     )
     ap.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a scenario field (envs.config.ScenarioConfig), e.g. slot_order=nearest",
+    )
+    ap.add_argument(
         "--curriculum",
         nargs=2,
         metavar=("START", "STEPS"),
@@ -152,18 +174,21 @@ def main() -> None:
     args = ap.parse_args()
     rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
     learner = dict(item.split("=", 1) for item in args.learner)
+    scenario = dict(item.split("=", 1) for item in args.scenario)
     ramp = None if args.curriculum is None else (float(args.curriculum[0]), int(args.curriculum[1]))
     torch.set_num_threads(args.threads)
-    run = run_config(args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner, ramp)
+    run = run_config(
+        args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner, ramp, scenario
+    )
     out = args.out / run.name
     t0 = time.perf_counter()
     trainer = LocalTrainer(run, out)
     result = trainer.train()
     wall = time.perf_counter() - t0
-    learner = trainer.teams["red"].learner
-    assert learner is not None
+    red = trainer.teams["red"].learner
+    assert red is not None
     ev = evaluate(
-        LearnerPolicy(learner),
+        LearnerPolicy(red),
         make_policy("greedy"),
         run.scenario,
         episodes=200,
