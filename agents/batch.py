@@ -58,6 +58,29 @@ class TeamSpec:
         return dim
 
 
+JAMMER = 2  # the action column the simulator reads as a switch: on where > 0
+
+
+def switch_jammer(actions: Tensor) -> Tensor:
+    """Actions (..., 3) with the jammer as the switch the simulator applies: +1 on, -1 off.
+
+    The forward value is the switch; the gradient is the identity's (straight through), so
+    an actor learns from its critic's difference between on and off however far its output
+    sits from the threshold, where the raw action's gradient would be flat on either side.
+    """
+    raw = actions[..., JAMMER : JAMMER + 1]
+    hard = torch.where(raw > 0, 1.0, -1.0).to(raw.dtype)
+    switch = raw + (hard - raw).detach()
+    return torch.cat([actions[..., :JAMMER], switch, actions[..., JAMMER + 1 :]], dim=-1)
+
+
+def _switched(actions: np.ndarray) -> np.ndarray:
+    """Replay actions with the jammer column as the switch the simulator applied."""
+    out = actions.copy()
+    out[..., JAMMER] = np.where(actions[..., JAMMER] > 0, 1.0, -1.0)
+    return out
+
+
 @dataclass(frozen=True)
 class TeamBatch:
     obs: Tensor  # (n, B, O) own team, agent-major
@@ -76,9 +99,14 @@ def _flat(x: np.ndarray) -> np.ndarray:
 
 
 def team_batch(
-    sample: dict[str, np.ndarray], spec: TeamSpec, mode: CriticInput, device: torch.device
+    sample: dict[str, np.ndarray],
+    spec: TeamSpec,
+    mode: CriticInput,
+    device: torch.device,
+    jammer_switch: bool = False,
 ) -> TeamBatch:
-    """Slice a joint sample (B, A, ...) for ``spec``'s team and build its critic context."""
+    """Slice a joint sample (B, A, ...) for ``spec``'s team and build its critic context;
+    with ``jammer_switch`` every taken action's jammer is the switch it set (+1/-1)."""
     own, opp = spec.own, spec.opponents
 
     def t(x: np.ndarray) -> Tensor:
@@ -99,8 +127,11 @@ def team_batch(
     # A down UAV's action is ignored by the simulator and may be anything (even NaN): zero it,
     # since it is part of its team-mates' critic inputs.
     active = sample["active"][..., None]
-    actions = np.where(active, sample["actions"], 0.0)
-    next_actions = np.where(active & ~sample["done"][..., None], sample["next_actions"], 0.0)
+    taken, next_taken = sample["actions"], sample["next_actions"]
+    if jammer_switch:
+        taken, next_taken = _switched(taken), _switched(next_taken)
+    actions = np.where(active, taken, 0.0)
+    next_actions = np.where(active & ~sample["done"][..., None], next_taken, 0.0)
     return TeamBatch(
         obs=t(obs[:, own].swapaxes(0, 1)),
         next_obs=t(next_obs[:, own].swapaxes(0, 1)),

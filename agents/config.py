@@ -72,6 +72,14 @@ class LearnerConfig(FrozenModel):
             "rounding, hence another run, than the default concatenated input"
         ),
     )
+    jammer_switch: bool = Field(
+        False,
+        description=(
+            "Critics see the jammer as the switch the simulator applies (+1 on, -1 off, "
+            "from the action's sign) and the actor's gradient passes straight through the "
+            "switch; off: they see the raw action, whose value beyond the sign changes nothing"
+        ),
+    )
     precision: Precision = Field(
         "float32",
         description=(

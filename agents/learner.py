@@ -19,7 +19,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from agents.batch import TeamBatch, TeamSpec, critic_input, team_batch, with_own_actions
+from agents.batch import (
+    TeamBatch,
+    TeamSpec,
+    critic_input,
+    switch_jammer,
+    team_batch,
+    with_own_actions,
+)
 from agents.config import LearnerConfig
 from agents.networks import SharedMLP, StackedMLP, forward_split, make_mlp, polyak_update
 
@@ -140,7 +147,8 @@ class TeamLearner:
     # -- learning ---------------------------------------------------------------------
     def update(self, sample: dict[str, np.ndarray]) -> dict[str, float]:
         """One gradient update of every agent's critic(s) and actor from a joint sample."""
-        batch = team_batch(sample, self.spec, self.config.critic_input, self.device)
+        c = self.config
+        batch = team_batch(sample, self.spec, c.critic_input, self.device, c.jammer_switch)
         with self._autocast():
             metrics = self._update(batch)
         self.updates += 1
@@ -178,10 +186,14 @@ class TeamLearner:
         optimizer.step()
         return float(norms.mean())
 
+    def _critic_actions(self, actions: Tensor) -> Tensor:
+        """An actor's actions as its critics see them (``jammer_switch``: the switch)."""
+        return switch_jammer(actions) if self.config.jammer_switch else actions
+
     def _policy_q(self, critic: StackedMLP | SharedMLP, b: TeamBatch, actions: Tensor) -> Tensor:
         """Each agent's critic (n, B) at the team's taken actions with its own replaced by
         ``actions`` (n, B, 3) from its actor (paper eq. 6), for the actor update."""
-        own = with_own_actions(b.actions, actions)  # (n, B, n, 3)
+        own = with_own_actions(b.actions, self._critic_actions(actions))  # (n, B, n, 3)
         if self.config.split_critic_input:
             return forward_split(critic, b.context, own.flatten(2)).squeeze(-1)
         return critic(critic_input(b.context, own)).squeeze(-1)

@@ -60,7 +60,8 @@ class MADDPG(TeamLearner):
     def _update(self, b: TeamBatch) -> dict[str, float]:
         c = self.config
         with torch.no_grad():
-            next_a = torch.tanh(self.actor_target(b.next_obs)).transpose(0, 1)  # (B, n, 3)
+            next_a = self._critic_actions(torch.tanh(self.actor_target(b.next_obs)))
+            next_a = next_a.transpose(0, 1)  # (B, n, 3)
             next_q = self.critic_target(critic_input(b.next_context, next_a)).squeeze(-1)
             y = td_target(b.reward, b.done, next_q, c.gamma)
         q = self.critic(critic_input(b.context, b.actions)).squeeze(-1)

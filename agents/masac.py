@@ -97,7 +97,7 @@ class MASAC(TeamLearner):
         alpha = self.alpha.detach()
         with torch.no_grad():
             next_a, next_logp = self._sample(b.next_obs)
-            x_next = critic_input(b.next_context, next_a.transpose(0, 1))
+            x_next = critic_input(b.next_context, self._critic_actions(next_a).transpose(0, 1))
             next_q = torch.minimum(self.critic1_target(x_next), self.critic2_target(x_next))
             y = td_target(
                 b.reward, b.done, soft_value(next_q.squeeze(-1), next_logp, alpha), c.gamma

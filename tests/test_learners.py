@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.batch import TeamSpec, critic_input, with_own_actions
+from agents.batch import TeamSpec, critic_input, switch_jammer, with_own_actions
 from agents.config import MADDPGConfig, MASACConfig
 from agents.learner import TrainingDiverged
 from agents.maddpg import MADDPG
@@ -247,3 +247,43 @@ def test_split_critic_input_is_the_same_update_up_to_rounding(cls, cfg_cls, shar
         assert b["actor_grad_norm"] == pytest.approx(a["actor_grad_norm"], rel=1e-4, abs=1e-6)
     for p, q in zip(actor0, actor1, strict=True):
         torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+
+
+def test_switch_jammer_is_the_switch_forward_and_the_identity_backward():
+    raw = torch.tensor([[0.3, -0.2, 0.7], [0.1, 0.5, -0.01], [0.0, 0.0, 0.0]], requires_grad=True)
+    out = switch_jammer(raw)
+    assert out[:, 2].tolist() == [1.0, -1.0, -1.0]  # 0 is off, as in the simulator (> 0: on)
+    assert torch.equal(out[:, :2], raw[:, :2])
+    weights = torch.arange(9.0).reshape(3, 3)
+    (out * weights).sum().backward()
+    assert torch.equal(raw.grad, weights)  # straight through: each output's own gradient
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_with_jammer_switch_critics_see_only_the_switch_and_the_actor_still_learns_it(cls, cfg_cls):
+    n, m = SPEC.n_agents, SPEC.n_opponents
+    own_obs, opp_obs = n * OBS, m * OBS
+    # Jammer columns of the critic input: the opponents' actions, then the team's own.
+    jam_cols = [own_obs + opp_obs + 3 * k + 2 for k in range(m)]
+    jam_cols += [own_obs + opp_obs + 3 * m + 3 * k + 2 for k in range(n)]
+    for switch in (False, True):
+        learner = cls(cfg_cls(critic_input="all", jammer_switch=switch, **SMALL), SPEC, seed=2)
+        seen: list[torch.Tensor] = []
+        critics = [learner.critic] if cls is MADDPG else [learner.critic1, learner.critic2]
+        targets = (
+            [learner.critic_target]
+            if cls is MADDPG
+            else [learner.critic1_target, learner.critic2_target]
+        )
+        for c in critics + targets:
+            c.register_forward_pre_hook(lambda _m, args, seen=seen: seen.append(args[0].detach()))
+        learner.update(sample())
+        jam = torch.cat([x[..., jam_cols].flatten() for x in seen])
+        assert len(seen) == 2 * len(critics) + len(targets)  # critic step, actor step, target
+        values = set(jam.unique().tolist())
+        if switch:
+            assert values <= {-1.0, 0.0, 1.0}  # 0: a down UAV's zeroed action
+        else:
+            assert len(values) > 3  # raw actions
+        last = [p for name, p in learner.actor.named_parameters() if name.endswith("bias")][-1]
+        assert last.grad is not None and (last.grad[..., 2] != 0).all()
