@@ -42,6 +42,12 @@ class RewardConfig(FrozenModel):
         le=1e6,
         description="Depth of the edge zone the boundary penalty grows in (m)",
     )
+    lock: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e3,
+        description="Reward per shot's lock, paid 1/lock_steps per step the lock grows",
+    )
     zero_sum: bool = Field(
         False, description="Subtract the enemy team's reward so the two teams' sums cancel"
     )

@@ -270,7 +270,7 @@ def step(
 
     t = state.t + 1
     jammed, range_meas = _jamming(state.key, t, pw, flying, jam_on, tb)
-    lock, fired, target, hit, shot_down = _fight(
+    lock, fired, target, hit, shot_down, locking = _fight(
         state, t, pw, flying, jam_on, jammed, range_meas, tb
     )
     alive = flying & ~shot_down
@@ -302,6 +302,7 @@ def step(
             if cfg.rewards.boundary > 0
             else None
         ),
+        locking=locking * (1.0 / cfg.lock_steps) if cfg.rewards.lock > 0 else None,
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
@@ -380,19 +381,23 @@ def _fight(
     jammed: np.ndarray,
     range_meas: np.ndarray,
     tb: Tables,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Locks, shots and hits: (lock, fired, target, hit, shot_down)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Locks, shots and hits: (lock, fired, target, hit, shot_down, locking).
+
+    ``locking`` (B, A) marks an armed UAV whose lock on some enemy grew this step toward a
+    shot (to at most ``lock_steps``, where it fires): the lock reward term's event.
+    """
     cfg = tb.cfg
     # A jamming UAV cannot hold a lock.
     tracking = flying[:, :, None] & flying[:, None, :] & tb.enemy[None] & ~jam_on[:, :, None]
     zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
     lock = combat.update_locks(state.lock, zone & tracking)
-    fired, target = combat.choose_shots(
-        lock, pw.cos_ac, flying & (state.missiles > 0), cfg.lock_steps
-    )
+    armed = flying & (state.missiles > 0)
+    locking = armed & ((lock > state.lock) & (lock <= cfg.lock_steps)).any(axis=-1)
+    fired, target = combat.choose_shots(lock, pw.cos_ac, armed, cfg.lock_steps)
     if not fired.any():
         none = np.zeros_like(fired)
-        return lock, fired, target, none, none
+        return lock, fired, target, none, none, locking
     pick = (np.arange(len(t))[:, None], np.arange(fired.shape[1]), target)
     tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
     # A jammed fire control may fire beyond the missile's reach: such a shot always misses.
@@ -408,7 +413,7 @@ def _fight(
     # A shot spends the lock; locks on or by a downed UAV are gone.
     alive = flying & ~shot_down
     lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
-    return lock, fired, target, hit, shot_down
+    return lock, fired, target, hit, shot_down, locking
 
 
 def _reset_done(

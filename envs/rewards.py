@@ -12,6 +12,10 @@ Per UAV that was alive at the start of the step:
               edge after the move: 0 in the open, growing to 1 at the edge.  Not in the paper
               (weight 0 by default): a dense warning of the crash a fixed-wing UAV must start
               turning away from well before it happens (see docs/environment.md)
+  lock      = w_lock / lock_steps if the UAV, with missiles left, brought a lock on an enemy one
+              step closer to a shot (a lock fires at lock_steps): w_lock per shot taken.  Not in
+              the paper (weight 0 by default): its "locking and tracking" stage as a dense
+              signal, since a jamming UAV's locks reset (see docs/environment.md)
 With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
 n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
 """
@@ -88,6 +92,7 @@ def reward_terms(
     closing: np.ndarray,
     red: np.ndarray,
     edge: np.ndarray | None = None,
+    locking: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """All reward terms, each (B, A) float64 and zero for UAVs that were already down."""
     if done.any():
@@ -105,6 +110,8 @@ def reward_terms(
     }
     if w.boundary > 0 and edge is not None:
         terms["boundary"] = -w.boundary * edge
+    if w.lock > 0 and locking is not None:
+        terms["lock"] = w.lock * locking
     live = active.astype(np.float64)
     terms = {k: v * live for k, v in terms.items()}
     if w.zero_sum:

@@ -157,3 +157,29 @@ def test_a_jammed_shot_beyond_missile_reach_always_misses():
         hits += int(res.hit[:, 0].sum())
     assert fired > 0  # the corrupted range did put the target "inside" the zone
     assert hits == 0
+
+
+def test_lock_term_pays_its_weight_per_shot_over_the_lock_steps_and_nothing_when_jamming():
+    from envs.config import RewardConfig
+
+    cfg = CFG.model_copy(update={"rewards": RewardConfig(lock=3.0, advantage=0.0, closing=0.0)})
+    s = tail_chase(cfg)
+    paid = []
+    for _ in range(cfg.lock_steps):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+        paid.append(res.terms["lock"][0].tolist())
+    assert res.fired[0, 0]  # the lock matured and red fired on the last of those steps
+    np.testing.assert_allclose(paid, [[3.0 / cfg.lock_steps, 0.0]] * cfg.lock_steps)
+    # A jamming UAV's lock does not grow: no pay.
+    s = tail_chase(cfg)
+    jam = straight(cfg, s)
+    jam[0, 0, 2] = 1.0
+    _, res = core.step(s, jam, cfg, autoreset=False)
+    assert res.terms["lock"][0, 0] == 0.0
+    # Nor does an unarmed UAV's (its lock can lead to no shot).
+    unarmed = one_battle(cfg, [(0, -150), (0, 0)], [0.0, 0.0], missiles=[0, 2])
+    after, res = core.step(unarmed, straight(cfg, unarmed), cfg, autoreset=False)
+    assert after.lock[0, 0, 1] == 1 and res.terms["lock"][0, 0] == 0.0
+    # Off by default: no term at all.
+    _, plain = core.step(tail_chase(), straight(CFG, tail_chase()), CFG, autoreset=False)
+    assert "lock" not in plain.terms
