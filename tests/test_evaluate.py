@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from agents.batch import TeamSpec
+from agents.behaviour import behaviour
 from agents.config import MADDPGConfig
 from agents.evaluate import LearnerPolicy, evaluate, wilson
 from agents.maddpg import MADDPG
@@ -61,3 +62,22 @@ def test_learner_policy_refuses_a_team_of_another_size():
     state = core.reset(CFG, np.random.default_rng(0), 1)
     with pytest.raises(ValueError, match="controls 2 UAVs; the red team has 3"):
         LearnerPolicy(learner)(state, CFG, "red", np.random.default_rng(0))
+
+
+def test_behaviour_counts_shots_deaths_and_jammer_use_consistently():
+    cfg = ScenarioConfig(n_red=3, n_blue=3)
+    report = behaviour(make_policy("tactical"), make_policy("greedy"), cfg, battles=40, seed=5)
+    red, blue = report["red"], report["blue"]
+    assert report["red_wins"] + report["draws"] + report["red_losses"] == 40
+    # Greedy never jams and flies at full thrust; tactical jams, more with an enemy in its
+    # attack zone (which has its own nose on it, greedy being a pure pursuer) than without.
+    assert blue["jam"] == 0.0 and blue["thrust"] == 1.0
+    assert red["jam_in_zone"] > red["jam_out_of_zone"] > 0.0 and red["zone_steps"] > 0
+    # Every missile death is some shooter's hit (two hits on one UAV in a step: one death).
+    for shooter, target in ((red, blue), (blue, red)):
+        hits = round(shooter["hit_rate"] * shooter["fired"])
+        assert 0 <= hits - target["deaths"]["missile"] <= max(2, hits // 20)
+        assert target["deaths"]["missile"] > 0
+    assert sum(red["deaths"].values()) <= 40 * 3
+    with pytest.raises(ValueError, match="battles"):
+        behaviour(make_policy("greedy"), make_policy("greedy"), cfg, battles=0)
