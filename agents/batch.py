@@ -35,6 +35,7 @@ class TeamSpec:
     state_dim: int
     action_dim: int = 3
     slot_order: str = "index"  # ScenarioConfig.slot_order: what the observation slots mean
+    action_mode: str = "roll_rate"  # ScenarioConfig.action_mode: what the turn action means
 
     @property
     def own(self) -> slice:

@@ -36,6 +36,7 @@ def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
         obs_dim=tb.obs_dim,
         state_dim=tb.state_dim,
         slot_order=cfg.slot_order,
+        action_mode=cfg.action_mode,
     )
 
 
@@ -99,6 +100,13 @@ class Controller:
         return net.act(obs[:, self.spec.own], explore and self.learns, rng)
 
 
+# Scenario fields that change what a team's observations or actions mean at equal sizes.
+MEANINGS = {
+    "slot_order": "the observation slots would mean other UAVs",
+    "action_mode": "its turn actions would mean another command",
+}
+
+
 def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> TeamLearner:
     """The saved team's learner, checked to fit this team's size and observations."""
     payload = checkpoint.load(team_cfg.checkpoint)
@@ -120,13 +128,14 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
         if saved["algorithm"] == "maddpg"
         else MASACConfig(**saved["config"])
     )
-    saved_spec = TeamSpec(**s)  # a checkpoint from before slot_order existed: "index"
-    if saved_spec.slot_order != spec.slot_order:
-        raise ValueError(
-            f"checkpoint {team_cfg.checkpoint} was trained with slot_order="
-            f"{saved_spec.slot_order!r}; this run's scenario has slot_order={spec.slot_order!r} "
-            "(the observation slots would mean other UAVs)"
-        )
+    saved_spec = TeamSpec(**s)  # fields newer than the checkpoint: their defaults
+    for field, why in MEANINGS.items():
+        if getattr(saved_spec, field) != getattr(spec, field):
+            raise ValueError(
+                f"checkpoint {team_cfg.checkpoint} was trained with {field}="
+                f"{getattr(saved_spec, field)!r}; this run's scenario has {field}="
+                f"{getattr(spec, field)!r} ({why})"
+            )
     learner = make_learner(algo_cfg, saved_spec, seed=0, device=device)
     learner.load_state_dict(saved)
     learner.actor.requires_grad_(False)

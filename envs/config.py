@@ -140,6 +140,13 @@ class ScenarioConfig(FrozenModel):
         10.0, ge=0.0, le=1e4, description="Two UAVs closer than this collide and are destroyed"
     )
 
+    # Actions
+    action_mode: Literal["roll_rate", "heading"] = Field(
+        "roll_rate",
+        description="What the first action commands: the roll rate (paper eq. 3), or a heading "
+        "offset off the nose (times 180 deg) that an autopilot turns onto",
+    )
+
     # Observations
     slot_order: Literal["index", "nearest"] = Field(
         "index",

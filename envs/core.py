@@ -20,7 +20,7 @@ import numpy as np
 
 from envs import combat, prng, sensing
 from envs.config import ScenarioConfig
-from envs.dynamics import integrate
+from envs.dynamics import integrate, roll_rate_command
 from envs.geometry import Pairwise, pairwise
 from envs.observations import global_state, obs_dim, observe, slot_tables, state_dim
 from envs.rewards import advantage_scores, closing_rate, edge_proximity, outcome, reward_terms
@@ -233,12 +233,16 @@ def step(
     tb = tables(cfg)
     act = check_actions(actions, state.alive, tb.names)
     active = state.alive
+    u_roll = act[..., 0]
+    if cfg.action_mode == "heading":  # the autopilot: roll onto the commanded heading
+        desired = state.heading + u_roll * math.pi
+        u_roll = roll_rate_command(desired, state.heading, state.roll, state.speed, cfg)
     pos, heading, roll, speed = integrate(
         state.pos,
         state.heading,
         state.roll,
         state.speed,
-        act[..., 0],
+        u_roll,
         act[..., 1],
         active,
         dt=cfg.dt,

@@ -11,9 +11,15 @@ i.e. clockwise seen from above, which increases the compass heading.
 
 from __future__ import annotations
 
+import math
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from envs.geometry import wrap_angle
+
+if TYPE_CHECKING:
+    from envs.config import ScenarioConfig
 
 
 def integrate(
@@ -56,3 +62,25 @@ def integrate(
     new_pos[..., 0] = pos[..., 0] + ds * np.sin(new_heading)
     new_pos[..., 1] = pos[..., 1] + ds * np.cos(new_heading)
     return new_pos, new_heading, new_roll, new_speed
+
+
+def roll_rate_command(
+    desired_heading: np.ndarray,
+    heading: np.ndarray,
+    roll: np.ndarray,
+    speed: np.ndarray,
+    cfg: ScenarioConfig,
+    tau: float = 1.0,
+) -> np.ndarray:
+    """Roll-rate command in [-1, 1] that turns onto ``desired_heading``.
+
+    Outer loop: close the heading error in about ``tau`` seconds, i.e. a turn rate of
+    error / tau, which a coordinated turn gets from roll atan(rate * v / g), capped at the
+    roll limit.  Inner loop: reach that roll in one step if the roll-rate limit allows.
+    """
+    err = wrap_angle(desired_heading - heading)
+    max_roll = math.radians(cfg.max_roll)
+    want = np.arctan(err / tau * speed / cfg.gravity)
+    want = np.clip(want, -max_roll, max_roll)
+    per_step = math.radians(cfg.max_roll_rate) * cfg.dt
+    return np.clip((want - roll) / per_step, -1.0, 1.0)

@@ -47,6 +47,7 @@ from typing import NamedTuple
 import numpy as np
 
 from envs.config import ScenarioConfig
+from envs.dynamics import roll_rate_command
 from envs.geometry import unit_heading, wrap_angle
 from envs.policy import joint_actions
 from envs.state import BattleState
@@ -63,6 +64,7 @@ __all__ = [
     "make_policy",
     "random_actions",
     "roll_rate_command",
+    "steer",
     "team_view",
     "turn_radius",
 ]
@@ -136,26 +138,12 @@ def bearing(rel: np.ndarray) -> np.ndarray:
     return np.arctan2(rel[..., 0], rel[..., 1])
 
 
-def roll_rate_command(
-    desired_heading: np.ndarray,
-    heading: np.ndarray,
-    roll: np.ndarray,
-    speed: np.ndarray,
-    cfg: ScenarioConfig,
-    tau: float = 1.0,
-) -> np.ndarray:
-    """Roll-rate command in [-1, 1] that turns onto ``desired_heading``.
-
-    Outer loop: close the heading error in about ``tau`` seconds, i.e. a turn rate of
-    error / tau, which a coordinated turn gets from roll atan(rate * v / g), capped at the
-    roll limit.  Inner loop: reach that roll in one step if the roll-rate limit allows.
-    """
-    err = wrap_angle(desired_heading - heading)
-    max_roll = math.radians(cfg.max_roll)
-    want = np.arctan(err / tau * speed / cfg.gravity)
-    want = np.clip(want, -max_roll, max_roll)
-    per_step = math.radians(cfg.max_roll_rate) * cfg.dt
-    return np.clip((want - roll) / per_step, -1.0, 1.0)
+def steer(desired_heading: np.ndarray, view: TeamView, cfg: ScenarioConfig) -> np.ndarray:
+    """The turn action onto ``desired_heading`` in the scenario's ``action_mode``: a roll-rate
+    command, or for the heading autopilot the offset off the nose (wrapped, over 180 deg)."""
+    if cfg.action_mode == "heading":
+        return wrap_angle(desired_heading - view.heading) / math.pi
+    return roll_rate_command(desired_heading, view.heading, view.roll, view.speed, cfg)
 
 
 def turn_radius(speed: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
@@ -228,7 +216,7 @@ def _greedy(
     desired = np.where(any_seen, bearing(rel), _no_contact_heading(view, cfg))
     desired = avoid_boundary(desired, view.pos, view.heading, view.speed, cfg)
     act = np.empty((*view.alive.shape, 3))
-    act[..., 0] = roll_rate_command(desired, view.heading, view.roll, view.speed, cfg)
+    act[..., 0] = steer(desired, view, cfg)
     act[..., 1] = 1.0
     act[..., 2] = -1.0
     return act
@@ -392,7 +380,7 @@ def _tactical(
     desired = _avoid_collisions(desired, view, cfg, tac)
     desired = avoid_boundary(desired, view.pos, view.heading, view.speed, cfg)
     act = np.empty((*view.alive.shape, 3))
-    act[..., 0] = roll_rate_command(desired, view.heading, view.roll, view.speed, cfg)
+    act[..., 0] = steer(desired, view, cfg)
     act[..., 1] = _thrust(view, desired, idx, ev, tac)
     act[..., 2] = np.where(ev.jam, 1.0, -1.0)
     return act

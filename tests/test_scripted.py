@@ -322,3 +322,35 @@ def test_roll_rate_command_steers_and_saturates() -> None:
     assert roll_rate_command(zero, zero, max_roll, speed, cfg)[0] == -1.0
     # Never asks for more than the roll limit: at full roll and a big error, hold the roll.
     assert roll_rate_command(np.radians([90.0]), zero, max_roll, speed, cfg)[0] == 0.0
+
+
+def test_heading_autopilot_turns_onto_the_commanded_offset_and_holds_it() -> None:
+    cfg = ScenarioConfig(n_red=1, n_blue=1, action_mode="heading")
+    s = core.build_state(cfg, np.array([[[0.0, -900.0], [0.0, 900.0]]]), np.radians([[0.0, 180.0]]))
+    a = np.zeros((1, 2, 3))
+    a[..., 2] = -1.0
+    for _ in range(5):  # offset 0: straight on
+        s, _ = core.step(s, a, cfg, autoreset=False)
+    assert s.heading[0, 0] == pytest.approx(0.0, abs=1e-9)
+    # Command 90 deg right of the nose once, then "stay on course" (offset 0) would stop
+    # the turn; so the command is re-issued as the remaining offset, as a policy would.
+    for _ in range(30):
+        a[0, 0, 0] = float(np.degrees(np.radians(90.0) - s.heading[0, 0])) / 180.0
+        s, _ = core.step(s, a, cfg, autoreset=False)
+    assert np.degrees(s.heading[0, 0]) == pytest.approx(90.0, abs=2.0)
+    assert abs(s.roll[0, 0]) < np.radians(5.0)  # rolled back out, wings nearly level
+
+
+def test_scripted_rungs_fly_the_same_under_either_action_mode() -> None:
+    heading = CFG.model_copy(update={"action_mode": "heading"})
+    for rung in ("greedy", "tactical"):
+        policy = make_policy(rung)
+        runs = []
+        for cfg in (CFG, heading):
+            rng = np.random.default_rng(3)
+            s = core.reset(cfg, rng, 16)
+            for _ in range(25):
+                s, _ = core.step(s, joint_actions(s, cfg, policy, policy, rng), cfg)
+            runs.append(s)
+        np.testing.assert_allclose(runs[1].pos, runs[0].pos, atol=1e-6)
+        np.testing.assert_array_equal(runs[1].alive, runs[0].alive)

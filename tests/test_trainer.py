@@ -105,17 +105,23 @@ def test_frozen_checkpoint_of_the_wrong_size_is_refused(tmp_path):
         LocalTrainer(small_run(red=FrozenTeam(checkpoint=str(tmp_path / "nope.pt"))))
 
 
-def test_frozen_checkpoint_of_another_slot_order_is_refused(tmp_path):
+@pytest.mark.parametrize(
+    ("field", "saved", "other"),
+    [("slot_order", "index", "nearest"), ("action_mode", "roll_rate", "heading")],
+)
+def test_frozen_checkpoint_of_another_slot_order_or_action_mode_is_refused(
+    tmp_path, field, saved, other
+):
     LocalTrainer(small_run(episodes=8, checkpoint_every=0), tmp_path / "src").train()
     ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000008.pt"
-    nearest = SCEN.model_copy(update={"slot_order": "nearest"})
-    run = small_run(scenario=nearest, red=FrozenTeam(checkpoint=str(ckpt)), episodes=8)
-    with pytest.raises(ValueError, match="slot_order='index'.*slot_order='nearest'"):
+    changed = SCEN.model_copy(update={field: other})
+    run = small_run(scenario=changed, red=FrozenTeam(checkpoint=str(ckpt)), episodes=8)
+    with pytest.raises(ValueError, match=f"{field}='{saved}'.*{field}='{other}'"):
         LocalTrainer(run)
-    # A checkpoint from before slot_order existed is an index-order one, and loads.
+    # A checkpoint from before these fields existed holds the defaults, and loads.
     payload = checkpoint.load(ckpt)
     for team in payload["teams"].values():
-        del team["spec"]["slot_order"]
+        del team["spec"]["slot_order"], team["spec"]["action_mode"]
     old = tmp_path / "old.pt"
     torch.save(payload, old)
     trainer = LocalTrainer(small_run(red=FrozenTeam(checkpoint=str(old)), episodes=8))
