@@ -16,7 +16,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from agents.behaviour import behaviour
 from agents.run_config import RunConfig
+from envs.config import ScenarioConfig
+from envs.scripted import make_policy
 from services.coordinator import RunCoordinator
 from tests.serving import small_run
 
@@ -172,3 +175,14 @@ def test_learn_vs_greedy_scenario_overrides_reach_the_run_and_long_names_stay_ap
         for s in (nearest, {"slot_order": "index"})
     }
     assert len(names) == 2 and all(len(n) <= 100 for n in names)  # RunConfig's limit
+
+
+def test_behaviour_probes_differ_only_in_jamming_with_a_shot(report_module):
+    import behaviour as script  # docs/scripts/behaviour.py, on the path while report_module is
+
+    cfg = ScenarioConfig(n_red=3, n_blue=3)
+    greedy = make_policy("greedy")
+    exposed = behaviour(script.probe("exposed"), greedy, cfg, battles=40, seed=2)["red"]
+    unless = behaviour(script.probe("unless-shot"), greedy, cfg, battles=40, seed=2)["red"]
+    assert exposed["jam_in_zone"] > 0.5 > 0.3 > unless["jam_in_zone"]
+    assert unless["fired"] > 2 * exposed["fired"]
