@@ -145,13 +145,13 @@ def test_learn_vs_greedy_learner_overrides_are_validated_and_named(report_module
     import learn_vs_greedy  # on the path while report_module is
 
     fast = {"precision": "bfloat16", "split_critic_input": "true"}
-    run = learn_vs_greedy.run_config("masac", 10, 0, "batched", None, fast)
+    run = learn_vs_greedy.run_config("masac", 6000, 0, "batched", None, fast)
     assert run.red.config.precision == "bfloat16" and run.red.config.split_critic_input is True
     assert run.red.config.batch_size == 256  # the recipe's other settings stay
     assert run.name == "vs-greedy-masac-batched-precision-bfloat16-split_critic_input-true"
     with pytest.raises(ValueError, match="precision"):
-        learn_vs_greedy.run_config("masac", 10, 0, "batched", None, {"precision": "fp8"})
-    ramped = learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, None, (0.2, 300))
+        learn_vs_greedy.run_config("masac", 6000, 0, "batched", None, {"precision": "fp8"})
+    ramped = learn_vs_greedy.run_config("maddpg", 6000, 0, "batched", None, None, (0.2, 300))
     assert ramped.blue.strength_at(0) == pytest.approx(0.2) and ramped.blue.strength_at(300) == 1
     assert ramped.name == "vs-greedy-maddpg-batched-ramp0.2-300"
 
@@ -162,16 +162,18 @@ def test_learn_vs_greedy_scenario_overrides_reach_the_run_and_long_names_stay_ap
     import learn_vs_greedy
 
     nearest = {"slot_order": "nearest"}
-    run = learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, None, None, nearest)
+    run = learn_vs_greedy.run_config("maddpg", 6000, 0, "batched", None, None, None, nearest)
     assert run.scenario.slot_order == "nearest" and run.scenario.rewards.boundary == 0.5
     assert run.name == "vs-greedy-maddpg-batched-slot_order-nearest"
+    longer = learn_vs_greedy.run_config("maddpg", 12000, 0, "batched", None, None, None, nearest)
+    assert longer.name == run.name + "-e12000"  # another budget, another run folder and JSON
     with pytest.raises(ValueError, match="slot_order"):
         learn_vs_greedy.run_config(
             "maddpg", 10, 0, "batched", None, None, None, {"slot_order": "x"}
         )
     fast = {"precision": "bfloat16", "split_critic_input": "true", "critic_input": "all"}
     names = {
-        learn_vs_greedy.run_config("maddpg", 10, 0, "batched", None, fast, None, s).name
+        learn_vs_greedy.run_config("maddpg", 6000, 0, "batched", None, fast, None, s).name
         for s in (nearest, {"slot_order": "index"})
     }
     assert len(names) == 2 and all(len(n) <= 100 for n in names)  # RunConfig's limit

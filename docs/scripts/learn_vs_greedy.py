@@ -116,6 +116,7 @@ def run_config(
             + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items()))
             + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}")
             + "".join(f"-{k}-{v}" for k, v in sorted((scenario or {}).items()))
+            + ("" if episodes == 6000 else f"-e{episodes}")
         ),
         scenario=ScenarioConfig(
             **(scenario or {}),
