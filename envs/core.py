@@ -306,7 +306,7 @@ def step(
             if cfg.rewards.boundary > 0
             else None
         ),
-        locking=locking * (1.0 / cfg.lock_steps) if cfg.rewards.lock > 0 else None,
+        locking=None if locking is None else locking * (1.0 / cfg.lock_steps),
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
@@ -385,11 +385,12 @@ def _fight(
     jammed: np.ndarray,
     range_meas: np.ndarray,
     tb: Tables,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Locks, shots and hits: (lock, fired, target, hit, shot_down, locking).
 
     ``locking`` (B, A) marks an armed UAV whose lock on some enemy grew this step toward a
-    shot (to at most ``lock_steps``, where it fires): the lock reward term's event.
+    shot (to at most ``lock_steps``, where it fires): the lock reward term's event, computed
+    only when that term has a weight (None otherwise).
     """
     cfg = tb.cfg
     # A jamming UAV cannot hold a lock.
@@ -397,7 +398,11 @@ def _fight(
     zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
     lock = combat.update_locks(state.lock, zone & tracking)
     armed = flying & (state.missiles > 0)
-    locking = armed & ((lock > state.lock) & (lock <= cfg.lock_steps)).any(axis=-1)
+    locking = (
+        armed & ((lock > state.lock) & (lock <= cfg.lock_steps)).any(axis=-1)
+        if cfg.rewards.lock > 0
+        else None
+    )
     fired, target = combat.choose_shots(lock, pw.cos_ac, armed, cfg.lock_steps)
     if not fired.any():
         none = np.zeros_like(fired)
