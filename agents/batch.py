@@ -59,7 +59,8 @@ class TeamSpec:
         return dim
 
 
-JAMMER = 2  # the action column the simulator reads as a switch: on where > 0
+ACTIONS = ("turn", "thrust", "jammer")  # the action's columns (LearnerConfig.teacher_dims)
+JAMMER = ACTIONS.index("jammer")  # the column the simulator reads as a switch: on where > 0
 
 
 def switch_jammer(actions: Tensor) -> Tensor:
@@ -93,6 +94,7 @@ class TeamBatch:
     context: Tensor  # (B, D_ctx) the critic input apart from own actions
     next_context: Tensor  # (B, D_ctx)
     weights: Tensor | None  # (B,) importance weights (prioritized replay) or None
+    teacher: Tensor | None = None  # (n, B, 3) the teacher rung's actions, when it has one
 
 
 def _flat(x: np.ndarray) -> np.ndarray:
@@ -124,7 +126,7 @@ def team_batch(
         return np.concatenate(parts, axis=1)
 
     obs, next_obs = sample["obs"], sample["next_obs"]
-    weights = sample.get("weights")
+    weights, teacher = sample.get("weights"), sample.get("teacher")
     # A down UAV's action is ignored by the simulator and may be anything (even NaN): zero it,
     # since it is part of its team-mates' critic inputs.
     active = sample["active"][..., None]
@@ -143,6 +145,7 @@ def team_batch(
         context=t(context(obs, actions[:, opp], sample["state"])),
         next_context=t(context(next_obs, next_actions[:, opp], sample["next_state"])),
         weights=None if weights is None else t(weights),
+        teacher=None if teacher is None else t(teacher[:, own].swapaxes(0, 1)),
     )
 
 

@@ -21,6 +21,8 @@ from envs.validation import FrozenModel
 CriticInput = Literal["team", "team_obs_opponent_obs", "all", "state"]
 CRITIC_INPUTS: tuple[str, ...] = ("team", "team_obs_opponent_obs", "all", "state")
 Precision = Literal["float32", "bfloat16"]
+Teacher = Literal["greedy", "tactical"]
+ActionName = Literal["turn", "thrust", "jammer"]  # the action's columns, in order
 
 
 class LearnerConfig(FrozenModel):
@@ -80,6 +82,43 @@ class LearnerConfig(FrozenModel):
             "switch; off: they see the raw action, whose value beyond the sign changes nothing"
         ),
     )
+    teacher: Teacher | None = Field(
+        None,
+        description=(
+            "A scripted rung ('greedy' or 'tactical') that labels every state the team meets "
+            "with the action it would take there; the actor loss adds teacher_weight times "
+            "the squared distance to that action (behaviour cloning on the learner's own "
+            "states). None: pure reinforcement learning"
+        ),
+    )
+    teacher_weight: float = Field(
+        1.0, ge=0.0, le=1000.0, description="Weight of the imitation term in the actor loss"
+    )
+    teacher_filter: bool = Field(
+        True,
+        description=(
+            "Imitate only where the critic values the teacher's action above the actor's "
+            "(the Q-filter of Nair et al. 2018), so the actor may leave the teacher where "
+            "its critic finds better; off: imitate everywhere"
+        ),
+    )
+    teacher_dims: tuple[ActionName, ...] = Field(
+        ("turn", "thrust", "jammer"),
+        min_length=1,
+        max_length=3,
+        description=(
+            "The action columns imitated; the others are left to reinforcement learning "
+            "(e.g. ('turn', 'thrust') to fly like the teacher and learn the jammer)"
+        ),
+    )
+    teacher_decay_steps: int = Field(
+        0,
+        ge=0,
+        le=1_000_000_000,
+        description=(
+            "Environment steps over which teacher_weight falls linearly to 0 (0: it stays)"
+        ),
+    )
     precision: Precision = Field(
         "float32",
         description=(
@@ -94,6 +133,11 @@ class LearnerConfig(FrozenModel):
         bad = [h for h in self.hidden if not 1 <= h <= 8192]
         if bad:
             raise ValueError(f"hidden widths must be between 1 and 8192, got {list(self.hidden)}")
+        if len(set(self.teacher_dims)) != len(self.teacher_dims):
+            raise ValueError(
+                f"teacher_dims must name each of turn, thrust, jammer at most once, "
+                f"got {list(self.teacher_dims)}"
+            )
         return self
 
 

@@ -12,7 +12,7 @@ import contextlib
 import copy
 import math
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -20,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from agents.batch import (
+    ACTIONS,
     TeamBatch,
     TeamSpec,
     critic_input,
@@ -28,6 +29,7 @@ from agents.batch import (
     with_own_actions,
 )
 from agents.config import LearnerConfig
+from agents.losses import imitation_loss
 from agents.networks import SharedMLP, StackedMLP, forward_split, make_mlp, polyak_update
 
 
@@ -189,6 +191,53 @@ class TeamLearner:
     def _critic_actions(self, actions: Tensor) -> Tensor:
         """An actor's actions as its critics see them (``jammer_switch``: the switch)."""
         return switch_jammer(actions) if self.config.jammer_switch else actions
+
+    def teacher_weight(self) -> float:
+        """The imitation term's weight now: ``teacher_weight``, decayed by environment steps."""
+        c = self.config
+        if c.teacher is None:
+            return 0.0
+        if c.teacher_decay_steps == 0:
+            return c.teacher_weight
+        return c.teacher_weight * max(0.0, 1.0 - self.env_steps / c.teacher_decay_steps)
+
+    def _imitation(
+        self,
+        b: TeamBatch,
+        actions: Tensor,
+        q_pi: Tensor,
+        critics: Sequence[StackedMLP | SharedMLP],
+        acted: Tensor | None = None,
+    ) -> tuple[Tensor | None, dict[str, float]]:
+        """The teacher term of the actor loss for the actors' ``actions`` (n, B, 3) on the
+        ``teacher_dims`` columns; None without a teacher or once its weight has decayed to 0.
+
+        With ``teacher_filter`` a sample is imitated only where the critics (the smaller of
+        them, as in the actor loss) value the actor's action with the teacher's columns
+        put in above the action ``acted`` itself (default ``actions``), whose value is
+        ``q_pi`` (n, B).
+        """
+        teacher, weight = self.config.teacher, self.teacher_weight()
+        if teacher is None:
+            return None, {}
+        if b.teacher is None:
+            raise ValueError(
+                f"this learner has teacher={teacher!r} but its sample holds no teacher actions "
+                "(a replay built without teacher=True)"
+            )
+        if weight == 0.0:
+            return None, {"teacher_weight": 0.0}
+        cols = [ACTIONS.index(d) for d in self.config.teacher_dims]
+        keep = None
+        if self.config.teacher_filter:
+            with torch.no_grad():
+                mixed = (actions if acted is None else acted).detach().clone()
+                mixed[..., cols] = b.teacher[..., cols].to(mixed.dtype)  # bfloat16 updates
+                q_teacher = torch.stack([self._policy_q(m, b, mixed) for m in critics])
+                keep = (q_teacher.amin(dim=0) > q_pi.detach()).to(actions.dtype)
+        loss, metrics = imitation_loss(actions[..., cols], b.teacher[..., cols], b.mask, keep)
+        metrics["teacher_weight"] = weight
+        return weight * loss, metrics
 
     def _policy_q(self, critic: StackedMLP | SharedMLP, b: TeamBatch, actions: Tensor) -> Tensor:
         """Each agent's critic (n, B) at the team's taken actions with its own replaced by

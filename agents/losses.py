@@ -71,6 +71,27 @@ def maddpg_actor_loss(
     return pg + action_reg * reg, metrics
 
 
+def imitation_loss(
+    actions: Tensor, teacher: Tensor, mask: Tensor, keep: Tensor | None = None
+) -> tuple[Tensor, Metrics]:
+    """Squared distance of the actors' actions (N, B, 3) to a teacher's (behaviour cloning).
+
+    ``keep`` (N, B) selects the samples to imitate (the Q-filter: 1 where the critic values the
+    teacher's action above the actor's); the mean still counts every active sample, so the
+    term fades as the actor overtakes its teacher instead of growing on the few left.
+    """
+    dist = (actions - teacher).pow(2).sum(dim=-1)
+    n = actions.shape[0]
+    loss = masked_mean(dist if keep is None else dist * keep, mask)
+    metrics = {
+        "imitation_loss": loss.item() / n,
+        "teacher_distance": masked_mean(dist.detach(), mask).item() / n,
+    }
+    if keep is not None:
+        metrics["teacher_kept"] = masked_mean(keep, mask).item() / n
+    return loss, metrics
+
+
 def masac_critic_loss(
     q1: Tensor, q2: Tensor, target: Tensor, mask: Tensor, weights: Tensor | None = None
 ) -> tuple[Tensor, Metrics]:

@@ -76,7 +76,10 @@ class MADDPG(TeamLearner):
         with self._frozen(self.critic):
             q_pi = self._policy_q(self.critic, b, mu)
         actor_loss, actor_metrics = maddpg_actor_loss(q_pi, b.mask, pre, c.action_reg)
-        metrics.update(actor_metrics)
+        imitation, imitation_metrics = self._imitation(b, mu, q_pi, [self.critic])
+        if imitation is not None:
+            actor_loss = actor_loss + imitation
+        metrics.update(actor_metrics, **imitation_metrics)
         metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")
         metrics["noise_std"] = self.noise_std()
         return metrics

@@ -78,7 +78,9 @@ class MASAC(TeamLearner):
 
     def _sample(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised actions (n, B, 3) and their log-probabilities (n, B)."""
-        mean, log_std = self._dist(obs)
+        return self._reparameterised(*self._dist(obs))
+
+    def _reparameterised(self, mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
         eps = torch.randn(mean.shape, generator=self.generator, device=mean.device)
         u = mean + log_std.exp() * eps
         return torch.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
@@ -110,13 +112,20 @@ class MASAC(TeamLearner):
             critic_loss, self.critic_opt, self._critics, "critic"
         )
 
-        a, logp = self._sample(b.obs)
+        mean, log_std = self._dist(b.obs)
+        a, logp = self._reparameterised(mean, log_std)
         with self._frozen(self.critic1, self.critic2):
             q_pi = torch.minimum(
                 self._policy_q(self.critic1, b, a), self._policy_q(self.critic2, b, a)
             )
+            # The acting policy's greedy action imitates the teacher, not a noisy sample of it.
+            imitation, imitation_metrics = self._imitation(
+                b, torch.tanh(mean), q_pi, [self.critic1, self.critic2], acted=a
+            )
         actor_loss, actor_metrics = masac_actor_loss(q_pi, logp, alpha, b.mask)
-        metrics.update(actor_metrics)
+        if imitation is not None:
+            actor_loss = actor_loss + imitation
+        metrics.update(actor_metrics, **imitation_metrics)
         metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")
 
         if c.learn_alpha:

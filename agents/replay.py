@@ -17,6 +17,8 @@ done           (A,)        bool     the agent's episode is over after the step
 active         (A,)        bool     the agent was alive at the start of the step and acted
 state          (S,)        float32  global state at the start of the step
 next_state     (S,)        float32  global state at the end of the step (before any reset)
+teacher        (A, 3)      float32  only with ``teacher=True``: the action a learner's teacher
+                                    rung would have taken (``LearnerConfig.teacher``)
 =============  ==========  =======  ==========================================================
 
 ``add`` inserts a chunk of N transitions with at most two slice copies per field. Sampling is
@@ -39,11 +41,11 @@ _DIMS = ("n_agents", "obs_dim", "state_dim", "action_dim")
 
 
 def field_specs(
-    n_agents: int, obs_dim: int, state_dim: int, action_dim: int = 3
+    n_agents: int, obs_dim: int, state_dim: int, action_dim: int = 3, teacher: bool = False
 ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Per-transition shape and dtype of every field (no leading capacity axis)."""
     a, f4, b1 = n_agents, np.dtype(np.float32), np.dtype(np.bool_)
-    return {
+    specs = {
         "obs": ((a, obs_dim), f4),
         "actions": ((a, action_dim), f4),
         "rewards": ((a,), f4),
@@ -54,6 +56,9 @@ def field_specs(
         "state": ((state_dim,), f4),
         "next_state": ((state_dim,), f4),
     }
+    if teacher:
+        specs["teacher"] = ((a, action_dim), f4)
+    return specs
 
 
 def _check_int(name: str, value: object, low: int) -> int:
@@ -84,6 +89,7 @@ class ReplayBuffer:
         alpha: float = 0.6,
         beta: float = 0.4,
         seed: int | None = None,
+        teacher: bool = False,
     ) -> None:
         self._capacity = _check_int("capacity", capacity, 1)
         dims = [
@@ -95,7 +101,10 @@ class ReplayBuffer:
         self._alpha = _check_float("alpha", alpha, 0.0, 1.0)
         self.beta = _check_float("beta", beta, 0.0, 1.0)
         self._rng = np.random.default_rng(seed)
-        self._specs = field_specs(*dims)
+        self.teacher = bool(teacher)
+        self._specs = field_specs(
+            self.n_agents, self.obs_dim, self.state_dim, self.action_dim, self.teacher
+        )
         self._data = {k: np.zeros((self._capacity, *s), d) for k, (s, d) in self._specs.items()}
         self._pos = 0
         self._size = 0
@@ -123,14 +132,15 @@ class ReplayBuffer:
 
     @staticmethod
     def bytes_per_transition(
-        n_agents: int, obs_dim: int, state_dim: int, action_dim: int = 3
+        n_agents: int, obs_dim: int, state_dim: int, action_dim: int = 3, teacher: bool = False
     ) -> int:
-        """Data bytes of one transition: ``4 (2 A O + 2 A act + A + 2 S) + 2 A``.
+        """Data bytes of one transition: ``4 (2 A O + 2 A act + A + 2 S) + 2 A``, and
+        ``4 A act`` more with the teacher's actions.
 
         The prioritised sum-tree adds ``16 P / capacity`` bytes (P = capacity rounded up to a
         power of two), i.e. 16 to 32 bytes per transition.
         """
-        specs = field_specs(n_agents, obs_dim, state_dim, action_dim)
+        specs = field_specs(n_agents, obs_dim, state_dim, action_dim, teacher)
         return sum(int(np.prod(s)) * d.itemsize for s, d in specs.values())
 
     # ----------------------------------------------------------------- insert
@@ -154,11 +164,12 @@ class ReplayBuffer:
     def _validate(self, batch: Mapping[str, np.ndarray]) -> int:
         if not isinstance(batch, Mapping):
             raise TypeError(f"batch must be a mapping of field -> array, got {type(batch)}")
-        missing, unknown = set(FIELDS) - set(batch), set(batch) - set(FIELDS)
+        fields = list(self._specs)
+        missing, unknown = set(fields) - set(batch), set(batch) - set(fields)
         if missing or unknown:
             raise ValueError(
                 f"batch fields: missing {sorted(missing)}, unknown {sorted(unknown)}; "
-                f"expected exactly {list(FIELDS)}"
+                f"expected exactly {fields}"
             )
         n = np.shape(batch["obs"])[0] if np.ndim(batch["obs"]) else -1
         for name, (shape, dtype) in self._specs.items():
@@ -301,6 +312,12 @@ class ReplayBuffer:
             theirs, ours = np.asarray(d[name]).item(), getattr(self, name)
             if theirs != ours:
                 raise ValueError(f"state_dict {name}={theirs} does not match this buffer's {ours}")
+        if ("teacher" in d) != self.teacher:
+            held = "holds" if "teacher" in d else "has no"
+            raise ValueError(
+                f"state_dict {held} teacher actions; this buffer was built with "
+                f"teacher={self.teacher} (the run's learners and the saved run's differ)"
+            )
         size, pos = int(np.asarray(d["size"])), int(np.asarray(d["position"]))
         if not (0 <= size <= self._capacity and 0 <= pos < self._capacity):
             raise ValueError(f"state_dict size={size} / position={pos} out of range")

@@ -56,6 +56,8 @@ class BattleRunner:
         self.gstate = core.global_states(self.state, cfg)
         self.pending: dict[str, np.ndarray] | None = None
         self.returns = np.zeros((n_battles, cfg.n_agents))
+        # A learner with a teacher rung: every transition carries the teacher's actions too.
+        self.teaching = any(c.teacher is not None for c in teams.values())
 
     def actions(self, explore: bool) -> np.ndarray:
         """Both teams' joint actions (B, A, 3); a down UAV's action is zero."""
@@ -65,12 +67,21 @@ class BattleRunner:
         )
         return np.where(self.state.alive[..., None], acts, 0.0).astype(np.float32)
 
+    def teacher_actions(self) -> np.ndarray:
+        """What each team's teacher rung would do in the current states (B, A, 3); zeros for
+        teams without one and for down UAVs."""
+        labels = np.concatenate(
+            [self.teams[t].teach(self.state, self.cfg, self.rng) for t in TEAMS], axis=1
+        )
+        return np.where(self.state.alive[..., None], labels, 0.0).astype(np.float32)
+
     def step(
         self, explore: bool = True
     ) -> tuple[dict[str, np.ndarray] | None, list[EpisodeResult]]:
         """Step every battle once: the transitions completed by it and the finished episodes."""
         cfg = self.cfg
         actions = self.actions(explore)
+        labels = self.teacher_actions() if self.teaching else None
         done_transitions = None
         if self.pending is not None:
             self.pending["next_actions"] = actions
@@ -88,6 +99,8 @@ class BattleRunner:
             "state": self.gstate,
             "next_state": final_g,
         }
+        if labels is not None:
+            self.pending["teacher"] = labels
         self.obs = res.obs
         self.gstate = core.global_states(self.state, cfg) if res.ended is not None else final_g
         self.returns += res.reward

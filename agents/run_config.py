@@ -178,6 +178,14 @@ class RunConfig(FrozenModel):
     def team(self, name: str) -> MADDPGTeam | MASACTeam | ScriptedTeam | FrozenTeam:
         return self.red if name == "red" else self.blue
 
+    @property
+    def teacher_actions(self) -> bool:
+        """Whether a learning team has a teacher rung, so the replay keeps its actions."""
+        return any(
+            isinstance(t, MADDPGTeam | MASACTeam) and t.config.teacher is not None
+            for t in (self.red, self.blue)
+        )
+
 
 def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
     return RunConfig(

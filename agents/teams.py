@@ -68,6 +68,7 @@ class Controller:
     actor: TeamLearner | None = None  # a frozen learner used for acting only
     policy: Policy | None = None  # a scripted rung
     scripted: ScriptedTeam | None = None  # the rung's config, whose strength may ramp
+    teacher: Policy | None = None  # the rung that labels a learner's states (``teacher``)
 
     @property
     def learns(self) -> bool:
@@ -98,6 +99,14 @@ class Controller:
         net = self.learner if self.learner is not None else self.actor
         assert net is not None
         return net.act(obs[:, self.spec.own], explore and self.learns, rng)
+
+    def teach(
+        self, state: BattleState, cfg: ScenarioConfig, rng: np.random.Generator
+    ) -> np.ndarray:
+        """The teacher's actions (B, n, 3) in the team's states; zeros without a teacher."""
+        if self.teacher is None:
+            return np.zeros((state.alive.shape[0], self.spec.n_agents, self.spec.action_dim))
+        return self.teacher(state, cfg, self.team, rng)
 
 
 # Scenario fields that change what a team's observations or actions mean at equal sizes.
@@ -147,8 +156,14 @@ def build_controller(
 ) -> Controller:
     spec = team_spec(cfg, team)
     if isinstance(team_cfg, (MADDPGTeam, MASACTeam)):
+        from envs.scripted import make_policy
+
+        teacher = team_cfg.config.teacher
         return Controller(
-            team, spec, learner=make_learner(team_cfg.config, spec, seed=seed, device=device)
+            team,
+            spec,
+            learner=make_learner(team_cfg.config, spec, seed=seed, device=device),
+            teacher=None if teacher is None else make_policy(teacher),
         )
     if isinstance(team_cfg, ScriptedTeam):
         from envs.scripted import make_policy

@@ -63,6 +63,7 @@ class LocalTrainer:
             alpha=run.replay.alpha,
             beta=run.replay.beta,
             seed=run.seed + 2,
+            teacher=run.teacher_actions,
         )
         self.teams: dict[str, Controller] = {
             team: build_controller(

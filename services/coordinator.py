@@ -276,6 +276,7 @@ class RunCoordinator:
                 alpha=rp.alpha,
                 beta=rp.beta,
                 seed=self.run_config.seed + 100 + k + 1000 * generation,
+                teacher=self.run_config.teacher_actions,
             )
         )
 

@@ -35,6 +35,7 @@ class ReplayShard:
         alpha: float = 0.6,
         beta: float = 0.4,
         seed: int = 0,
+        teacher: bool = False,
     ) -> None:
         self.buffer = ReplayBuffer(
             capacity,
@@ -45,6 +46,7 @@ class ReplayShard:
             alpha=alpha,
             beta=beta,
             seed=seed,
+            teacher=teacher,
         )
         self.limiter = RateLimiter(dict(rates))
         self.closed = False

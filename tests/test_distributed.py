@@ -107,6 +107,22 @@ def test_a_run_holds_samples_per_insert_with_any_number_of_workers(tmp_path, wor
     assert result.policy_lag["p50"] >= 0
 
 
+def test_teachers_labels_travel_from_the_workers_through_the_replay_to_the_learners(tmp_path):
+    run = small_run(
+        red=MASACTeam(config=MASACConfig(teacher="greedy", **SMALL)),
+        blue=MADDPGTeam(config=MADDPGConfig(teacher="tactical", teacher_weight=0.5, **SMALL)),
+        episodes=40,
+    )
+    coordinator = RunCoordinator(run, tmp_path)
+    result = coordinator.run()
+    exact_count(result, run, tmp_path)
+    assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    assert {"imitation_loss", "teacher_distance", "teacher_kept"} <= set(
+        coordinator.last_metrics["red"]
+    )
+    assert coordinator.last_metrics["blue"]["teacher_weight"] == 0.5
+
+
 def test_scale_up_and_down_and_a_killed_worker_keep_the_count_exact(tmp_path):
     run = small_run(episodes=400, red=ScriptedTeam(name="greedy"))
     coordinator = RunCoordinator(run, tmp_path)

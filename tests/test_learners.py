@@ -1,12 +1,16 @@
 """MADDPG and MASAC updates: what moves, what must not, and what is refused."""
 
+import math
+import warnings
+
 import numpy as np
 import pytest
 import torch
 
-from agents.batch import TeamSpec, critic_input, switch_jammer, with_own_actions
+from agents.batch import TeamSpec, critic_input, switch_jammer, team_batch, with_own_actions
 from agents.config import MADDPGConfig, MASACConfig
 from agents.learner import TrainingDiverged
+from agents.losses import imitation_loss, masked_mean
 from agents.maddpg import MADDPG
 from agents.masac import MASAC
 
@@ -287,3 +291,116 @@ def test_with_jammer_switch_critics_see_only_the_switch_and_the_actor_still_lear
             assert len(values) > 3  # raw actions
         last = [p for name, p in learner.actor.named_parameters() if name.endswith("bias")][-1]
         assert last.grad is not None and (last.grad[..., 2] != 0).all()
+
+
+def with_teacher(s: dict[str, np.ndarray], seed: int = 1) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {**s, "teacher": rng.uniform(-1, 1, s["actions"].shape).astype(np.float32)}
+
+
+def critics_of(learner) -> list[torch.nn.Module]:
+    return [learner.critic] if isinstance(learner, MADDPG) else [learner.critic1, learner.critic2]
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_the_teacher_term_pulls_the_actors_to_the_teachers_actions(cls, cfg_cls):
+    batch = with_teacher(sample())
+    own = batch["active"][:, : SPEC.n_agents]
+
+    def distance(learner) -> float:
+        acts = learner.act(batch["obs"][:, : SPEC.n_agents], False, np.random.default_rng(0))
+        sq = ((acts - batch["teacher"][:, : SPEC.n_agents]) ** 2).sum(-1)
+        return float(sq[own].mean())
+
+    kw = dict(actor_lr=1e-2, **SMALL)
+    taught = cls(cfg_cls(teacher="greedy", teacher_weight=10, teacher_filter=False, **kw), SPEC)
+    plain = cls(cfg_cls(**kw), SPEC)
+    before = distance(taught)
+    assert before == pytest.approx(distance(plain))  # same seed, same start
+    for _ in range(60):
+        metrics = taught.update(batch)
+        plain.update(batch)
+    assert metrics["teacher_weight"] == 10 and "teacher_kept" not in metrics  # no filter
+    assert distance(taught) < 0.5 * min(before, distance(plain))
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_the_q_filter_imitates_only_where_the_critics_prefer_the_teacher(cls, cfg_cls):
+    learner = cls(cfg_cls(teacher="greedy", **SMALL), SPEC, seed=2)
+    b = team_batch(with_teacher(sample()), SPEC, "all", learner.device)
+    critics = critics_of(learner)
+    with torch.no_grad():  # the smaller critic's value of the teacher's actions
+        q_teacher = torch.stack([learner._policy_q(c, b, b.teacher) for c in critics]).amin(0)
+    signs = np.random.default_rng(3).choice([-1.0, 1.0], size=tuple(q_teacher.shape))
+    delta = torch.as_tensor(signs, dtype=q_teacher.dtype)
+    actions = torch.zeros_like(b.teacher)
+    _, metrics = learner._imitation(b, actions, q_teacher + delta, critics)
+    n = SPEC.n_agents
+    assert metrics["teacher_kept"] == pytest.approx(masked_mean((delta < 0).float(), b.mask) / n)
+    nothing, _ = learner._imitation(b, actions, q_teacher + 1.0, critics)  # the actor is better
+    assert nothing.item() == 0.0
+    everything, _ = learner._imitation(b, actions, q_teacher - 1.0, critics)
+    assert everything.item() == pytest.approx(imitation_loss(actions, b.teacher, b.mask)[0].item())
+
+
+def test_the_teacher_weight_decays_with_environment_steps_and_then_is_skipped():
+    learner = MADDPG(
+        MADDPGConfig(teacher="tactical", teacher_weight=2.0, teacher_decay_steps=1000, **SMALL),
+        SPEC,
+    )
+    seen = []
+    for steps in (0, 500, 500, 1000):
+        learner.observe_env_steps(steps)
+        seen.append(learner.teacher_weight())
+    assert seen == pytest.approx([2.0, 1.0, 0.0, 0.0])
+    metrics = learner.update(with_teacher(sample()))
+    assert metrics["teacher_weight"] == 0.0 and "imitation_loss" not in metrics
+    assert MADDPG(MADDPGConfig(**SMALL), SPEC).teacher_weight() == 0.0
+
+
+def test_a_learner_with_a_teacher_refuses_samples_without_its_actions():
+    learner = MASAC(MASACConfig(teacher="greedy", **SMALL), SPEC)
+    with pytest.raises(ValueError, match="teacher='greedy'.*no teacher actions"):
+        learner.update(sample())
+
+
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [
+        ({"teacher": "tactician"}, "teacher"),
+        ({"teacher_weight": -1.0}, "teacher_weight"),
+        ({"teacher_dims": ("turn", "roll")}, "teacher_dims"),
+        ({"teacher_dims": ("turn", "turn")}, "teacher_dims"),
+        ({"teacher_dims": ()}, "teacher_dims"),
+    ],
+)
+def test_a_bad_teacher_is_refused_with_the_field_named(kw, field):
+    with pytest.raises(ValueError, match=field):
+        MADDPGConfig(**kw)
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_only_the_teacher_dims_are_imitated_and_filtered_with_the_actors_own_rest(cls, cfg_cls):
+    learner = cls(cfg_cls(teacher="greedy", teacher_dims=("turn", "thrust"), **SMALL), SPEC)
+    b = team_batch(with_teacher(sample()), SPEC, "all", learner.device)
+    actions = torch.zeros_like(b.teacher, requires_grad=True)
+    critics = critics_of(learner)
+    with torch.no_grad():  # the teacher's turn and thrust with the actor's own jammer (0)
+        mixed = torch.cat([b.teacher[..., :2], torch.zeros_like(b.teacher[..., 2:])], dim=-1)
+        q_mixed = torch.stack([learner._policy_q(c, b, mixed) for c in critics]).amin(0)
+    loss, metrics = learner._imitation(b, actions, q_mixed - 1e-3, critics)
+    assert metrics["teacher_kept"] == pytest.approx(1.0)  # the mixed action is a little better
+    expected = imitation_loss(actions[..., :2], b.teacher[..., :2], b.mask)[0]
+    assert loss.item() == pytest.approx(expected.item())
+    loss.backward()
+    assert (actions.grad[..., 2] == 0).all() and (actions.grad[..., :2] != 0).any()
+
+
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_a_filtered_teacher_on_some_dims_runs_in_a_bfloat16_update(cls, cfg_cls):
+    cfg = cfg_cls(precision="bfloat16", teacher="greedy", teacher_dims=("turn",), **SMALL)
+    with warnings.catch_warnings():  # CPUs without native bfloat16 warn that it is slow
+        warnings.simplefilter("ignore", RuntimeWarning)
+        learner = cls(cfg, SPEC)
+    metrics = learner.update(with_teacher(sample()))
+    assert 0.0 <= metrics["teacher_kept"] <= 1.0 and math.isfinite(metrics["imitation_loss"])

@@ -7,6 +7,7 @@ import torch
 
 from agents.losses import (
     alpha_loss,
+    imitation_loss,
     maddpg_actor_loss,
     maddpg_critic_loss,
     masac_actor_loss,
@@ -110,3 +111,32 @@ def test_polyak_update_arithmetic():
     polyak_update(target, online, 0.01)
     for b, o, p in zip(before, online.parameters(), target.parameters(), strict=True):
         torch.testing.assert_close(p, 0.99 * b + 0.01 * o)
+
+
+def test_imitation_loss_hand_computed_with_the_mask_and_the_filter():
+    # Two agents, two samples; agent 1's second sample is masked out.
+    actions = torch.tensor(
+        [[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [[0.5, 0.0, 0.0], [9.0, 9.0, 9.0]]],
+        dtype=torch.float64,
+        requires_grad=True,
+    )
+    teacher = torch.tensor(
+        [[[1.0, 0.0, 0.0], [1.0, -1.0, 1.0]], [[-0.5, 0.0, 0.0], [0.0, 0.0, 0.0]]],
+        dtype=torch.float64,
+    )
+    mask = t([1.0, 1.0], [1.0, 0.0])
+    # squared distances: agent 0 (1, 4), agent 1 (1, masked)
+    loss, m = imitation_loss(actions, teacher, mask)
+    assert loss.item() == pytest.approx((1 + 4) / 2 + 1)
+    assert m["teacher_distance"] == pytest.approx(((1 + 4) / 2 + 1) / 2)
+    # The filter drops agent 0's first sample but still averages over both of its samples.
+    keep = t([0.0, 1.0], [1.0, 1.0])
+    loss, m = imitation_loss(actions, teacher, mask, keep)
+    assert loss.item() == pytest.approx(4 / 2 + 1)
+    assert m["teacher_kept"] == pytest.approx((0.5 + 1.0) / 2)
+    loss.backward()
+    # d/da of (a - a_T)^2 / count: agent 0's dropped sample gets no gradient
+    assert actions.grad[0, 0].tolist() == [0.0, 0.0, 0.0]
+    assert actions.grad[0, 1].tolist() == pytest.approx([0.0, 2 * 2 / 2, 0.0])
+    assert actions.grad[1, 0].tolist() == pytest.approx([2 * 1.0, 0.0, 0.0])
+    assert actions.grad[1, 1].tolist() == [0.0, 0.0, 0.0]

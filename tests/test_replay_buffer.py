@@ -250,3 +250,32 @@ def test_nbytes_is_the_sum_of_the_arrays() -> None:
     assert uniform.nbytes == expected == 1000 * bpt
     assert ReplayBuffer(1000, A, OBS, S, prioritized=True).nbytes == expected + 2 * 1024 * 8
     assert ReplayBuffer.bytes_per_transition(10, 83, 101) == 7748  # default 5v5
+
+
+# ---------------------------------------------------------------- teacher actions
+
+
+def test_a_teacher_buffer_keeps_the_teachers_actions_aligned_and_requires_them(tmp_path) -> None:
+    buf = ReplayBuffer(8, A, OBS, S, teacher=True, seed=1)
+    plain = chunk(range(5))
+    with pytest.raises(ValueError, match="missing.*teacher"):
+        buf.add(plain)
+    with pytest.raises(ValueError, match="unknown.*teacher"):
+        ReplayBuffer(8, A, OBS, S).add({**plain, "teacher": plain["actions"]})
+    taught = {**plain, "teacher": plain["actions"] * 10}  # -10 * id, to check alignment
+    buf.add(taught)
+    got = buf.sample(16)
+    np.testing.assert_array_equal(got["teacher"], -10 * got["obs"][:, :, :3])
+    assert ReplayBuffer.bytes_per_transition(A, OBS, S, teacher=True) == (
+        ReplayBuffer.bytes_per_transition(A, OBS, S) + 4 * A * 3
+    )
+    # Checkpoints keep them, and a buffer of the other kind refuses to load them.
+    np.savez(tmp_path / "buf.npz", **buf.state_dict())
+    other = ReplayBuffer(8, A, OBS, S, teacher=True)
+    with np.load(tmp_path / "buf.npz") as saved:
+        other.load_state_dict(saved)
+        with pytest.raises(ValueError, match="holds teacher actions.*teacher=False"):
+            ReplayBuffer(8, A, OBS, S).load_state_dict(saved)
+    np.testing.assert_array_equal(other.get(np.arange(5))["teacher"], taught["teacher"])
+    with pytest.raises(ValueError, match="has no teacher actions.*teacher=True"):
+        ReplayBuffer(8, A, OBS, S, teacher=True).load_state_dict(filled(8, 3).state_dict())

@@ -279,3 +279,38 @@ def test_a_scripted_curriculum_ramps_with_environment_steps_and_resumes_exactly(
 def test_a_bad_curriculum_is_refused_with_the_field_named(kw, message):
     with pytest.raises(ValueError, match=message):
         ScriptedTeam(name="greedy", **kw)
+
+
+def test_teachers_label_the_states_their_team_meets_and_a_taught_run_resumes_exactly(tmp_path):
+    from envs.scripted import make_policy
+
+    run = small_run(
+        red=MASACTeam(config=MASACConfig(teacher="greedy", **SMALL)),
+        blue=MADDPGTeam(config=MADDPGConfig(teacher="tactical", teacher_weight=0.5, **SMALL)),
+    )
+    assert run.teacher_actions and not small_run().teacher_actions
+    trainer = LocalTrainer(run)
+    assert trainer.buffer.teacher
+    for _ in range(3):
+        state = trainer.runner.state
+        expected = np.concatenate(
+            [
+                make_policy(rung)(state, SCEN, team, None)
+                for rung, team in (("greedy", "red"), ("tactical", "blue"))
+            ],
+            axis=1,
+        )
+        trainer.collect()
+        labels = trainer.runner.pending["teacher"]
+        np.testing.assert_allclose(labels, np.where(state.alive[..., None], expected, 0.0))
+    trainer = LocalTrainer(run, tmp_path / "a")
+    straight = trainer.train()
+    assert {"imitation_loss", "teacher_kept"} <= set(trainer.last_metrics["red"])
+    assert trainer.last_metrics["blue"]["teacher_weight"] == 0.5
+    first = LocalTrainer(run, tmp_path / "b")
+    first.train(stop_at=8)
+    resumed = LocalTrainer(run, tmp_path / "c")
+    resumed.restore(checkpoint.load(tmp_path / "b" / "checkpoints" / "ckpt-00000008.pt"))
+    again = resumed.train()
+    a = [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in straight.history]
+    assert a == [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in again.history]

@@ -88,6 +88,17 @@ def run_name(name: str, limit: int = 100) -> str:
     return f"{name[: limit - 9]}-{hashlib.sha1(name.encode()).hexdigest()[:8]}"
 
 
+def field_value(text: str) -> Any:
+    """A ``FIELD=VALUE`` flag's value: a comma-separated list becomes a list (for tuple
+    fields such as ``teacher_dims=turn,thrust``); anything else stays text for the config's
+    own validation."""
+    return text.split(",") if "," in text else text
+
+
+def name_part(value: Any) -> str:
+    return "+".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+
+
 def run_config(
     algorithm: str,
     episodes: int,
@@ -113,7 +124,7 @@ def run_config(
             f"vs-greedy-{algorithm}"
             + ("" if recipe == "paper" else f"-{recipe}")
             + "".join(f"-{k}{v:g}" for k, v in sorted((rewards or {}).items()))
-            + "".join(f"-{k}-{v}" for k, v in sorted((learner or {}).items()))
+            + "".join(f"-{k}-{name_part(v)}" for k, v in sorted((learner or {}).items()))
             + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}")
             + "".join(f"-{k}-{v}" for k, v in sorted((scenario or {}).items()))
             + ("" if episodes == 6000 else f"-e{episodes}")
@@ -174,7 +185,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
-    learner = dict(item.split("=", 1) for item in args.learner)
+    learner = {k: field_value(v) for k, v in (item.split("=", 1) for item in args.learner)}
     scenario = dict(item.split("=", 1) for item in args.scenario)
     ramp = None if args.curriculum is None else (float(args.curriculum[0]), int(args.curriculum[1]))
     torch.set_num_threads(args.threads)
