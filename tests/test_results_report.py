@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from agents.behaviour import behaviour
+from agents.evaluate import evaluate
 from agents.run_config import RunConfig
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
@@ -179,6 +180,35 @@ def test_learn_vs_greedy_scenario_overrides_reach_the_run_and_long_names_stay_ap
     assert len(names) == 2 and all(len(n) <= 100 for n in names)  # RunConfig's limit
 
 
+def test_learn_vs_greedy_takes_list_values_for_a_teachers_columns(report_module):
+    import learn_vs_greedy
+
+    flags = {"teacher": "greedy", "teacher_dims": learn_vs_greedy.field_value("turn,thrust")}
+    run = learn_vs_greedy.run_config("maddpg", 6000, 0, "batched", None, flags)
+    assert run.red.config.teacher == "greedy"
+    assert run.red.config.teacher_dims == ("turn", "thrust")
+    assert run.teacher_actions
+    assert run.name == "vs-greedy-maddpg-batched-teacher-greedy-teacher_dims-turn+thrust"
+    assert learn_vs_greedy.field_value("bfloat16") == "bfloat16"
+    again = learn_vs_greedy.run_config("maddpg", 6000, 1, "batched", None, flags)
+    assert again.name == run.name + "-s1"  # another training seed, another run folder
+    with pytest.raises(ValueError, match="teacher_dims"):
+        learn_vs_greedy.run_config(
+            "maddpg", 10, 0, "batched", None, {"teacher_dims": ["turn", "yaw"]}
+        )
+
+
+def test_learn_vs_greedy_compares_with_greedy_on_the_same_battles(report_module, monkeypatch):
+    import learn_vs_greedy
+
+    monkeypatch.setitem(learn_vs_greedy.EVALUATION, "episodes", 3)
+    cfg = ScenarioConfig(n_red=2, n_blue=2, max_steps=40)
+    baseline = learn_vs_greedy.greedy_baseline(cfg).as_dict()["total"]
+    greedy = make_policy("greedy")
+    direct = evaluate(greedy, greedy, cfg, episodes=3, seeds=(1001, 1002), both_sides=False)
+    assert baseline == direct.as_dict()["total"] and baseline["episodes"] == 6
+
+
 def test_behaviour_probes_differ_only_in_jamming_with_a_shot(report_module):
     import behaviour as script  # docs/scripts/behaviour.py, on the path while report_module is
 
@@ -188,3 +218,5 @@ def test_behaviour_probes_differ_only_in_jamming_with_a_shot(report_module):
     unless = behaviour(script.probe("unless-shot"), greedy, cfg, battles=40, seed=2)["red"]
     assert exposed["jam_in_zone"] > 0.5 > 0.3 > unless["jam_in_zone"]
     assert unless["fired"] > 2 * exposed["fired"]
+    held = behaviour(script.jammer_off(script.probe("exposed")), greedy, cfg, battles=10, seed=2)
+    assert held["red"]["jam"] == 0.0 and held["red"]["fired"] > 0

@@ -10,6 +10,8 @@ Probes are greedy's steering and thrust with a jammer rule, to measure what the 
 decision alone is worth (``docs/agents.md``): ``greedy-jam-exposed`` jams whenever an enemy
 within 350 m has its nose within 40 degrees of the UAV; ``greedy-jam-unless-shot`` does the
 same unless the UAV has a target in its own attack zone (then it builds its lock).
+``--jammer-off`` holds the jammer of every red policy off, so a learned team's steering and
+thrust are measured without its jammer.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from agents.behaviour import behaviour
 from agents.run_config import RunConfig
 from envs.config import ScenarioConfig
 from envs.geometry import unit_heading
+from envs.policy import Policy
 from envs.scripted import LADDER, make_policy, team_view
 from envs.state import BattleState
 from services.policies import checkpoint_policy
@@ -62,12 +65,28 @@ def probe(rule: str):
 PROBES = {"greedy-jam-exposed": "exposed", "greedy-jam-unless-shot": "unless-shot"}
 
 
+def jammer_off(policy: Policy) -> Policy:
+    """``policy`` with its jammer held off: what its steering and thrust win on their own."""
+
+    def off(state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator):
+        act = np.array(policy(state, cfg, team, rng), copy=True)
+        act[..., 2] = -1.0
+        return act
+
+    return off
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("red", nargs="+", help="a rung, a probe or a checkpoint")
     ap.add_argument("--opponent", choices=LADDER, default="greedy")
     ap.add_argument("--battles", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1001)
+    ap.add_argument(
+        "--jammer-off",
+        action="store_true",
+        help="hold every red policy's jammer off (what the steering and thrust win alone)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     for name in args.red:
@@ -79,8 +98,11 @@ def main() -> None:
             run = RunConfig.model_validate_json(checkpoint.load(Path(name))["run_config"])
             cfg = run.scenario
             red = checkpoint_policy(Path(name), "red", cfg)
+        if args.jammer_off:
+            red = jammer_off(red)
         report = behaviour(red, make_policy(args.opponent), cfg, args.battles, args.seed)
-        print(json.dumps({"policy": name, "opponent": args.opponent, **report}))
+        tag = {"jammer": "off"} if args.jammer_off else {}
+        print(json.dumps({"policy": name, **tag, "opponent": args.opponent, **report}))
 
 
 if __name__ == "__main__":

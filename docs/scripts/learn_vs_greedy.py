@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from agents.config import PAPER_TABLE_1, MADDPGConfig, MASACConfig
-from agents.evaluate import LearnerPolicy, evaluate
+from agents.evaluate import EvalResult, LearnerPolicy, evaluate
 from agents.metrics import read_metrics
 from agents.plots import reward_figure, win_rate_figure
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
@@ -128,6 +128,7 @@ def run_config(
             + ("" if curriculum is None else f"-ramp{curriculum[0]:g}-{curriculum[1]}")
             + "".join(f"-{k}-{v}" for k, v in sorted((scenario or {}).items()))
             + ("" if episodes == 6000 else f"-e{episodes}")
+            + ("" if seed == 0 else f"-s{seed}")
         ),
         scenario=ScenarioConfig(
             **(scenario or {}),
@@ -145,6 +146,17 @@ def run_config(
         checkpoint_every=1000,
         replay={"capacity": 1_000_000},
     )
+
+
+# The evaluation battles: red plays them greedily against the greedy rung as blue.
+EVALUATION: dict[str, Any] = dict(episodes=200, seeds=(1001, 1002), both_sides=False)
+
+
+def greedy_baseline(scenario: ScenarioConfig) -> EvalResult:
+    """Greedy itself as red on the evaluation's battles: the yardstick a learned red team is
+    compared with battle for battle (the same spawns), since a set of 400 battles is not
+    even between the sides (greedy against itself won 172 and lost 141 of these)."""
+    return evaluate(make_policy("greedy"), make_policy("greedy"), scenario, **EVALUATION)
 
 
 def main() -> None:
@@ -199,14 +211,8 @@ def main() -> None:
     wall = time.perf_counter() - t0
     red = trainer.teams["red"].learner
     assert red is not None
-    ev = evaluate(
-        LearnerPolicy(red),
-        make_policy("greedy"),
-        run.scenario,
-        episodes=200,
-        seeds=(1001, 1002),
-        both_sides=False,
-    )
+    ev = evaluate(LearnerPolicy(red), make_policy("greedy"), run.scenario, **EVALUATION)
+    baseline = greedy_baseline(run.scenario)
     rows = read_metrics(out / "metrics.csv")
     name = run.name
     title = f"{args.algorithm.upper()} red vs greedy blue, 5 vs 5"
@@ -220,6 +226,7 @@ def main() -> None:
         "wall_seconds": round(wall, 1),
         "final_training_window": result.win_rates,
         "evaluation_vs_greedy": ev.as_dict(),
+        "greedy_as_red_on_the_same_battles": baseline.as_dict(),
         "run_config": run.model_dump(mode="json"),
     }
     (args.figures / f"{name}.json").write_text(json.dumps(summary, indent=2))
