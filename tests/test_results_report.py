@@ -209,6 +209,37 @@ def test_learn_vs_greedy_compares_with_greedy_on_the_same_battles(report_module,
     assert baseline == direct.as_dict()["total"] and baseline["episodes"] == 6
 
 
+def test_learn_vs_greedy_evaluates_saved_teams_and_greedy_on_the_same_battles(
+    report_module, tmp_path
+):
+    import learn_vs_greedy
+
+    from agents.config import MADDPGConfig
+    from agents.run_config import MADDPGTeam, ScriptedTeam
+    from agents.trainer import LocalTrainer
+
+    cfg = ScenarioConfig(n_red=2, n_blue=2, max_steps=20)
+    small = MADDPGConfig(hidden=(8, 8), batch_size=16, update_every=16, warmup_steps=32)
+    run = RunConfig(
+        scenario=cfg,
+        red=MADDPGTeam(config=small),
+        blue=ScriptedTeam(name="greedy"),
+        episodes=8,
+        n_battles=4,
+        checkpoint_every=0,
+    )
+    LocalTrainer(run, tmp_path).train()
+    ckpt = tmp_path / "checkpoints" / "ckpt-00000008.pt"
+    lines = list(learn_vs_greedy.evaluate_checkpoints([ckpt, ckpt], (7,)))
+    assert [line["red"] for line in lines] == [str(ckpt), str(ckpt), "greedy"]  # one baseline
+    assert lines[0] == lines[1] and all(line["episodes"] == 200 for line in lines)
+    greedy = make_policy("greedy")
+    direct = evaluate(greedy, greedy, cfg, episodes=200, seeds=(7,), both_sides=False)
+    assert {k: v for k, v in lines[2].items() if k not in ("red", "action_mode")} == (
+        direct.as_dict()["total"]
+    )
+
+
 def test_behaviour_probes_differ_only_in_jamming_with_a_shot(report_module):
     import behaviour as script  # docs/scripts/behaviour.py, on the path while report_module is
 

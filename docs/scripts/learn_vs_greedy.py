@@ -16,8 +16,9 @@ import argparse
 import hashlib
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -159,6 +160,26 @@ def greedy_baseline(scenario: ScenarioConfig) -> EvalResult:
     return evaluate(make_policy("greedy"), make_policy("greedy"), scenario, **EVALUATION)
 
 
+def evaluate_checkpoints(paths: list[Path], seeds: tuple[int, ...]) -> Iterator[dict[str, Any]]:
+    """Each checkpoint's red team (on its run's scenario) against greedy on 200 battles per
+    seed, then greedy itself as red on the same battles (one line per scenario)."""
+    from agents import checkpoint
+    from services.policies import checkpoint_policy
+
+    greedy = make_policy("greedy")
+    baselines: dict[str, ScenarioConfig] = {}
+    for path in paths:
+        scenario = RunConfig.model_validate_json(checkpoint.load(path)["run_config"]).scenario
+        red = checkpoint_policy(path, "red", scenario)
+        ev = evaluate(red, greedy, scenario, episodes=200, seeds=seeds, both_sides=False)
+        yield {"red": str(path), **cast(dict[str, Any], ev.as_dict()["total"])}
+        baselines.setdefault(scenario.model_dump_json(), scenario)
+    for scenario in baselines.values():
+        ev = evaluate(greedy, greedy, scenario, episodes=200, seeds=seeds, both_sides=False)
+        total = cast(dict[str, Any], ev.as_dict()["total"])
+        yield {"red": "greedy", "action_mode": scenario.action_mode, **total}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algorithm", choices=("maddpg", "masac"), default="masac")
@@ -195,7 +216,24 @@ def main() -> None:
         metavar=("START", "STEPS"),
         help="ramp greedy's strength from START to 1 over STEPS environment steps",
     )
+    ap.add_argument(
+        "--evaluate",
+        nargs="+",
+        type=Path,
+        metavar="CHECKPOINT",
+        help="train nothing: evaluate these checkpoints' red teams against greedy, and greedy "
+        "itself, on 200 battles per --eval-seeds seed; one JSON line each",
+    )
+    ap.add_argument(
+        "--eval-seeds", type=int, nargs=2, default=(1001, 2), metavar=("FIRST", "COUNT")
+    )
     args = ap.parse_args()
+    if args.evaluate:
+        torch.set_num_threads(args.threads)
+        first, count = args.eval_seeds
+        for line in evaluate_checkpoints(args.evaluate, tuple(range(first, first + count))):
+            print(json.dumps(line), flush=True)
+        return
     rewards = {k: float(v) for k, v in (item.split("=", 1) for item in args.reward)}
     learner = {k: field_value(v) for k, v in (item.split("=", 1) for item in args.learner)}
     scenario = dict(item.split("=", 1) for item in args.scenario)
