@@ -23,6 +23,7 @@ BENCHMARKS = {
     "ray": "benchmarks.bench_ray",
     "api": "benchmarks.bench_api",
     "crossplay": "benchmarks.bench_crossplay",
+    "rollout": "benchmarks.bench_rollout",
 }
 
 

@@ -84,3 +84,18 @@ def test_crossplay_benchmark_report() -> None:
     assert report["same_results"] is True  # Ray tasks and the sequential peer agree
     assert report["ray_s"] > 0 and report["sequential_s"] > 0
     assert "cross-play of 3 policies" in bench_crossplay.format_report(report)
+
+
+def test_rollout_report_measures_each_teacher_against_the_plain_rollout() -> None:
+    from benchmarks import bench_rollout
+
+    report = bench_rollout.run(seconds=0.05, warmup=0.0, battles=4, repeats=1)
+    assert [r["teacher"] for r in report["rows"]] == ["none", "greedy", "tactical"]
+    assert all(r["steps_per_s"] > 0 and r["battles"] == 4 for r in report["rows"])
+    assert [q["teacher"] for q in report["ratios"]] == ["greedy", "tactical"]
+    assert all(q["vs_plain"] > 0 for q in report["ratios"])
+    json.dumps(report)
+    text = bench_rollout.format_report(report)
+    assert "tactical" in text and "x the steps per second" in text
+    # The teacher's labels are really computed in the measured loop.
+    assert bench_rollout.runner("greedy", 2).teaching and not bench_rollout.runner(None, 2).teaching
