@@ -21,6 +21,8 @@ Ray workers, a rate-limited replay actor and a learner actor.
 from __future__ import annotations
 
 import math
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -116,12 +118,19 @@ def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
     assert np.isfinite(remote.history[-1].red_critic_loss)  # it trained, and did not diverge
 
 
-# Episodes if every battle ran to its time limit: so at most the learning test's step budget.
-EPISODES_OF_BUDGET = BUDGET // SCENARIO.max_steps
 # The learning test's bar (percent of the evaluation battles) less a margin: the
 # single-process run is deterministic on a machine, so its bar is checked against exactly
 # the run measured there; a Ray run is not (workers and learner interleave as they may).
 RAY_WINS = WINS_AFTER - 5
+
+
+def stop_at_budget(coordinator: RunCoordinator, env_steps: int) -> None:
+    """Stop the run once it has played ``env_steps`` environment steps (or has ended)."""
+    while coordinator.status()["env_steps"] < env_steps:
+        if coordinator.status()["stopped_reason"] is not None or coordinator.finished:
+            return
+        time.sleep(0.05)
+    coordinator.stop(f"the budget of {env_steps} environment steps")
 
 
 @pytest.mark.slow
@@ -134,7 +143,7 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
         scenario=SCENARIO,
         red=TEAMS["maddpg"],
         blue=ScriptedTeam(name="random"),
-        episodes=EPISODES_OF_BUDGET,
+        episodes=10**6,  # stopped at the learning test's budget of environment steps
         n_battles=N_BATTLES,
         replay={"capacity": 200_000},
         checkpoint_every=0,
@@ -144,7 +153,13 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
     random_team = make_policy("random")
     untrained = LearnerPolicy(LocalTrainer(run).teams["red"].learner)  # the same initial nets
     untrained_kills = missile_kills(untrained, random_team)
-    result = RunCoordinator(run, tmp_path).run()
+    coordinator = RunCoordinator(run, tmp_path)
+    # The in-process test trains for BUDGET steps; an episode budget would give the Ray team
+    # less (battles that end early: 59% of it, 282k steps, in one run that then missed the bar).
+    watcher = threading.Thread(target=stop_at_budget, args=(coordinator, BUDGET), daemon=True)
+    watcher.start()
+    result = coordinator.run()
+    watcher.join(timeout=5)
     trained = checkpoint_policy(next((tmp_path / "checkpoints").glob("ckpt-*.pt")), "red", SCENARIO)
     ev = against_random(trained)
     n = 100 * len(EVAL_SEEDS)
@@ -154,6 +169,7 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
         f"{result.env_steps} steps, {result.updates['red']} updates, policy lag "
         f"{result.policy_lag}; missile kills {untrained_kills} -> {kills}"
     )
-    assert result.env_steps <= 1.05 * BUDGET  # no more training than the in-process team had
+    # The same training as the in-process team had, up to the calls in flight at the stop.
+    assert BUDGET <= result.env_steps <= 1.05 * BUDGET
     assert ev.as_red.wins >= RAY_WINS * n // 100, f"won {ev.as_red.wins} of {n} battles"
     assert kills >= 2 * untrained_kills + 20, f"shot down {kills} enemies"
