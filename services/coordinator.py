@@ -685,10 +685,14 @@ class RunCoordinator:
                 if ready:
                     self._worker_done_final(slot, ready[0])
         states: dict[str, dict[str, Any]] = {}
-        for team, ref in list(self.learner_refs.items()):
+        # Every learner's final state, also of one whose last call ended after a stop request
+        # (it is not called again, so it has no call in flight here).
+        for team in [t for t in self.learning if t in self.learners]:
+            ref = self.learner_refs.get(team)
             try:
-                out = ray.get(ref, timeout=60)
-                self.updates[team] = int(out["updates"])
+                if ref is not None:
+                    out = ray.get(ref, timeout=60)
+                    self.updates[team] = int(out["updates"])
                 states[team] = ray.get(self.learners[team].state_dict.remote(), timeout=60)
             except (ray.exceptions.RayError, TrainingDiverged) as exc:
                 self.events.append(f"learner {team} gave no final state ({type(exc).__name__})")
