@@ -30,7 +30,7 @@ from typing import Any
 
 from agents.crossplay import play_pair
 from agents.evaluate import LearnerPolicy
-from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
+from agents.run_config import FrozenTeam, LearningTeam, RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs.config import RewardConfig, ScenarioConfig
 
@@ -38,7 +38,7 @@ from envs.config import RewardConfig, ScenarioConfig
 @dataclass(frozen=True)
 class BestResponseResult:
     target: dict[str, Any]  # the target's team config
-    learner: str  # maddpg or masac
+    learner: str  # maddpg, masac, mappo or ippo
     episodes: int
     env_steps: int
     wall_s: float
@@ -67,7 +67,7 @@ def target_policy(target: FrozenTeam | ScriptedTeam, scenario: ScenarioConfig) -
 
 def best_response(
     target: FrozenTeam | ScriptedTeam,
-    learner: MADDPGTeam | MASACTeam,
+    learner: LearningTeam,
     scenario: ScenarioConfig,
     episodes: int,
     *,

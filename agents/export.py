@@ -1,9 +1,11 @@
 """Export a trained team's actors for decentralized execution on the UAVs (ONNX).
 
 The exported graph is the greedy policy: observations (B, n, obs_dim) in, actions (B, n, 3)
-in [-1, 1] out, batch size free.  MADDPG's is ``tanh(mu(o))``, MASAC's ``tanh(mean(o))``.
-Each UAV can run the whole team's graph and read its own row, or the graph can be split per
-agent; the weights are the same ones the learner trained.
+in [-1, 1] out, batch size free.  MADDPG's is ``tanh(mu(o))``, MASAC's ``tanh(mean(o))``,
+MAPPO's and IPPO's the normalised observation through the shared actor, the Gaussian means
+clipped and the jammer switched on where its probability exceeds one half.  Each UAV can
+run the whole team's graph and read its own row, or the graph can be split per agent; the
+weights (and an on-policy learner's observation statistics) are the ones the learner trained.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import torch
 from torch import Tensor, nn
 
 from agents.learner import TeamLearner
-from agents.masac import MASAC
 
 
 class GreedyActor(nn.Module):
@@ -22,15 +23,10 @@ class GreedyActor(nn.Module):
 
     def __init__(self, learner: TeamLearner) -> None:
         super().__init__()
-        self.actor = learner.actor
-        self.gaussian = isinstance(learner, MASAC)
-        self.action_dim = learner.spec.action_dim
+        self.policy = learner.greedy_module()
 
     def forward(self, obs: Tensor) -> Tensor:
-        out = self.actor(obs.transpose(0, 1))
-        if self.gaussian:
-            out = out[..., : self.action_dim]  # the mean; the log-std is not needed
-        return torch.tanh(out).transpose(0, 1)
+        return self.policy(obs.transpose(0, 1)).transpose(0, 1)
 
 
 def export_onnx(learner: TeamLearner, path: str | Path) -> Path:
@@ -50,5 +46,6 @@ def export_onnx(learner: TeamLearner, path: str | Path) -> Path:
         dynamic_shapes={"obs": {0: batch}},
         verbose=False,
     )
-    learner.actor.to(learner.device)
+    for m in learner.modules().values():
+        m.to(learner.device)
     return path

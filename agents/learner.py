@@ -1,36 +1,34 @@
-"""What MADDPG and MASAC share: networks per team, optimiser steps, targets, weights, state.
+"""What every team learner shares: acting, weights for workers, checkpoints, optimiser steps.
 
 A learner owns one team.  Its whole interface to the rest of the system is
-``act(obs, explore, rng)``, ``update(sample) -> metrics``, ``get_weights()`` /
-``set_weights()`` (the actors, for rollout workers) and ``state_dict()`` /
-``load_state_dict()`` (everything, for checkpoints).
+``act(obs, explore, rng)``, ``get_weights()`` / ``set_weights()`` (what a rollout worker needs
+to act) and ``state_dict()`` / ``load_state_dict()`` (everything, for checkpoints), plus how
+it learns, which it declares in ``learns_from``:
+
+  ``"replay"``    off-policy (MADDPG, MASAC: ``agents.offpolicy``): ``update(sample)`` on a
+                  batch drawn from the joint replay, as often as the run's cadence says
+  ``"segments"``  on-policy (MAPPO, IPPO: ``agents.ppo``): ``learn(segments)`` on fresh
+                  fixed-length trajectory segments, each consumed once
+
+The trainers (``agents.trainer`` in one process, ``services.coordinator`` on Ray) route data
+by that declaration and need nothing else of an algorithm.
 """
 
 from __future__ import annotations
 
 import contextlib
-import copy
 import math
 import warnings
-from collections.abc import Iterator, Sequence
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from agents.batch import (
-    ACTIONS,
-    TeamBatch,
-    TeamSpec,
-    critic_input,
-    switch_jammer,
-    team_batch,
-    with_own_actions,
-)
-from agents.config import LearnerConfig
-from agents.losses import imitation_loss
-from agents.networks import SharedMLP, StackedMLP, forward_split, make_mlp, polyak_update
+from agents.batch import TeamSpec
+from agents.networks import StackedMLP
+
+DataPath = Literal["replay", "segments"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -78,14 +76,17 @@ def clip_grad_per_agent(module: nn.Module, max_norm: float) -> Tensor:
 
 
 class TeamLearner:
-    """Base class: subclasses build ``self.actor`` and critics and implement the losses."""
+    """Base class: subclasses build ``self.actor`` (and whatever else they train)."""
 
-    config: LearnerConfig
+    config: Any  # the algorithm's typed config (agents.config, agents.ppo_config)
     actor: nn.Module
+    learns_from: ClassVar[DataPath]
+    # Config fields that shape the networks: a checkpoint that differs in one is refused.
+    structural: ClassVar[tuple[str, ...]] = ("hidden",)
 
     def __init__(
         self,
-        config: LearnerConfig,
+        config: Any,
         spec: TeamSpec,
         *,
         seed: int = 0,
@@ -95,7 +96,6 @@ class TeamLearner:
         self.spec = spec
         self.device = torch.device(device) if device is not None else default_device()
         self.updates = 0  # gradient updates done
-        self.last_td_errors: np.ndarray | None = None  # (B,) of the last update, for priorities
         self.env_steps = 0  # environment steps the trainer reported (for schedules)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
@@ -103,32 +103,16 @@ class TeamLearner:
             torch.manual_seed(seed)
             self._build()
         self.precision_note: str | None = None  # why the chosen precision may be a poor fit
-        if config.precision == "bfloat16" and not native_bfloat16(self.device):
+        precision = getattr(config, "precision", "float32")
+        if precision == "bfloat16" and not native_bfloat16(self.device):
             self.precision_note = (
                 f"precision='bfloat16' on {self.device.type} without native bfloat16 "
                 "(no AMX or AVX512-BF16): updates run several times slower than float32"
             )
             warnings.warn(self.precision_note, RuntimeWarning, stacklevel=2)
 
-    # -- construction -----------------------------------------------------------------
-    def _mlp(self, in_dim: int, out_dim: int) -> StackedMLP | SharedMLP:
-        return make_mlp(
-            self.spec.n_agents,
-            in_dim,
-            out_dim,
-            self.config.hidden,
-            shared=self.config.share_parameters,
-            device=self.device,
-        )
-
     def _build(self) -> None:
         raise NotImplementedError
-
-    @staticmethod
-    def _target(module: nn.Module) -> nn.Module:
-        target = copy.deepcopy(module)
-        target.requires_grad_(False)
-        return target
 
     # -- acting -----------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool, rng: np.random.Generator) -> np.ndarray:
@@ -143,30 +127,18 @@ class TeamLearner:
     def _act(self, obs: Tensor, explore: bool, rng: np.random.Generator) -> Tensor:
         raise NotImplementedError
 
+    def greedy_module(self) -> nn.Module:
+        """The team's deterministic policy as a standalone module, agent-major:
+        observations (n, B, O) in, actions (n, B, 3) in [-1, 1] out (for ONNX export)."""
+        raise NotImplementedError
+
     def observe_env_steps(self, steps: int) -> None:
         self.env_steps += int(steps)
 
-    # -- learning ---------------------------------------------------------------------
-    def update(self, sample: dict[str, np.ndarray]) -> dict[str, float]:
-        """One gradient update of every agent's critic(s) and actor from a joint sample."""
-        c = self.config
-        batch = team_batch(sample, self.spec, c.critic_input, self.device, c.jammer_switch)
-        with self._autocast():
-            metrics = self._update(batch)
-        self.updates += 1
-        if self.updates % self.config.target_update_interval == 0:
-            self._update_targets()
-        return metrics
-
-    def _update(self, batch: TeamBatch) -> dict[str, float]:
-        raise NotImplementedError
-
-    def _update_targets(self) -> None:
-        raise NotImplementedError
-
+    # -- optimisation -------------------------------------------------------------------
     def _autocast(self) -> contextlib.AbstractContextManager[Any]:
         """The update's forward passes: bfloat16 matmuls under autocast, or plain float32."""
-        enabled = self.config.precision == "bfloat16"
+        enabled = getattr(self.config, "precision", "float32") == "bfloat16"
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=enabled)
 
     def _backward(self, loss: Tensor) -> None:
@@ -188,88 +160,29 @@ class TeamLearner:
         optimizer.step()
         return float(norms.mean())
 
-    def _critic_actions(self, actions: Tensor) -> Tensor:
-        """An actor's actions as its critics see them (``jammer_switch``: the switch)."""
-        return switch_jammer(actions) if self.config.jammer_switch else actions
-
-    def teacher_weight(self) -> float:
-        """The imitation term's weight now: ``teacher_weight``, decayed by environment steps."""
-        c = self.config
-        if c.teacher is None:
-            return 0.0
-        if c.teacher_decay_steps == 0:
-            return c.teacher_weight
-        return c.teacher_weight * max(0.0, 1.0 - self.env_steps / c.teacher_decay_steps)
-
-    def _imitation(
-        self,
-        b: TeamBatch,
-        actions: Tensor,
-        q_pi: Tensor,
-        critics: Sequence[StackedMLP | SharedMLP],
-        acted: Tensor | None = None,
-    ) -> tuple[Tensor | None, dict[str, float]]:
-        """The teacher term of the actor loss for the actors' ``actions`` (n, B, 3) on the
-        ``teacher_dims`` columns; None without a teacher or once its weight has decayed to 0.
-
-        With ``teacher_filter`` a sample is imitated only where the critics (the smaller of
-        them, as in the actor loss) value the actor's action with the teacher's columns
-        put in above the action ``acted`` itself (default ``actions``), whose value is
-        ``q_pi`` (n, B).
-        """
-        teacher, weight = self.config.teacher, self.teacher_weight()
-        if teacher is None:
-            return None, {}
-        if b.teacher is None:
-            raise ValueError(
-                f"this learner has teacher={teacher!r} but its sample holds no teacher actions "
-                "(a replay built without teacher=True)"
-            )
-        if weight == 0.0:
-            return None, {"teacher_weight": 0.0}
-        cols = [ACTIONS.index(d) for d in self.config.teacher_dims]
-        keep = None
-        if self.config.teacher_filter:
-            with torch.no_grad():
-                mixed = (actions if acted is None else acted).detach().clone()
-                mixed[..., cols] = b.teacher[..., cols].to(mixed.dtype)  # bfloat16 updates
-                q_teacher = torch.stack([self._policy_q(m, b, mixed) for m in critics])
-                keep = (q_teacher.amin(dim=0) > q_pi.detach()).to(actions.dtype)
-        loss, metrics = imitation_loss(actions[..., cols], b.teacher[..., cols], b.mask, keep)
-        metrics["teacher_weight"] = weight
-        return weight * loss, metrics
-
-    def _policy_q(self, critic: StackedMLP | SharedMLP, b: TeamBatch, actions: Tensor) -> Tensor:
-        """Each agent's critic (n, B) at the team's taken actions with its own replaced by
-        ``actions`` (n, B, 3) from its actor (paper eq. 6), for the actor update."""
-        own = with_own_actions(b.actions, self._critic_actions(actions))  # (n, B, n, 3)
-        if self.config.split_critic_input:
-            return forward_split(critic, b.context, own.flatten(2)).squeeze(-1)
-        return critic(critic_input(b.context, own)).squeeze(-1)
-
-    @staticmethod
-    @contextlib.contextmanager
-    def _frozen(*modules: nn.Module) -> Iterator[None]:
-        """No parameter gradients for ``modules`` (the critics during the actor update)."""
-        for m in modules:
-            m.requires_grad_(False)
-        try:
-            yield
-        finally:
-            for m in modules:
-                m.requires_grad_(True)
-
-    @staticmethod
-    def _soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
-        polyak_update(target, online, tau)
-
     # -- weights and checkpoints --------------------------------------------------------
+    def acting_modules(self) -> dict[str, nn.Module]:
+        """What a rollout worker needs to act (its ``get_weights``): the actors."""
+        return {"actor": self.actor}
+
     def get_weights(self) -> dict[str, np.ndarray]:
-        """The actors' weights as numpy arrays: all a rollout worker needs to act."""
-        return {k: v.detach().cpu().numpy() for k, v in self.actor.state_dict().items()}
+        """The acting modules' weights (and buffers) as numpy arrays, keyed ``module.name``."""
+        return {
+            f"{name}.{k}": v.detach().cpu().numpy()
+            for name, m in self.acting_modules().items()
+            for k, v in m.state_dict().items()
+        }
 
     def set_weights(self, weights: dict[str, np.ndarray]) -> None:
-        self.actor.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
+        for name, m in self.acting_modules().items():
+            prefix = f"{name}."
+            m.load_state_dict(
+                {
+                    k[len(prefix) :]: torch.as_tensor(v)
+                    for k, v in weights.items()
+                    if k.startswith(prefix)
+                }
+            )
 
     def modules(self) -> dict[str, nn.Module]:
         raise NotImplementedError
@@ -279,7 +192,7 @@ class TeamLearner:
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "algorithm": self.config.algorithm,  # type: ignore[attr-defined]
+            "algorithm": self.config.algorithm,
             "config": self.config.model_dump(mode="json"),
             "spec": self.spec.__dict__,
             "modules": {k: m.state_dict() for k, m in self.modules().items()},
@@ -297,8 +210,9 @@ class TeamLearner:
         pass
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a checkpoint; refuses one made for another algorithm or scenario size."""
-        mine = self.config.algorithm  # type: ignore[attr-defined]
+        """Restore a checkpoint; refuses one made for another algorithm, scenario size or
+        network shape (``structural`` fields)."""
+        mine = self.config.algorithm
         if state.get("algorithm") != mine:
             raise ValueError(
                 f"checkpoint is for algorithm {state.get('algorithm')!r}, this learner is {mine!r}"
@@ -314,11 +228,11 @@ class TeamLearner:
                 f"this learner is for {self.spec.__dict__}"
             )
         saved = state.get("config", {})
-        for key in ("hidden", "critic_input", "share_parameters"):
-            if key in saved and saved[key] != self.config.model_dump(mode="json")[key]:
+        current = self.config.model_dump(mode="json")
+        for key in self.structural:
+            if key in saved and saved[key] != current[key]:
                 raise ValueError(
-                    f"checkpoint has {key}={saved[key]!r}, this learner has "
-                    f"{self.config.model_dump(mode='json')[key]!r}"
+                    f"checkpoint has {key}={saved[key]!r}, this learner has {current[key]!r}"
                 )
         for k, m in self.modules().items():
             m.load_state_dict(state["modules"][k])

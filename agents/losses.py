@@ -136,3 +136,49 @@ def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) 
     gauss = -((pre_tanh - mean) ** 2) / (2.0 * var) - log_std - 0.5 * math.log(2.0 * math.pi)
     correction = 2.0 * (math.log(2.0) - pre_tanh - torch.nn.functional.softplus(-2.0 * pre_tanh))
     return (gauss - correction).sum(dim=-1)
+
+
+# -- on-policy (PPO) losses, over the flat samples of a minibatch (M,) ----------------------
+
+
+def ppo_policy_loss(
+    log_prob: Tensor, behaviour_log_prob: Tensor, advantages: Tensor, clip_ratio: float
+) -> tuple[Tensor, Metrics]:
+    """PPO's clipped surrogate ``-E[min(rho A, clip(rho, 1 -/+ eps) A)]``, with the ratio
+    ``rho = pi(a|o) / pi_behaviour(a|o)`` against the policy that collected the data."""
+    log_ratio = log_prob - behaviour_log_prob
+    ratio = log_ratio.exp()
+    surrogate = torch.minimum(
+        ratio * advantages, ratio.clamp(1.0 - clip_ratio, 1.0 + clip_ratio) * advantages
+    )
+    loss = -surrogate.mean()
+    with torch.no_grad():
+        # The low-variance KL estimator (r - 1) - log r of Schulman's "Approximating KL".
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()
+        clipped = ((ratio - 1.0).abs() > clip_ratio).float().mean()
+    return loss, {
+        "policy_loss": loss.item(),
+        "approx_kl": approx_kl.item(),
+        "clip_fraction": clipped.item(),
+    }
+
+
+def ppo_value_loss(
+    value: Tensor, behaviour_value: Tensor, target: Tensor, clip: float
+) -> tuple[Tensor, Metrics]:
+    """``0.5 E[(V - R)^2]``; with ``clip > 0`` the larger of that and the error of the value
+    moved at most ``clip`` from the behaviour value (MAPPO's clipped value loss)."""
+    err = (value - target) ** 2
+    if clip > 0:
+        moved = behaviour_value + (value - behaviour_value).clamp(-clip, clip)
+        err = torch.maximum(err, (moved - target) ** 2)
+    loss = 0.5 * err.mean()
+    return loss, {"value_loss": loss.item()}
+
+
+def explained_variance(prediction: Tensor, target: Tensor) -> float:
+    """``1 - Var[target - prediction] / Var[target]``: 1 is a perfect value, 0 a constant."""
+    var = target.var()
+    if var.item() == 0:
+        return math.nan
+    return float(1.0 - (target - prediction).var() / var)

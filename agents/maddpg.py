@@ -18,11 +18,12 @@ from torch import Tensor, nn
 
 from agents.batch import TeamBatch, critic_input
 from agents.config import MADDPGConfig
-from agents.learner import TeamLearner
 from agents.losses import maddpg_actor_loss, maddpg_critic_loss, td_errors, td_target
+from agents.networks import TanhActor
+from agents.offpolicy import OffPolicyLearner
 
 
-class MADDPG(TeamLearner):
+class MADDPG(OffPolicyLearner):
     config: MADDPGConfig
 
     def _build(self) -> None:
@@ -44,6 +45,9 @@ class MADDPG(TeamLearner):
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.actor_opt, "critic": self.critic_opt}
+
+    def greedy_module(self) -> nn.Module:
+        return TanhActor(self.actor, self.spec.action_dim, gaussian=False)
 
     def noise_std(self) -> float:
         c = self.config

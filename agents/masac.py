@@ -19,7 +19,6 @@ from torch import Tensor, nn
 
 from agents.batch import TeamBatch, critic_input
 from agents.config import MASACConfig
-from agents.learner import TeamLearner
 from agents.losses import (
     alpha_loss,
     masac_actor_loss,
@@ -29,11 +28,13 @@ from agents.losses import (
     td_errors,
     td_target,
 )
+from agents.networks import TanhActor
+from agents.offpolicy import OffPolicyLearner
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
-class MASAC(TeamLearner):
+class MASAC(OffPolicyLearner):
     config: MASACConfig
 
     def _build(self) -> None:
@@ -67,6 +68,9 @@ class MASAC(TeamLearner):
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+
+    def greedy_module(self) -> nn.Module:
+        return TanhActor(self.actor, self.spec.action_dim, gaussian=True)
 
     @property
     def alpha(self) -> Tensor:

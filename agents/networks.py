@@ -196,6 +196,20 @@ class SharedMLP(nn.Module):
             )
         return self.net[1:](self.first_layer(x))
 
+    def forward_ids(self, x: Tensor, ids: Tensor) -> Tensor:
+        """Flat samples of mixed agents: ``x`` (M, in_dim), ``ids`` (M,) each row's agent;
+        returns (M, out).  The same function as ``forward`` row by row, without the agent
+        axis, so a batch can hold only the samples that matter (e.g. UAVs that acted)."""
+        if x.dim() != 2 or x.shape[-1] != self.in_dim or ids.shape != x.shape[:1]:
+            raise ValueError(
+                f"expected x (M, {self.in_dim}) and ids (M,), got {tuple(x.shape)} and "
+                f"{tuple(ids.shape)}"
+            )
+        lin = cast(nn.Linear, self.net[0])
+        w_x, w_id = lin.weight[:, : self.in_dim], lin.weight[:, self.in_dim :]
+        h = torch.nn.functional.linear(x, w_x, lin.bias) + w_id.t()[ids]
+        return self.net[1:](h)
+
     def one_hot_inputs(self, x: Tensor) -> Tensor:
         """The explicit network input: ``(n * B, in_dim + n)``, each row ``[x_i, onehot(i)]``."""
         if x.dim() == 2:
@@ -317,6 +331,21 @@ def to_modules(stacked: StackedMLP) -> list[nn.Sequential]:
                 lin.weight.copy_(layer.weight[i].t())
                 lin.bias.copy_(layer.bias[i, 0])
     return modules
+
+
+class TanhActor(nn.Module):
+    """A deterministic tanh policy: ``tanh(mu(o))``, or for a Gaussian head (means first, then
+    log-stds) ``tanh(mean(o))``; agent-major in and out, as the actor it wraps."""
+
+    def __init__(self, actor: nn.Module, action_dim: int, *, gaussian: bool) -> None:
+        super().__init__()
+        self.actor, self.action_dim, self.gaussian = actor, action_dim, gaussian
+
+    def forward(self, obs: Tensor) -> Tensor:
+        out = self.actor(obs)
+        if self.gaussian:
+            out = out[..., : self.action_dim]  # the mean; the log-std is not needed
+        return torch.tanh(out)
 
 
 @torch.no_grad()

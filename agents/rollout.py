@@ -6,16 +6,24 @@
 Both the single-process trainer and the Ray rollout workers use this one loop.  A step's
 transition is held back one step (``pending``) so that it can carry the joint action of the
 next step, which critics that condition on the opponents' next actions need; so the first
-call returns no transitions, and a runner that stops loses its last pending step.
+call returns no transitions, and a runner that stops loses its last pending step.  Joint
+transitions are built only for runs with an off-policy (replay) learner.
+
+A team whose learner is on-policy (MAPPO, IPPO) acts through its behaviour policy's
+``explore`` and its steps go to a ``SegmentRecorder``; each time ``segment_steps`` steps are
+in, ``take_segments`` hands out the finished segment (with the value of the observation
+after its last step, for bootstrapping).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from agents.segments import Segment, SegmentRecorder
 from agents.teams import Controller
 from envs import core
 from envs.config import ScenarioConfig
@@ -45,6 +53,8 @@ class BattleRunner:
         *,
         reset_rng: np.random.Generator,
         act_rng: np.random.Generator,
+        record_transitions: bool = True,
+        segment_steps: int | None = None,
     ) -> None:
         self.cfg = cfg
         self.teams = teams
@@ -58,13 +68,36 @@ class BattleRunner:
         self.returns = np.zeros((n_battles, cfg.n_agents))
         # A learner with a teacher rung: every transition carries the teacher's actions too.
         self.teaching = any(c.teacher is not None for c in teams.values())
+        self.record_transitions = record_transitions
+        self.recorders: dict[str, SegmentRecorder] = {}
+        for t, c in teams.items():
+            if c.on_policy is not None:
+                if segment_steps is None:
+                    raise ValueError(f"the {t} team learns on-policy: segment_steps is needed")
+                self.recorders[t] = SegmentRecorder(t, c.spec, segment_steps)
+        self.segments: list[Segment] = []  # finished, not yet taken
+        # Where the loop's time goes: the learners' networks, the scripted or frozen teams'
+        # decisions, and the simulator (step, observations, global state).
+        self.seconds = {"inference": 0.0, "scripted": 0.0, "simulation": 0.0}
 
     def actions(self, explore: bool) -> np.ndarray:
-        """Both teams' joint actions (B, A, 3); a down UAV's action is zero."""
-        acts = np.concatenate(
-            [self.teams[t].act(self.obs, self.state, self.cfg, self.rng, explore) for t in TEAMS],
-            axis=1,
-        )
+        """Both teams' joint actions (B, A, 3); a down UAV's action is zero.  With
+        ``explore`` an on-policy team's behaviour step goes to its segment recorder."""
+        parts = []
+        for t in TEAMS:
+            c, recorder = self.teams[t], self.recorders.get(t)
+            t0 = time.perf_counter()
+            if explore and recorder is not None:
+                assert c.on_policy is not None
+                own = self.obs[:, c.spec.own]
+                step = c.on_policy.explore(own, self.gstate, self.rng)
+                recorder.act(own, self.gstate, step)
+                parts.append(step.actions)
+            else:
+                parts.append(c.act(self.obs, self.state, self.cfg, self.rng, explore))
+            kind = "scripted" if c.policy is not None else "inference"
+            self.seconds[kind] += time.perf_counter() - t0
+        acts = np.concatenate(parts, axis=1)
         return np.where(self.state.alive[..., None], acts, 0.0).astype(np.float32)
 
     def teacher_actions(self) -> np.ndarray:
@@ -86,25 +119,50 @@ class BattleRunner:
         if self.pending is not None:
             self.pending["next_actions"] = actions
             done_transitions = self.pending
+        t0 = time.perf_counter()
         self.state, res = core.step(self.state, actions, cfg)
         ended = res.ended if res.ended is not None else self.state
         final_g = core.global_states(ended, cfg)
-        self.pending = {
-            "obs": self.obs,
-            "actions": actions,
-            "rewards": res.reward,
-            "next_obs": res.final_obs,
-            "done": res.terminated | res.truncated,
-            "active": res.active,
-            "state": self.gstate,
-            "next_state": final_g,
-        }
-        if labels is not None:
-            self.pending["teacher"] = labels
+        if self.record_transitions:
+            self.pending = {
+                "obs": self.obs,
+                "actions": actions,
+                "rewards": res.reward,
+                "next_obs": res.final_obs,
+                "done": res.terminated | res.truncated,
+                "active": res.active,
+                "state": self.gstate,
+                "next_state": final_g,
+            }
+            if labels is not None:
+                self.pending["teacher"] = labels
         self.obs = res.obs
         self.gstate = core.global_states(self.state, cfg) if res.ended is not None else final_g
+        self.seconds["simulation"] += time.perf_counter() - t0
         self.returns += res.reward
+        if explore:
+            self._record_outcomes(res)
         return done_transitions, self._finished(res, ended)
+
+    def _record_outcomes(self, res: core.StepResult) -> None:
+        """Each on-policy team's rewards, episode ends and active UAVs of the step; a full
+        segment is closed with the values of the observations it leads into."""
+        done = res.terminated | res.truncated
+        for t, recorder in self.recorders.items():
+            c = self.teams[t]
+            own = c.spec.own
+            recorder.outcome(res.reward[:, own], done[:, own], res.active[:, own])
+            if recorder.full:
+                assert c.on_policy is not None
+                t0 = time.perf_counter()
+                last = c.on_policy.values(self.obs[:, own], self.gstate)
+                self.seconds["inference"] += time.perf_counter() - t0
+                self.segments.append(recorder.finish(last))
+
+    def take_segments(self) -> list[Segment]:
+        """The segments finished since the last call, oldest first."""
+        out, self.segments = self.segments, []
+        return out
 
     def _finished(self, res: core.StepResult, ended: object) -> list[EpisodeResult]:
         done = np.flatnonzero(res.done)

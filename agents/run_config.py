@@ -1,9 +1,10 @@
 """A training run's whole configuration: the scenario, each team's controller, the budget.
 
-One team, one controller: red and blue each choose MADDPG, MASAC, a scripted rung of the
+One team, one controller: red and blue each choose MADDPG, MASAC (off-policy, from the
+replay), MAPPO, IPPO (on-policy, from fresh trajectory segments), a scripted rung of the
 simulator's ladder, or a frozen checkpoint.  MASAC red against MADDPG blue is the paper's
-comparison and a normal configuration.  The same model is the request body of the HTTP API
-later, so its JSON schema is the trainer's schema.
+comparison and a normal configuration; so is MAPPO red against MADDPG blue.  The same model
+is the request body of the HTTP API, so its JSON schema is the trainer's schema.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from agents.config import (
     MASACConfig,
     ReplayConfig,
 )
+from agents.ppo_config import IPPOConfig, MAPPOConfig
 from envs.config import ScenarioConfig
 from envs.validation import FrozenModel
 
@@ -30,6 +32,16 @@ class MADDPGTeam(FrozenModel):
 class MASACTeam(FrozenModel):
     kind: Literal["masac"] = "masac"
     config: MASACConfig = Field(default_factory=MASACConfig, description="Hyperparameters")
+
+
+class MAPPOTeam(FrozenModel):
+    kind: Literal["mappo"] = "mappo"
+    config: MAPPOConfig = Field(default_factory=MAPPOConfig, description="Hyperparameters")
+
+
+class IPPOTeam(FrozenModel):
+    kind: Literal["ippo"] = "ippo"
+    config: IPPOConfig = Field(default_factory=IPPOConfig, description="Hyperparameters")
 
 
 class ScriptedTeam(FrozenModel):
@@ -82,15 +94,24 @@ def _kind(value: Any) -> str | None:
 TeamConfig = Annotated[
     Annotated[MADDPGTeam, Tag("maddpg")]
     | Annotated[MASACTeam, Tag("masac")]
+    | Annotated[MAPPOTeam, Tag("mappo")]
+    | Annotated[IPPOTeam, Tag("ippo")]
     | Annotated[ScriptedTeam, Tag("scripted")]
     | Annotated[FrozenTeam, Tag("frozen")],
     Discriminator(
         _kind,
         custom_error_type="team_kind",
-        custom_error_message="kind must be one of 'maddpg', 'masac', 'scripted', 'frozen'",
+        custom_error_message=(
+            "kind must be one of 'maddpg', 'masac', 'mappo', 'ippo', 'scripted', 'frozen'"
+        ),
     ),
 ]
-LEARNING_KINDS = ("maddpg", "masac")
+REPLAY_KINDS = ("maddpg", "masac")  # off-policy: learn from the joint replay
+SEGMENT_KINDS = ("mappo", "ippo")  # on-policy: learn from fresh trajectory segments
+LEARNING_KINDS = REPLAY_KINDS + SEGMENT_KINDS
+LearningTeam = MADDPGTeam | MASACTeam | MAPPOTeam | IPPOTeam
+OffPolicyTeam = MADDPGTeam | MASACTeam
+OnPolicyTeam = MAPPOTeam | IPPOTeam
 
 
 class DistributedConfig(FrozenModel):
@@ -175,7 +196,9 @@ class RunConfig(FrozenModel):
         default_factory=DistributedConfig, description="Ray workers, replay shards, learners"
     )
 
-    def team(self, name: str) -> MADDPGTeam | MASACTeam | ScriptedTeam | FrozenTeam:
+    def team(
+        self, name: str
+    ) -> MADDPGTeam | MASACTeam | MAPPOTeam | IPPOTeam | ScriptedTeam | FrozenTeam:
         return self.red if name == "red" else self.blue
 
     @property
@@ -185,6 +208,52 @@ class RunConfig(FrozenModel):
             isinstance(t, MADDPGTeam | MASACTeam) and t.config.teacher is not None
             for t in (self.red, self.blue)
         )
+
+    def teams_learning_from(self, path: str) -> list[str]:
+        """The teams whose learners learn from ``"replay"`` or from ``"segments"``."""
+        kinds = REPLAY_KINDS if path == "replay" else SEGMENT_KINDS
+        return [t for t in ("red", "blue") if self.team(t).kind in kinds]
+
+    @property
+    def segment_steps(self) -> int | None:
+        """The on-policy teams' segment length (one value: checked), None without them."""
+        steps = {self.team(t).config.segment_steps for t in self.teams_learning_from("segments")}  # type: ignore[union-attr]
+        return steps.pop() if steps else None
+
+    @property
+    def call_steps(self) -> int:
+        """Environment steps a Ray rollout worker runs per call: one on-policy segment when a
+        team learns on-policy, else ``distributed.steps_per_call``."""
+        steps = self.segment_steps
+        return self.distributed.steps_per_call if steps is None else steps
+
+    @model_validator(mode="after")
+    def _check_segments(self) -> RunConfig:
+        on = self.teams_learning_from("segments")
+        lengths = {t: self.team(t).config.segment_steps for t in on}  # type: ignore[union-attr]
+        if len(set(lengths.values())) > 1:
+            raise ValueError(
+                "red.config.segment_steps and blue.config.segment_steps must be equal (a "
+                f"rollout call is one segment of both teams), got {lengths['red']} and "
+                f"{lengths['blue']}"
+            )
+        for team, steps in lengths.items():
+            # Every battle ends within max_steps, so one segment finishes at least this many
+            # episodes: more than the budget, and the run would end before its first update.
+            least = self.n_battles * (steps // self.scenario.max_steps)
+            if least > self.episodes:
+                raise ValueError(
+                    f"{team}.config.segment_steps={steps} does not fit the episode budget: "
+                    f"with n_battles={self.n_battles} and max_steps="
+                    f"{self.scenario.max_steps} one segment finishes at least {least} "
+                    f"episodes, more than episodes={self.episodes}; segment_steps must be at "
+                    f"most {self._max_segment_steps()}"
+                )
+        return self
+
+    def _max_segment_steps(self) -> int:
+        """The longest segment whose battles cannot finish more than the episode budget."""
+        return (self.episodes // self.n_battles + 1) * self.scenario.max_steps - 1
 
 
 def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
@@ -198,7 +267,46 @@ def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
     )
 
 
+# The on-policy recipe of docs/agents.md ("On-policy learners"): MAPPO with a centralized value
+# on the global state, 256 battles per segment of 32 steps (8192 battle-steps per update), the
+# heading autopilot and nearest-first observation slots.  Its budget is episodes, as for
+# every run: MAPPO_EPISODES is what one rollout worker and one learner on a 2-core machine
+# train in about 25 minutes (benchmarks/RESULTS.md).
+MAPPO_RECIPE = {
+    "actor_lr": 5e-4,
+    "critic_lr": 5e-4,
+    "entropy_coef": 0.01,
+    "epochs": 4,
+    "minibatches": 4,
+    "segment_steps": 32,
+    "value_clip": 0.0,
+}
+MAPPO_SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}
+MAPPO_EPISODES = 60_000
+
+
+def _mappo(blue: TeamConfig, name: str) -> RunConfig:
+    return RunConfig(
+        name=name,
+        scenario=ScenarioConfig(**MAPPO_SCENARIO),
+        red=MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE)),
+        blue=blue,
+        episodes=MAPPO_EPISODES,
+        n_battles=256,
+        checkpoint_every=5_000,
+        distributed=DistributedConfig(workers=1, worker_cpus=1.0, learner_cpus=1.0),
+    )
+
+
 PRESETS = {
+    "mappo-vs-greedy": lambda: _mappo(ScriptedTeam(name="greedy"), "mappo-vs-greedy"),
+    "mappo-vs-tactical": lambda: _mappo(ScriptedTeam(name="tactical"), "mappo-vs-tactical"),
+    # Two learners and a worker: half a CPU each learner, so that it fits two cores.
+    "mappo-selfplay": lambda: _mappo(
+        MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE)), "mappo-selfplay"
+    ).model_copy(
+        update={"distributed": DistributedConfig(workers=1, worker_cpus=1.0, learner_cpus=0.5)}
+    ),
     "paper-maddpg": lambda: _paper(
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),

@@ -1,7 +1,9 @@
 """Team controllers: a learner that trains, or a fixed policy (scripted rung, frozen checkpoint).
 
 A controller turns the team's observations (or, for scripted play, the battle state) into
-its actions.  ``build_controller`` makes one from a run's ``TeamConfig``.
+its actions.  ``build_controller`` makes one from a run's ``TeamConfig``; ``ALGORITHMS``
+names each learning algorithm's config and learner class, the one table the rest of the
+system dispatches on.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from agents.config import MADDPGConfig, MASACConfig
 from agents.learner import TeamLearner
 from agents.maddpg import MADDPG
 from agents.masac import MASAC
-from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, ScriptedTeam, TeamConfig
+from agents.ppo import IPPO, MAPPO, PPOLearner
+from agents.ppo_config import IPPOConfig, MAPPOConfig
+from agents.run_config import FrozenTeam, ScriptedTeam, TeamConfig
 from envs import core
 from envs.config import ScenarioConfig
 from envs.policy import Policy
@@ -47,14 +51,25 @@ def team_seed(run_seed: int, team: str) -> int:
     return run_seed + 10 + (0 if team == "red" else 1)
 
 
+AlgorithmConfig = MADDPGConfig | MASACConfig | MAPPOConfig | IPPOConfig
+
+# algorithm name -> (its typed config, its learner)
+ALGORITHMS: dict[str, tuple[type[Any], type[TeamLearner]]] = {
+    "maddpg": (MADDPGConfig, MADDPG),
+    "masac": (MASACConfig, MASAC),
+    "mappo": (MAPPOConfig, MAPPO),
+    "ippo": (IPPOConfig, IPPO),
+}
+
+
 def make_learner(
-    algorithm_config: MADDPGConfig | MASACConfig,
+    algorithm_config: AlgorithmConfig,
     spec: TeamSpec,
     *,
     seed: int,
     device: torch.device | str | None = None,
 ) -> TeamLearner:
-    cls = MADDPG if isinstance(algorithm_config, MADDPGConfig) else MASAC
+    _, cls = ALGORITHMS[algorithm_config.algorithm]
     return cls(algorithm_config, spec, seed=seed, device=device)
 
 
@@ -73,6 +88,11 @@ class Controller:
     @property
     def learns(self) -> bool:
         return self.learner is not None
+
+    @property
+    def on_policy(self) -> PPOLearner | None:
+        """The learner when it learns from trajectory segments (MAPPO, IPPO), else None."""
+        return self.learner if isinstance(self.learner, PPOLearner) else None
 
     def follow_run(self, env_steps: int) -> None:
         """Follow the run's environment steps: a scripted rung's strength curriculum."""
@@ -132,11 +152,13 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
             f"{s['obs_dim']} observations; this run's {spec.team} team has {spec.n_agents} "
             f"UAVs with {spec.obs_dim}"
         )
-    algo_cfg: MADDPGConfig | MASACConfig = (
-        MADDPGConfig(**saved["config"])
-        if saved["algorithm"] == "maddpg"
-        else MASACConfig(**saved["config"])
-    )
+    if saved.get("algorithm") not in ALGORITHMS:
+        raise ValueError(
+            f"checkpoint {team_cfg.checkpoint} holds a team of algorithm "
+            f"{saved.get('algorithm')!r}; known: {sorted(ALGORITHMS)}"
+        )
+    config_cls, _ = ALGORITHMS[saved["algorithm"]]
+    algo_cfg = config_cls(**saved["config"])
     saved_spec = TeamSpec(**s)  # fields newer than the checkpoint: their defaults
     for field, why in MEANINGS.items():
         if getattr(saved_spec, field) != getattr(spec, field):
@@ -147,7 +169,8 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
             )
     learner = make_learner(algo_cfg, saved_spec, seed=0, device=device)
     learner.load_state_dict(saved)
-    learner.actor.requires_grad_(False)
+    for module in learner.modules().values():
+        module.requires_grad_(False)
     return learner
 
 
@@ -155,14 +178,15 @@ def build_controller(
     team_cfg: TeamConfig, cfg: ScenarioConfig, team: str, *, seed: int, device: Any = None
 ) -> Controller:
     spec = team_spec(cfg, team)
-    if isinstance(team_cfg, (MADDPGTeam, MASACTeam)):
+    if team_cfg.kind in ALGORITHMS:
         from envs.scripted import make_policy
 
-        teacher = team_cfg.config.teacher
+        algo = team_cfg.config  # type: ignore[union-attr]
+        teacher = getattr(algo, "teacher", None)  # the off-policy learners' option
         return Controller(
             team,
             spec,
-            learner=make_learner(team_cfg.config, spec, seed=seed, device=device),
+            learner=make_learner(algo, spec, seed=seed, device=device),
             teacher=None if teacher is None else make_policy(teacher),
         )
     if isinstance(team_cfg, ScriptedTeam):
@@ -170,4 +194,5 @@ def build_controller(
 
         policy = make_policy(team_cfg.name, team_cfg.strength_at(0))
         return Controller(team, spec, policy=policy, scripted=team_cfg)
+    assert isinstance(team_cfg, FrozenTeam)
     return Controller(team, spec, actor=load_frozen(team_cfg, spec, device))

@@ -20,7 +20,7 @@ import numpy as np
 
 from envs import combat, prng, sensing
 from envs.config import ScenarioConfig
-from envs.dynamics import integrate, roll_rate_command
+from envs.dynamics import integrate, roll_rate_for_error
 from envs.geometry import Pairwise, pairwise
 from envs.observations import global_state, obs_dim, observe, slot_tables, state_dim
 from envs.rewards import advantage_scores, closing_rate, edge_proximity, outcome, reward_terms
@@ -235,8 +235,9 @@ def step(
     active = state.alive
     u_roll = act[..., 0]
     if cfg.action_mode == "heading":  # the autopilot: roll onto the commanded heading
-        desired = state.heading + u_roll * math.pi
-        u_roll = roll_rate_command(desired, state.heading, state.roll, state.speed, cfg)
+        # The command is the offset off the nose, u * 180 deg, and its sign the way to turn:
+        # it is not wrapped (a wrapped -180 deg would read +180 and turn the other way).
+        u_roll = roll_rate_for_error(u_roll * math.pi, state.roll, state.speed, cfg)
     pos, heading, roll, speed = integrate(
         state.pos,
         state.heading,

@@ -72,13 +72,24 @@ def roll_rate_command(
     cfg: ScenarioConfig,
     tau: float = 1.0,
 ) -> np.ndarray:
-    """Roll-rate command in [-1, 1] that turns onto ``desired_heading``.
+    """Roll-rate command in [-1, 1] that turns onto ``desired_heading`` (the shorter way)."""
+    return roll_rate_for_error(wrap_angle(desired_heading - heading), roll, speed, cfg, tau)
+
+
+def roll_rate_for_error(
+    err: np.ndarray,
+    roll: np.ndarray,
+    speed: np.ndarray,
+    cfg: ScenarioConfig,
+    tau: float = 1.0,
+) -> np.ndarray:
+    """Roll-rate command in [-1, 1] that closes a heading error ``err`` (radians, positive
+    to the right), whose sign says which way to turn.
 
     Outer loop: close the heading error in about ``tau`` seconds, i.e. a turn rate of
     error / tau, which a coordinated turn gets from roll atan(rate * v / g), capped at the
     roll limit.  Inner loop: reach that roll in one step if the roll-rate limit allows.
     """
-    err = wrap_angle(desired_heading - heading)
     max_roll = math.radians(cfg.max_roll)
     want = np.arctan(err / tau * speed / cfg.gravity)
     want = np.clip(want, -max_roll, max_roll)

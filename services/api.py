@@ -24,6 +24,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Streamin
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 
+from agents.run_config import PRESETS, RunConfig
 from services.crossplay import CrossplayCreate
 from services.manager import (
     METRICS,
@@ -176,11 +177,16 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
     # -- runs -----------------------------------------------------------------------------------
     @app.post("/runs", status_code=201, response_model=RunPublic, dependencies=Auth)
     def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
-        row, created = m.submit(body.config, body.submission_id)
+        row, created = m.submit(body.run_config(), body.submission_id)
         response.headers["Location"] = f"/runs/{row['id']}"
         if not created:
             response.status_code = 200
         return public(m, row)
+
+    @app.get("/presets", response_model=dict[str, RunConfig])
+    def list_presets() -> dict[str, RunConfig]:
+        """The named run configurations ``POST /runs`` takes as ``preset``."""
+        return {name: make() for name, make in sorted(PRESETS.items())}
 
     @app.get("/runs", response_model=RunsPublic)
     def list_runs(

@@ -3,25 +3,32 @@
     coordinator = RunCoordinator(run_config, out_dir)
     result = coordinator.run()            # blocks until the episode budget is reached
 
-It owns the run's actors: replay shards (``services.replay_actor``), one learner actor per
-learning team (``services.learner_actor``) and the rollout workers
-(``services.rollout_worker``).  Its loop keeps one call in flight on every worker and every
-learner and handles whichever finishes first:
+It owns the run's actors: replay shards (``services.replay_actor``, for teams that learn
+off-policy), one learner actor per learning team (``services.learner_actor``) and the rollout
+workers (``services.rollout_worker``).  Its loop keeps one call in flight on every worker and
+every learner and handles whichever finishes first:
 
 * a worker's result: its episodes are numbered into the run's log (exactly once: an episode
   exists only when a worker's call returns it), its steps counted, its policy lag measured
-  (the learner's latest version minus the version the worker acted with); then it gets its
-  next call with the latest weight references;
+  (the learner's latest version minus the version the worker acted with); an on-policy
+  team's segment references are queued for its learner (``services.segment_queue``); then
+  it gets its next call with the latest weight references;
 * a learner's result: a new weight version to hand to the workers, the learner's metrics, and
   when a checkpoint is due the learner's full state.
 
-The samples-per-insert ratio is held by the replay shards' rate limiters, so the results do
-not depend on the number of workers.  ``scale(n)`` changes the number of workers while the
-run goes: new workers start at once; a retiring worker finishes its call (its episodes count)
-and is then stopped.  A worker that dies is replaced (lost: its in-flight call, i.e. at most
-one chunk and its unfinished battles); a learner that dies is restarted from the last
-checkpoint (lost: its updates since then).  Everything is checkpointed on a schedule and a
-run resumes from its folder's latest checkpoint.  See ``docs/distributed.md``.
+Off-policy learners sample the replay, whose samples-per-insert ratio is held by the replay
+shards' rate limiters, so the results do not depend on the number of workers.  On-policy
+learners consume each queued segment once (stale ones, beyond ``max_policy_lag``, dropped),
+and a worker waits while its team's queue already holds a segment per worker.  What a run
+does around its learners (the episode log, checkpoints, resume, figures, the result) is the
+run loop's (``agents.run_loop.RunBook``), shared with the single-process trainer.
+
+``scale(n)`` changes the number of workers while the run goes: new workers start at once; a
+retiring worker finishes its call (its episodes count) and is then stopped.  A worker that
+dies is replaced (lost: its in-flight call, i.e. at most one chunk or segment and its
+unfinished battles, and its segments not yet consumed); a learner that dies is restarted
+from the last checkpoint (lost: its updates since then).  Everything is checkpointed on a
+schedule and a run resumes from its folder's latest checkpoint.  See ``docs/distributed.md``.
 """
 
 from __future__ import annotations
@@ -34,23 +41,22 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agents import checkpoint
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
-from agents.plots import run_figures
 from agents.rollout import TEAMS, EpisodeResult
 from agents.run_config import RunConfig
-from agents.trainer import check_resumable, write_config
+from agents.run_loop import RunBook, RunResult
 from envs import core
 from services.rate_limit import team_rates
 from services.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
 from services.replay_actor import shard_rates
+from services.segment_queue import SegmentQueue, SegmentRef
 
 THROUGHPUT_COLUMNS = (
     "time_s",
@@ -68,9 +74,15 @@ THROUGHPUT_COLUMNS = (
 )
 
 
+def learning_teams(run: RunConfig) -> list[str]:
+    """The teams with a learner actor: off-policy and on-policy ones, red first."""
+    on = set(run.teams_learning_from("replay")) | set(run.teams_learning_from("segments"))
+    return [t for t in TEAMS if t in on]
+
+
 def learner_cpus_needed(run: RunConfig) -> float:
     """Ray CPUs a run's learner actors reserve (one per learning team)."""
-    return len(team_rates(run)) * run.distributed.learner_cpus
+    return len(learning_teams(run)) * run.distributed.learner_cpus
 
 
 def placeable_workers(run: RunConfig, cpus: float) -> int:
@@ -93,26 +105,10 @@ class WorkerSlot:
     pid: int
     ref: Any = None  # the call in flight
     retiring: bool = False
+    parked: bool = False  # waiting for an on-policy learner to take the queued segments
 
 
-@dataclass
-class DistributedResult:
-    episodes: int
-    env_steps: int
-    updates: dict[str, int]
-    win_rates: dict[str, float]
-    wall_s: float
-    stopped_reason: str | None
-    episodes_by_worker: dict[int, int]
-    worker_nodes: dict[int, str] = field(default_factory=dict)
-    # team -> node_id, the GPUs Ray asked for and assigned, and the device it trains on
-    learner_placement: dict[str, dict[str, Any]] = field(default_factory=dict)
-    events: list[str] = field(default_factory=list)
-    policy_lag: dict[str, float] = field(default_factory=dict)
-    learner_time: dict[str, dict[str, float]] = field(default_factory=dict)
-    worker_time: dict[str, float] = field(default_factory=dict)
-    samples_per_insert: dict[str, dict[str, float]] = field(default_factory=dict)
-    history: list[EpisodeRecord] = field(default_factory=list)
+DistributedResult = RunResult  # the one result type of a run (agents.run_loop)
 
 
 class RunCoordinator:
@@ -129,11 +125,11 @@ class RunCoordinator:
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.on_episode = on_episode
         self.dist = run.distributed
-        self.chunk = run.n_battles * self.dist.steps_per_call
-        self.rates = team_rates(run)
-        self.learning = list(self.rates)
-        self.log = EpisodeLog(run.episodes, run.metrics_window, self.out_dir)
-        self.env_steps = 0
+        self.book = RunBook(run, self.out_dir)
+        self.rates = team_rates(run)  # off-policy teams: their samples-per-insert ratio
+        self.segment_teams = run.teams_learning_from("segments")
+        self.segments = SegmentQueue(self.segment_teams)
+        self.learning = learning_teams(run)
         self.target_workers = self.dist.workers
         self.next_worker_id = 0
         self.workers: dict[int, WorkerSlot] = {}
@@ -146,28 +142,47 @@ class RunCoordinator:
         self.updates: dict[str, int] = {t: 0 for t in self.learning}
         # Seconds each learner spent waiting for samples and updating (is it starved?).
         self.learner_time: dict[str, dict[str, float]] = {}
-        # Seconds workers spent stepping battles and in whole calls (the rest is waiting).
+        # Seconds workers spent stepping battles and in whole calls (the rest is waiting), and
+        # of the stepping: inference, scripted teams, simulation; transfer after it.
         self.worker_time = {"step_s": 0.0, "call_s": 0.0}
-        self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
         self.team_states: dict[str, dict[str, Any]] = {}  # of the last checkpoint
         self.want_state: set[str] = set()
         self.pending_states: dict[str, dict[str, Any]] | None = None
-        self.next_checkpoint = self._next_checkpoint_at()
+        self.handed: dict[str, int] = {}  # segments in each on-policy learner's call in flight
         self.lags: deque[int] = deque(maxlen=20_000)
         self.reported_at: list[float] = []  # wall clock each episode left its worker
         self.episodes_by_worker: dict[int, int] = {}
         self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
         self.learner_placement: dict[str, dict[str, Any]] = {}  # the latest of each team
-        self.events: list[str] = []
         self.throughput: list[dict[str, float]] = []
         self.spi_final: dict[str, dict[str, float]] = {}  # the ratio held, taken at the end
-        self.stopped_reason: str | None = None
         self._stop_requested = False
         self._lock = threading.Lock()
         self._t0 = time.perf_counter()
         self._last_report = (self._t0, 0, 0, dict(self.updates))
         self.started = False
         self.finished = False
+
+    # -- what the run loop keeps (agents.run_loop.RunBook) -----------------------------
+    @property
+    def log(self) -> EpisodeLog:
+        return self.book.log
+
+    @property
+    def env_steps(self) -> int:
+        return self.book.env_steps
+
+    @property
+    def last_metrics(self) -> dict[str, dict[str, float]]:
+        return self.book.last_metrics
+
+    @property
+    def events(self) -> list[str]:
+        return self.book.events
+
+    @property
+    def stopped_reason(self) -> str | None:
+        return self.book.stopped_reason
 
     # -- control (safe to call from other threads) --------------------------------------
     def max_workers(self) -> int:
@@ -190,7 +205,7 @@ class RunCoordinator:
     def stop(self, reason: str = "stopped") -> None:
         with self._lock:
             self._stop_requested = True
-            self.stopped_reason = self.stopped_reason or reason
+            self.book.stop(reason)
 
     def shard_pids(self) -> list[int]:
         """The process of each replay shard (tests kill them)."""
@@ -219,6 +234,7 @@ class RunCoordinator:
                 "stopped_reason": self.stopped_reason,
                 "finished": self.finished,
                 "throughput": self.throughput[-1] if self.throughput else None,
+                "segments": {t: dict(c) for t, c in self.segments.counts.items()},
             }
 
     def since(
@@ -247,7 +263,9 @@ class RunCoordinator:
                 f"({cluster_cpus():g} CPUs, {self.dist.worker_cpus:g} per worker), "
                 f"got {self.target_workers}"
             )
-        self.shards = [self._make_shard(k) for k in range(self.dist.replay_shards)]
+        # A replay only for teams that learn from one (a pure MAPPO run has none).
+        shards = self.dist.replay_shards if self.rates else 0
+        self.shards = [self._make_shard(k) for k in range(shards)]
         # Learners and workers import torch in parallel processes: spawn all, then wait.
         learners = self._spawn_learners(self.learning)
         workers = self._spawn_workers(self.target_workers)
@@ -347,11 +365,27 @@ class RunCoordinator:
             if w["note"]:
                 with self._lock:
                     self.events.append(f"learner {team}: {w['note']}")
+            if w.get("published"):
+                with self._lock:
+                    self.weights[team] = (int(w["version"]), w["published"])
             self.learners[team] = handle
             self._call_learner(team)
 
     def _call_learner(self, team: str) -> None:
+        """The learner's next call: updates from the replay, or an update on the queued
+        segments (an idle on-policy learner is called only with segments or for its state)."""
         include = team in self.want_state
+        if team in self.segment_teams:
+            if not include and not self.segments.pending(team):
+                return  # called again when a worker brings a segment
+            taken = self.segments.take(team)
+            self.handed[team] = len(taken)
+            self.want_state.discard(team)
+            self.learner_refs[team] = self.learners[team].learn_segments.remote(
+                [(s.version, s.refs) for s in taken], self.env_steps, include
+            )
+            self._unpark_workers()
+            return
         self.want_state.discard(team)
         self.learner_refs[team] = self.learners[team].train.remote(
             self.dist.updates_per_call, self.env_steps, include, self.shards
@@ -374,9 +408,14 @@ class RunCoordinator:
         for _ in range(n):
             wid = self.next_worker_id
             self.next_worker_id += 1
-            shard = self.shards[wid % len(self.shards)]
-            started.append((wid, cls.remote(self.run_config.model_dump_json(), wid, shard)))
+            started.append(
+                (wid, cls.remote(self.run_config.model_dump_json(), wid, self._shard_of(wid)))
+            )
         return started
+
+    def _shard_of(self, worker_id: int) -> Any:
+        """The replay shard a worker sends its chunks to (None: the run has no replay)."""
+        return self.shards[worker_id % len(self.shards)] if self.shards else None
 
     def _adopt_workers(self, started: list[tuple[int, Any]]) -> None:
         import ray
@@ -393,8 +432,21 @@ class RunCoordinator:
             self._call_worker(slot)
 
     def _call_worker(self, slot: WorkerSlot) -> None:
-        shard = self.shards[slot.worker_id % len(self.shards)]
-        slot.ref = slot.handle.rollout.remote(dict(self.weights), self.env_steps, shard)
+        if self.segments.full(self._active_workers()):
+            slot.parked = True  # the learners are behind: no segment beyond one per worker
+            return
+        slot.parked = False
+        slot.ref = slot.handle.rollout.remote(
+            dict(self.weights), self.env_steps, self._shard_of(slot.worker_id)
+        )
+
+    def _active_workers(self) -> int:
+        return len([w for w in self.workers.values() if not w.retiring])
+
+    def _unpark_workers(self) -> None:
+        for slot in list(self.workers.values()):
+            if slot.parked and slot.ref is None and not slot.retiring and not self.log.full:
+                self._call_worker(slot)
 
     def _apply_scaling(self) -> None:
         with self._lock:
@@ -403,13 +455,14 @@ class RunCoordinator:
         self._start_workers(target - len(active))
         for slot in sorted(active, key=lambda w: -w.worker_id)[: max(0, len(active) - target)]:
             slot.retiring = True  # stopped when its call in flight returns
+            if slot.ref is None:  # parked: nothing in flight, so it retires now
+                self._retire(slot)
 
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> DistributedResult:
         if not self.started:
             self.start()
-        if self.out_dir is not None:
-            write_config(self.out_dir, self.run_config)
+        self.book.begin()
         try:
             while not self.log.full:
                 with self._lock:
@@ -462,28 +515,41 @@ class RunCoordinator:
                 )
             return  # _apply_scaling starts a replacement
         self._record(out)
-        if out.get("replay_died"):
+        if out.get("replay_died") and self.shards:
             self._check_shard(slot.worker_id % len(self.shards))
+        for team, made in out.get("segments", {}).items():
+            for version, refs in made:
+                self.segments.put(team, SegmentRef(slot.worker_id, int(version), refs))
+            if team not in self.learner_refs and team in self.learners:
+                self._call_learner(team)
         if slot.retiring:
-            with self._lock:
-                del self.workers[slot.worker_id]
-                self.events.append(f"worker {slot.worker_id} retired")
-            ray.kill(slot.handle)
+            self._retire(slot)
         elif not self.log.full:
             self._call_worker(slot)
 
+    def _retire(self, slot: WorkerSlot) -> None:
+        import ray
+
+        with self._lock:
+            del self.workers[slot.worker_id]
+            self.events.append(f"worker {slot.worker_id} retired")
+        ray.kill(slot.handle)
+
     def _record(self, out: dict[str, Any]) -> None:
         with self._lock:
-            self.env_steps += int(out["steps"])
+            self.book.add_steps(int(out["steps"]))
             self.worker_time["step_s"] += float(out["step_s"])
             self.worker_time["call_s"] += float(out["call_s"])
+            for part, seconds in out.get("seconds", {}).items():
+                self.worker_time[part] = self.worker_time.get(part, 0.0) + float(seconds)
             for team, version in out["versions"].items():
-                if team in self.weights:
+                # On-policy teams: the lag that matters is at consumption (the learner's).
+                if team in self.weights and team not in self.segment_teams:
                     self.lags.append(self.weights[team][0] - int(version))
             accepted = 0
             for ep in out["episodes"]:
                 ep = ep if isinstance(ep, EpisodeResult) else EpisodeResult(**ep)
-                if self.log.add(ep, self.env_steps, self.last_metrics) is not None:
+                if self.book.add_episode(ep) is not None:
                     accepted += 1
                     self.reported_at.append(float(out.get("reported_at", math.nan)))
             self.episodes_by_worker[out["worker"]] = (
@@ -503,6 +569,8 @@ class RunCoordinator:
             return
         except ray.exceptions.RayActorError as exc:
             with self._lock:
+                if team in self.segment_teams:  # the segments of its last call died with it
+                    self.segments.record(team, 0, 0, self.handed.pop(team, 0))
                 self.events.append(
                     f"learner {team} died at episode {self.log.episodes} "
                     f"({type(exc).__name__}); restarted from "
@@ -519,6 +587,8 @@ class RunCoordinator:
             if "version" in out:
                 self.weights[team] = (int(out["version"]), out["weights"])
             self.learner_time[team] = {"wait_s": out["wait_s"], "update_s": out["update_s"]}
+            if team in self.segment_teams:
+                self._count_segments(team, out)
         for k in out.get("dead_shards", []):
             self._check_shard(k)
         if "state" in out and self.pending_states is not None:
@@ -526,53 +596,52 @@ class RunCoordinator:
         if not out["closed"] and not self._stop_requested:
             self._call_learner(team)
 
-    # -- checkpoints -----------------------------------------------------------------------
-    def _next_checkpoint_at(self) -> int | None:
-        every = self.run_config.checkpoint_every
-        return None if every == 0 else (self.log.episodes // every + 1) * every
+    def _count_segments(self, team: str, out: dict[str, Any]) -> None:
+        """An on-policy learner's call: its consumption lags and what it used or dropped."""
+        self.handed.pop(team, None)
+        self.lags.extend(int(x) for x in out["lags"])
+        self.segments.record(team, out["consumed"], out["stale"], out["lost"])
+        if out["stale"] or out["lost"]:
+            self.events.append(
+                f"learner {team} dropped {out['stale']} stale and {out['lost']} lost "
+                f"segments at episode {self.log.episodes}"
+            )
 
+    # -- checkpoints -----------------------------------------------------------------------
     def _maybe_checkpoint(self) -> None:
         if self.out_dir is None:
             return
-        due = self.next_checkpoint is not None and self.log.episodes >= self.next_checkpoint
-        if due and self.pending_states is None:
+        if self.book.checkpoint_due() and self.pending_states is None:
             self.pending_states = {}
             self.want_state = set(self.learning)
+            for team in self.segment_teams:  # an idle on-policy learner is asked now
+                if team not in self.learner_refs and team in self.learners:
+                    self._call_learner(team)
         if self.pending_states is not None and set(self.pending_states) >= set(self.learning):
             self.team_states = self.pending_states
             self.pending_states = None
             self.save_checkpoint()
-            self.next_checkpoint = self._next_checkpoint_at()
+
+    def _checkpoint_parts(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        extra = {
+            "distributed": json.dumps(
+                {
+                    "next_worker_id": self.next_worker_id,
+                    "versions": {t: v for t, (v, _) in self.weights.items()},
+                    "episodes_by_worker": self.episodes_by_worker,
+                }
+            )
+        }
+        return {t: self.team_states.get(t) for t in TEAMS}, extra
 
     def checkpoint_payload(self) -> dict[str, Any]:
         with self._lock:
-            history = list(self.log.history)
-            return {
-                "run_config": json.dumps(self.run_config.model_dump(mode="json")),
-                "episodes": len(history),
-                "env_steps": self.env_steps,
-                "teams": {t: self.team_states.get(t) for t in TEAMS},
-                "recent": [list(x) for x in self.log.recent],
-                "history": json.dumps([asdict(r) for r in history]),
-                "last_metrics": json.dumps(self.last_metrics),
-                "distributed": json.dumps(
-                    {
-                        "next_worker_id": self.next_worker_id,
-                        "versions": {t: v for t, (v, _) in self.weights.items()},
-                        "episodes_by_worker": self.episodes_by_worker,
-                        "events": self.events,
-                    }
-                ),
-            }
+            return self.book.payload(*self._checkpoint_parts())
 
     def save_checkpoint(self) -> Path:
-        assert self.out_dir is not None
-        payload = self.checkpoint_payload()
-        path = self.out_dir / "checkpoints" / f"ckpt-{payload['episodes']:08d}.pt"
-        checkpoint.save(payload, path)
-        run = self.run_config
-        checkpoint.prune(path.parent, run.keep_checkpoints, run.keep_checkpoint_every)
-        return path
+        with self._lock:
+            teams, extra = self._checkpoint_parts()
+            return self.book.save(teams, extra)
 
     def restore(self, payload: dict[str, Any]) -> None:
         """Continue a run from one of its checkpoints (before ``run``).
@@ -580,12 +649,7 @@ class RunCoordinator:
         Learners resume their exact state; the workers start fresh battles (worker ids, and so
         their random streams, continue from where the run left off).
         """
-        check_resumable(payload, self.run_config)
-        self.env_steps = int(payload["env_steps"])
-        self.team_states = {t: s for t, s in payload["teams"].items() if s is not None}
-        history = [EpisodeRecord(**r) for r in json.loads(payload["history"])]
-        self.log.restore(history, (tuple(x) for x in payload["recent"]))
-        self.last_metrics = json.loads(payload["last_metrics"])
+        self.team_states = self.book.restore(payload)
         extra = json.loads(payload.get("distributed", "{}"))
         self.next_worker_id = int(extra.get("next_worker_id", 0))
         # Workers hold the initial weights; versions continue so that they take the resumed ones.
@@ -593,11 +657,10 @@ class RunCoordinator:
         self.episodes_by_worker = {
             int(k): int(v) for k, v in extra.get("episodes_by_worker", {}).items()
         }
-        self.events = list(extra.get("events", [])) + [f"resumed at episode {len(history)}"]
+        self.events.append(f"resumed at episode {self.log.episodes}")
         self.updates = {
             t: int(s["updates"]) for t, s in self.team_states.items() if t in self.learning
         }
-        self.next_checkpoint = self._next_checkpoint_at()
 
     # -- metrics ----------------------------------------------------------------------------
     def _lag_stats(self) -> dict[str, float]:
@@ -678,6 +741,8 @@ class RunCoordinator:
         self._maybe_report(force=True)
         self.spi_final = self.samples_per_insert() if self.shards else {}
         ray.get([s.close.remote() for s in self.shards], timeout=60)
+        for slot in self.workers.values():
+            slot.parked = False  # parked workers have nothing in flight and get no new call
         # Calls in flight return promptly now: inserts and samples are refused.
         for slot in list(self.workers.values()):
             if slot.ref is not None:
@@ -693,6 +758,8 @@ class RunCoordinator:
                 if ref is not None:
                     out = ray.get(ref, timeout=60)
                     self.updates[team] = int(out["updates"])
+                    if team in self.segment_teams:
+                        self._count_segments(team, out)
                 states[team] = ray.get(self.learners[team].state_dict.remote(), timeout=60)
             except (ray.exceptions.RayError, TrainingDiverged) as exc:
                 self.events.append(f"learner {team} gave no final state ({type(exc).__name__})")
@@ -701,11 +768,7 @@ class RunCoordinator:
             self.team_states = {**self.team_states, **states}
         if self.out_dir is not None:
             self.save_checkpoint()
-            if self.log.history:
-                run_figures(self.out_dir, title=self.run_config.name)
-            summary = asdict(self.result())
-            summary.pop("history")
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+            self.book.finish(self.result())
         for handle in [w.handle for w in self.workers.values()] + list(self.learners.values()):
             ray.kill(handle)
         for shard in self.shards:
@@ -720,23 +783,17 @@ class RunCoordinator:
         try:
             self._record(ray.get(ref))
         except ray.exceptions.RayActorError:
-            pass
+            pass  # it died with its last call: that call's episodes were never reported
 
-    def result(self) -> DistributedResult:
-        return DistributedResult(
-            episodes=self.log.episodes,
-            env_steps=self.env_steps,
-            updates=dict(self.updates),
-            win_rates=self.log.rates(),
-            wall_s=time.perf_counter() - self._t0,
-            stopped_reason=self.stopped_reason,
+    def result(self) -> RunResult:
+        return self.book.result(
+            self.updates,
             episodes_by_worker=dict(self.episodes_by_worker),
             worker_nodes=dict(self.worker_nodes_seen),
             learner_placement={k: dict(v) for k, v in self.learner_placement.items()},
-            events=list(self.events),
             policy_lag=self._lag_stats(),
             learner_time=dict(self.learner_time),
             worker_time=dict(self.worker_time),
             samples_per_insert=dict(self.spi_final),
-            history=list(self.log.history),
+            segments={t: dict(c) for t, c in self.segments.counts.items()},
         )

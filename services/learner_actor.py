@@ -1,14 +1,21 @@
-"""A learner actor: one team's MADDPG or MASAC learner, fed by the replay shards with prefetching.
+"""A learner actor: one team's learner, fed by the replay shards or by trajectory segments.
 
-``train(n, env_steps)`` runs ``n`` gradient updates and publishes the actors' weights once,
-as a new version (one ``ray.put``; workers fetch it by reference).  Sampling never stalls an
-update while data is flowing: ``prefetch`` sample requests per shard stay in flight, so the
-next batch is already on its way while the current one trains, and each update takes the
-batch of whichever shard answered first.
+Off-policy (MADDPG, MASAC): ``train(n, env_steps)`` runs ``n`` gradient updates and
+publishes the actors' weights once, as a new version (one ``ray.put``; workers fetch it by
+reference).  Sampling never stalls an update while data is flowing: ``prefetch`` sample
+requests per shard stay in flight, so the next batch is already on its way while the current
+one trains, and each update takes the batch of whichever shard answered first.
+
+On-policy (MAPPO, IPPO): ``learn_segments(segments, env_steps)`` fetches the segments the
+coordinator queued (references the rollout workers put in the object store), drops those
+collected with weights more than ``max_policy_lag`` versions behind its own and those lost
+with a dead worker, runs one PPO update on the rest and publishes the new weights (actors and
+value network: workers estimate values as they act) as the next version.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import deque
 from typing import Any
@@ -17,6 +24,8 @@ import numpy as np
 
 from agents.run_config import RunConfig
 from agents.teams import make_learner, team_seed, team_spec
+
+logger = logging.getLogger(__name__)
 
 
 class LearnerActor:
@@ -56,7 +65,7 @@ class LearnerActor:
         )
         if state is not None:
             self.learner.load_state_dict(state)
-        self.batch_size = cfg.batch_size
+        self.batch_size = getattr(cfg, "batch_size", 0)  # off-policy: replay batches
         self.prioritized = run.replay.prioritized
         self.shards = shards
         self.prefetch = run.distributed.prefetch
@@ -67,6 +76,15 @@ class LearnerActor:
         self.closed = False
         self.wait_s = 0.0
         self.update_s = 0.0
+        # Restored from a checkpoint (a resume, or a restart after this actor died): publish
+        # the restored weights at once as the next version, so that the workers act with the
+        # policy this learner holds (an on-policy learner drops the segments of any other).
+        self.published: list[Any] | None = None
+        if state is not None:
+            import ray
+
+            self.version += 1
+            self.published = [ray.put(self.learner.get_weights())]
 
     def _request(self, shard: int) -> None:
         ref = self.shards[shard].sample.remote(self.team, self.batch_size)
@@ -129,9 +147,13 @@ class LearnerActor:
         their replacements in ``shards``)."""
         import ray
 
+        from agents.offpolicy import OffPolicyLearner
+
+        learner = self.learner
+        assert isinstance(learner, OffPolicyLearner)
         if shards is not None:
             self.set_shards(shards)
-        self.learner.env_steps = env_steps
+        learner.env_steps = env_steps
         metrics: dict[str, float] = {}
         done = 0
         for _ in range(n_updates):
@@ -142,15 +164,15 @@ class LearnerActor:
                 self.closed = True
                 break
             t0 = time.perf_counter()
-            metrics = self.learner.update(sample)  # TrainingDiverged reaches the coordinator
+            metrics = learner.update(sample)  # TrainingDiverged reaches the coordinator
             self.update_s += time.perf_counter() - t0
             done += 1
-            td = self.learner.last_td_errors
+            td = learner.last_td_errors
             if self.prioritized and td is not None:
                 self.shards[shard].update_priorities.remote(sample["indices"], td + 1e-6)
         out: dict[str, Any] = {
             "team": self.team,
-            "updates": self.learner.updates,
+            "updates": learner.updates,
             "done": done,
             "metrics": metrics,
             "wait_s": self.wait_s,
@@ -161,7 +183,63 @@ class LearnerActor:
         if done:
             self.version += 1
             out["version"] = self.version
-            out["weights"] = [ray.put(self.learner.get_weights())]
+            out["weights"] = [ray.put(learner.get_weights())]
+        if include_state:
+            out["state"] = self.state_dict()
+        return out
+
+    def learn_segments(
+        self, segments: list[tuple[int, list[Any]]], env_steps: int, include_state: bool = False
+    ) -> dict[str, Any]:
+        """One update on the queued segments ``(version, [ref])`` (none: only the state, for
+        a checkpoint), then one new weight version."""
+        import ray
+
+        from agents.ppo import PPOLearner
+
+        learner = self.learner
+        assert isinstance(learner, PPOLearner)
+        learner.env_steps = env_steps
+        fresh, lags, stale, lost = [], [], 0, 0
+        t0 = time.perf_counter()
+        for version, refs in segments:
+            lag = self.version - int(version)
+            if lag > learner.config.max_policy_lag:
+                stale += 1
+                continue
+            try:
+                fresh.append(ray.get(refs[0]))
+            except (ray.exceptions.ObjectLostError, ray.exceptions.RayActorError) as exc:
+                # The worker that owned it died before we fetched it: the data is gone (the
+                # coordinator replaces the worker); the update goes on without it.
+                logger.info("team %s: segment of version %s lost (%s)", self.team, version, exc)
+                lost += 1
+                continue
+            lags.append(lag)
+        self.wait_s += time.perf_counter() - t0
+        metrics: dict[str, float] = {}
+        if fresh:
+            t0 = time.perf_counter()
+            metrics = learner.learn(fresh)  # TrainingDiverged reaches the coordinator
+            self.update_s += time.perf_counter() - t0
+        out: dict[str, Any] = {
+            "team": self.team,
+            "updates": learner.updates,
+            "done": int(bool(fresh)),
+            "metrics": metrics,
+            "wait_s": self.wait_s,
+            "update_s": self.update_s,
+            "closed": False,
+            "dead_shards": [],
+            "consumed": len(fresh),
+            "stale": stale,
+            "lost": lost,
+            "lags": lags,
+        }
+        if fresh:
+            self.version += 1
+            out["version"] = self.version
+            out["weights"] = [ray.put(learner.get_weights())]
         if include_state:
             out["state"] = self.state_dict()
         return out
@@ -178,6 +256,8 @@ class LearnerActor:
         return {
             "node_id": ray.get_runtime_context().get_node_id(),
             "pid": os.getpid(),
+            "version": self.version,
+            "published": self.published,  # the restored weights' reference, if restored
             "gpu_ids": _gpu_ids(),
             "device": str(self.learner.device),
             "note": "; ".join(n for n in (self.device_note, self.learner.precision_note) if n)

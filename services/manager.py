@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
-from agents.run_config import FrozenTeam, RunConfig
+from agents.run_config import LEARNING_KINDS, FrozenTeam, RunConfig
 from envs.config import ScenarioConfig
 from services.coordinator import THROUGHPUT_COLUMNS, cpus_needed, placeable_workers
 from services.crossplay import CrossplayCreate
@@ -697,7 +697,7 @@ class RunManager:
             raise InvalidInput((*at, "run_id"), f"run {spec.run_id!r} not found")
         run = RunConfig.model_validate(row["config"])
         team_cfg = run.team(spec.team)
-        if team_cfg.kind not in ("maddpg", "masac"):
+        if team_cfg.kind not in LEARNING_KINDS:
             raise InvalidInput(
                 (*at, "team"),
                 f"run {spec.run_id}'s {spec.team} team did not learn ({team_cfg.kind}); "

@@ -92,10 +92,10 @@ def checkpoint_policy(path: Path, team: str, scenario: ScenarioConfig) -> Any:
 
 def run_team_policy(run: RunConfig, team: str, checkpoint: Path) -> Any:
     """What played ``team`` in ``run`` as of ``checkpoint``: its learner, rung or frozen team."""
-    from agents.run_config import MADDPGTeam, MASACTeam
+    from agents.run_config import LEARNING_KINDS
 
     cfg = run.team(team)
-    if isinstance(cfg, (MADDPGTeam, MASACTeam)):
+    if cfg.kind in LEARNING_KINDS:
         return checkpoint_policy(checkpoint, team, run.scenario)
     if isinstance(cfg, ScriptedTeam):
         return scripted_policy(cfg)

@@ -77,16 +77,17 @@ class RateLimiter:
 
 
 def team_rates(run: object) -> dict[str, TeamRate]:
-    """The rate of every learning team of a ``RunConfig``."""
-    from agents.run_config import LEARNING_KINDS, RunConfig
+    """The rate of every team of a ``RunConfig`` that learns from the replay (on-policy
+    teams learn from segments and hold no ratio)."""
+    from agents.run_config import MADDPGTeam, MASACTeam, RunConfig
 
     assert isinstance(run, RunConfig)
     rates = {}
     for team in ("red", "blue"):
         tc = run.team(team)
-        if tc.kind not in LEARNING_KINDS:
+        if not isinstance(tc, MADDPGTeam | MASACTeam):
             continue
-        lc = tc.config  # type: ignore[union-attr]
+        lc = tc.config
         spi = lc.batch_size * lc.updates_per_round / lc.update_every
         # Two learning rounds: the learner never runs more than that ahead of its data (a
         # burst of updates on a little data is what the single-process trainer never does),

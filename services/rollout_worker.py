@@ -5,19 +5,25 @@ The coordinator calls ``rollout(weights, env_steps)`` over and over.  Each call
 1. takes any newer weights: ``weights[team] = (version, [ref])`` names the learner's latest
    ``ray.put`` of its actors (the ref travels inside a list, so Ray passes the reference and
    the worker fetches the object only when the version is new to it);
-2. steps its battles ``steps_per_call`` times with exploration;
+2. steps its battles ``RunConfig.call_steps`` times with exploration: ``steps_per_call``,
+   or with an on-policy team exactly one trajectory segment (``segment_steps``), so that a
+   segment is played by one weight version;
 3. sends the completed joint transitions as one chunk to its replay shard (waiting there while
-   the learners are behind the samples-per-insert ratio);
-4. returns the finished episodes, the steps taken and the weight versions it acted with.
+   the learners are behind the samples-per-insert ratio), for off-policy teams;
+4. puts each on-policy team's finished segment into the object store;
+5. returns the finished episodes, the steps taken, the weight versions it acted with and the
+   segments' references with their versions.
 
-A worker that dies loses its in-flight call: at most one chunk, and the battles it was in the
-middle of (never a reported episode).  A worker whose replay shard died reports
-``replay_died`` (that chunk is lost with the shard, its episodes still count) and gets the
-replacement shard with its next call.
+A worker that dies loses its in-flight call: at most one chunk or segment, and the battles
+it was in the middle of (never a reported episode); a segment it put and no learner fetched
+yet is lost with it (the object store frees what a dead worker owned).  A worker whose
+replay shard died reports ``replay_died`` (that chunk is lost with the shard, its episodes
+still count) and gets the replacement shard with its next call.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from typing import Any
@@ -56,6 +62,8 @@ class RolloutWorker:
             run.n_battles,
             reset_rng=np.random.default_rng([run.seed, 1, worker_id]),
             act_rng=np.random.default_rng([run.seed, 2, worker_id]),
+            record_transitions=bool(run.teams_learning_from("replay")),
+            segment_steps=run.segment_steps,
         )
         self.versions = {t: 0 for t in TEAMS}
 
@@ -93,29 +101,43 @@ class RolloutWorker:
                 c.learner.env_steps = env_steps
             c.follow_run(env_steps)
         t0 = time.perf_counter()
+        before = dict(self.runner.seconds)
         chunks, episodes = [], []
-        for _ in range(self.run.distributed.steps_per_call):
+        steps = self.run.call_steps
+        for _ in range(steps):
             transitions, finished = self.runner.step(explore=True)
             if transitions is not None:
                 chunks.append(transitions)
             episodes.extend(finished)
         step_s = time.perf_counter() - t0
+        parts = {f"{k}_s": v - before[k] for k, v in self.runner.seconds.items()}
+        t_put = time.perf_counter()
+        segments: dict[str, list[tuple[int, list[Any]]]] = {}
+        for seg in self.runner.take_segments():
+            version = self.versions[seg.team]
+            ref = ray.put(dataclasses.replace(seg, version=version))
+            segments.setdefault(seg.team, []).append((version, [ref]))
+        parts["transfer_s"] = time.perf_counter() - t_put
         sent, replay_died = 0, False
-        if chunks:
+        t_insert = time.perf_counter()
+        if chunks and self.replay is not None:
             chunk = _concat(chunks)
             try:
                 if ray.get(self.replay.insert.remote(chunk)):
                     sent = len(chunk["obs"])
             except ray.exceptions.RayActorError:
                 replay_died = True  # the chunk is lost with the shard; episodes still count
+        parts["transfer_s"] += time.perf_counter() - t_insert
         return {
             "worker": self.worker_id,
             "episodes": episodes,
-            "steps": self.run.distributed.steps_per_call * self.run.n_battles,
+            "steps": steps * self.run.n_battles,
+            "segments": segments,
             "transitions": sent,
             "replay_died": replay_died,
             "versions": dict(self.versions),
             "step_s": step_s,
             "call_s": time.perf_counter() - t0,
+            "seconds": parts,  # of step_s: inference, scripted, simulation; transfer after it
             "reported_at": time.time(),  # wall clock: when these episodes left the worker
         }

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator, model_validator
 
-from agents.run_config import RunConfig
+from agents.run_config import PRESETS, RunConfig, preset
 from envs.validation import FrozenModel
 from services.crossplay import CrossplayCreate
 from services.policies import EvaluationCreate
@@ -20,12 +20,37 @@ EvalState = Literal["running", "succeeded", "failed"]
 
 
 class RunCreate(FrozenModel):
-    config: RunConfig = Field(..., description="The run: scenario, teams, budget, Ray layout")
+    """A run to start: its whole ``config``, or the name of a ``preset`` (one of the two)."""
+
+    config: RunConfig | None = Field(
+        None, description="The run: scenario, teams, budget, Ray layout"
+    )
+    preset: str | None = Field(
+        None,
+        description=f"A named run configuration instead of config: one of {sorted(PRESETS)}",
+    )
     submission_id: str | None = Field(
         None,
         pattern=r"^[A-Za-z0-9._:-]{1,100}$",
         description="Client key: submitting the same key again returns the first run",
     )
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, name: str | None) -> str | None:
+        if name is not None and name not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+        return name
+
+    @model_validator(mode="after")
+    def _one_of(self) -> RunCreate:
+        if (self.config is None) == (self.preset is None):
+            raise ValueError("give exactly one of config (a RunConfig) and preset (a name)")
+        return self
+
+    def run_config(self) -> RunConfig:
+        """The run to start: the config given, or the named preset's."""
+        return self.config if self.config is not None else preset(str(self.preset))
 
 
 class ScaleRequest(FrozenModel):

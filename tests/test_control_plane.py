@@ -50,7 +50,7 @@ def test_health_openapi_and_database(server):
     spec = server.get("/openapi.json").json()
     # The request body embeds the trainer's RunConfig: the API schema is the trainer's schema.
     create = spec["components"]["schemas"]["RunCreate"]["properties"]["config"]
-    assert create["$ref"].endswith("/RunConfig")
+    assert any(c.get("$ref", "").endswith("/RunConfig") for c in create["anyOf"])
     assert "distributed" in spec["components"]["schemas"]["RunConfig"]["properties"]
 
 

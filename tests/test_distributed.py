@@ -255,3 +255,126 @@ def test_a_worker_plays_the_scripted_curriculum_at_the_runs_steps():
         out = worker.rollout({}, env_steps)
         assert out["transitions"] > 0
         assert worker.teams["blue"].policy.strength == pytest.approx(ramp.strength_at(env_steps))
+
+
+# -- the on-policy path: segments from the workers, each consumed once -------------------------
+
+PPO_SMALL = dict(hidden=(16, 16), segment_steps=10, epochs=2, minibatches=2)
+
+
+def ppo_run(**kw) -> RunConfig:
+    from agents.ppo_config import MAPPOConfig
+    from agents.run_config import MAPPOTeam
+
+    return small_run(
+        **{
+            "red": MAPPOTeam(config=MAPPOConfig(**PPO_SMALL)),
+            "blue": ScriptedTeam(name="greedy"),
+            **kw,
+        }
+    )
+
+
+def segments_add_up(result, coordinator):
+    """Every segment a worker made was consumed, dropped as stale, lost, or is still queued."""
+    for team, c in result.segments.items():
+        left = coordinator.segments.pending(team)
+        assert c["made"] == c["consumed"] + c["stale"] + c["lost"] + left, (team, c, left)
+        assert c["consumed"] > 0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_an_on_policy_run_consumes_each_segment_once(tmp_path, workers):
+    run = ppo_run(distributed={"workers": workers}, checkpoint_every=60)
+    coordinator = RunCoordinator(run, tmp_path)
+    result = coordinator.run()
+    exact_count(result, run, tmp_path)
+    segments_add_up(result, coordinator)
+    c = result.segments["red"]
+    assert c["stale"] == 0 and c["lost"] == 0
+    # One update per learner call, on all the segments queued when it started.
+    assert 0 < result.updates["red"] <= c["consumed"]
+    assert result.policy_lag["max"] <= run.red.config.max_policy_lag
+    assert result.samples_per_insert == {}  # no replay at all in a pure on-policy run
+    assert not coordinator.shards
+    for name in ("config.json", "metrics.csv", "throughput.csv", "summary.json", "win_rate.png"):
+        assert (tmp_path / name).exists(), name
+    assert {"value_loss", "approx_kl", "entropy"} <= set(coordinator.last_metrics["red"])
+    saved = checkpoint.load(tmp_path / "checkpoints" / f"ckpt-{run.episodes:08d}.pt")
+    assert saved["teams"]["red"]["algorithm"] == "mappo"
+    assert saved["teams"]["red"]["updates"] == result.updates["red"]
+
+
+def test_mappo_red_against_maddpg_blue_in_one_run(tmp_path):
+    run = ppo_run(blue=MADDPGTeam(config=MADDPGConfig(**SMALL)))
+    coordinator = RunCoordinator(run, tmp_path)
+    result = coordinator.run()
+    exact_count(result, run, tmp_path)
+    segments_add_up(result, coordinator)
+    assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    assert set(result.samples_per_insert) == {"blue"}  # only the off-policy team has a replay
+    assert result.samples_per_insert["blue"]["held"] == pytest.approx(
+        result.samples_per_insert["blue"]["target"], rel=0.3
+    )
+
+
+def test_on_policy_scaling_and_a_killed_worker_keep_the_count_exact(tmp_path):
+    run = ppo_run(episodes=400, distributed={"worker_cpus": 0.25})
+    coordinator = RunCoordinator(run, tmp_path)
+    with in_background(coordinator) as (thread, box):
+        wait_for(lambda: coordinator.log.episodes >= 40)
+        coordinator.scale(3)
+        wait_for(lambda: len(coordinator.worker_pids()) == 3)
+        wait_for(lambda: coordinator.log.episodes >= 120)
+        victim, pid = max(coordinator.worker_pids().items())
+        os.kill(pid, signal.SIGKILL)
+        wait_for(lambda: any(f"worker {victim} died" in e for e in coordinator.events))
+        wait_for(lambda: len(coordinator.worker_pids()) == 3)  # replaced
+        wait_for(lambda: coordinator.log.episodes >= 250)
+        coordinator.scale(1)
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path)
+    segments_add_up(result, coordinator)
+    assert len(result.episodes_by_worker) >= 4
+    assert any("retired" in e for e in result.events)
+    assert result.stopped_reason is None
+
+
+def test_a_killed_on_policy_learner_restarts_from_the_last_checkpoint(tmp_path):
+    run = ppo_run(episodes=300, checkpoint_every=60)
+    coordinator = RunCoordinator(run, tmp_path)
+    ckpts = tmp_path / "checkpoints"
+    with in_background(coordinator) as (thread, box):
+        wait_for(lambda: ckpts.exists() and any(ckpts.glob("ckpt-*.pt")))
+        first = sorted(ckpts.glob("ckpt-*.pt"))[0]
+        saved_updates = checkpoint.load(first)["teams"]["red"]["updates"]
+        os.kill(coordinator.learner_pids["red"], signal.SIGKILL)
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path)
+    segments_add_up(result, coordinator)
+    died = [e for e in result.events if e.startswith("learner red died")]
+    assert died and "restarted from the last checkpoint" in died[0]
+    assert result.updates["red"] > saved_updates
+    assert result.stopped_reason is None
+
+
+def test_an_on_policy_run_stops_and_resumes_from_its_folder(tmp_path):
+    run = ppo_run(episodes=200, checkpoint_every=40)
+    coordinator = RunCoordinator(run, tmp_path)
+    with in_background(coordinator) as (thread, _):
+        wait_for(lambda: coordinator.log.episodes >= 90)
+        coordinator.stop()
+        thread.join(timeout=300)
+    latest = sorted((tmp_path / "checkpoints").glob("ckpt-*.pt"))[-1]
+    payload = checkpoint.load(latest)
+    assert 90 <= payload["episodes"] < 200
+    assert payload["teams"]["red"]["updates"] == coordinator.updates["red"]  # the final state
+    resumed = RunCoordinator(ppo_run(episodes=200, checkpoint_every=40), tmp_path)
+    resumed.restore(payload)
+    result = resumed.run()
+    assert result.episodes == 200
+    numbers = [int(r["episode"]) for r in rows(tmp_path / "metrics.csv")]
+    assert numbers == list(range(1, 201))
+    assert result.updates["red"] > payload["teams"]["red"]["updates"]

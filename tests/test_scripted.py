@@ -341,6 +341,25 @@ def test_heading_autopilot_turns_onto_the_commanded_offset_and_holds_it() -> Non
     assert abs(s.roll[0, 0]) < np.radians(5.0)  # rolled back out, wings nearly level
 
 
+def test_heading_commands_of_plus_and_minus_one_turn_opposite_ways() -> None:
+    """Regression: the autopilot wrapped the offset, so -180 deg read +180 and turned right."""
+    cfg = ScenarioConfig(n_red=1, n_blue=1, action_mode="heading")
+    turned = {}
+    for u in (-1.0, -0.99, 0.99, 1.0):
+        s = core.build_state(
+            cfg, np.array([[[0.0, -900.0], [0.0, 900.0]]]), np.radians([[0.0, 180.0]])
+        )
+        a = np.zeros((1, 2, 3))
+        a[..., 2] = -1.0
+        a[0, 0, 0] = u
+        for _ in range(4):
+            s, _ = core.step(s, a, cfg, autoreset=False)
+        turned[u] = float(np.degrees(s.heading[0, 0]))
+    assert turned[-1.0] < -10.0 and turned[1.0] > 10.0  # left and right
+    assert turned[-1.0] == pytest.approx(-turned[1.0], abs=1e-9)
+    assert turned[-1.0] == pytest.approx(turned[-0.99], abs=1.0)
+
+
 def test_scripted_rungs_fly_the_same_under_either_action_mode() -> None:
     heading = CFG.model_copy(update={"action_mode": "heading"})
     for rung in ("greedy", "tactical"):

@@ -314,3 +314,83 @@ def test_teachers_label_the_states_their_team_meets_and_a_taught_run_resumes_exa
     again = resumed.train()
     a = [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in straight.history]
     assert a == [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in again.history]
+
+
+# -- on-policy teams (MAPPO, IPPO) in the single-process trainer -------------------------------
+
+
+def ppo_run(**kw) -> RunConfig:
+    from agents.ppo_config import MAPPOConfig
+    from agents.run_config import MAPPOTeam
+
+    mappo = MAPPOTeam(config=MAPPOConfig(hidden=(16, 16), segment_steps=7, epochs=2))
+    return small_run(**{"red": mappo, "episodes": 40, "checkpoint_every": 10, **kw})
+
+
+def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_path):
+    run = ppo_run()
+    straight = LocalTrainer(run, tmp_path / "a")
+    result = straight.train()
+    assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    first = LocalTrainer(run, tmp_path / "b")
+    first.train(stop_at=10)
+    assert 0 < first.runner.recorders["red"].recorded < 7  # a segment is in progress
+    payload = checkpoint.load(sorted((tmp_path / "b" / "checkpoints").glob("ckpt-*.pt"))[0])
+    resumed = LocalTrainer(run, tmp_path / "c")
+    resumed.restore(payload)
+    again = resumed.train()
+    a = [(r.episode, r.red_return, r.red_critic_loss, r.blue_critic_loss) for r in result.history]
+    b = [(r.episode, r.red_return, r.red_critic_loss, r.blue_critic_loss) for r in again.history]
+    assert a == b
+    assert all(
+        torch.equal(x, y)
+        for x, y in zip(weights(straight, "red"), weights(resumed, "red"), strict=True)
+    )
+
+
+def test_ippo_self_play_and_a_frozen_mappo_team(tmp_path):
+    from agents.ppo_config import IPPOConfig
+    from agents.run_config import IPPOTeam
+
+    ippo = IPPOTeam(config=IPPOConfig(hidden=(16, 16), segment_steps=7, epochs=1))
+    result = LocalTrainer(ppo_run(red=ippo, blue=ippo, episodes=16), tmp_path / "ippo").train()
+    assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    LocalTrainer(ppo_run(episodes=16, checkpoint_every=0), tmp_path / "src").train()
+    ckpt = tmp_path / "src" / "checkpoints" / "ckpt-00000016.pt"
+    trainer = LocalTrainer(
+        small_run(red=FrozenTeam(checkpoint=str(ckpt)), episodes=8, checkpoint_every=0),
+        tmp_path / "frozen",
+    )
+    frozen = trainer.teams["red"].actor
+    assert frozen is not None and frozen.config.algorithm == "mappo"
+    before = [p.detach().clone() for p in frozen.actor.parameters()]
+    trainer.train()
+    assert all(torch.equal(a, b) for a, b in zip(before, frozen.actor.parameters(), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("red", "extra", "message"),
+    [
+        ({"kind": "mappo", "config": {"epochs": 0}}, {}, r"epochs.*between 1 and 100"),
+        ({"kind": "mappo", "config": {"clip_ratio": -1}}, {}, r"clip_ratio"),
+        ({"kind": "mappo", "config": {"lr": 0.1}}, {}, r"(?s)lr.*Extra inputs"),
+        ({"kind": "ippo", "config": {"value_input": "state"}}, {}, r"(?s)value_input.*Extra"),
+        ({"kind": "mappo", "config": {"value_input": "global"}}, {}, r"value_input"),
+        (
+            {"kind": "mappo", "config": {"segment_steps": 100}},
+            {"episodes": 10, "n_battles": 16, "scenario": {"max_steps": 50}},
+            r"segment_steps=100 does not fit the episode budget.*at least 32 episodes.*"
+            r"at most 49",
+        ),
+        (
+            {"kind": "mappo", "config": {"segment_steps": 8}},
+            {"blue": {"kind": "mappo", "config": {"segment_steps": 16}}},
+            r"segment_steps must be equal.*8 and 16",
+        ),
+    ],
+)
+def test_bad_on_policy_fields_are_refused_with_the_field_named(red, extra, message):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=message):
+        RunConfig.model_validate({"red": red, **extra})

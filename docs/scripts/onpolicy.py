@@ -1,0 +1,214 @@
+"""MAPPO against the scripted ladder: train, evaluate on held-out battles, draw time to strength.
+
+    python docs/scripts/onpolicy.py train --preset mappo-vs-greedy --seeds 0 1 2
+    python docs/scripts/onpolicy.py evaluate runs/onpolicy/mappo-vs-greedy-s0 --battles 1000
+    python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
+    python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
+
+``train`` runs a preset through the Ray pipeline, exactly as ``swarm train --preset`` does
+(one run per seed, ``runs/onpolicy/<preset>-s<seed>``; ``--local`` for the single-process
+trainer).  ``evaluate`` plays a run's final red team, with greedy actions, against each
+scripted rung on ``--battles`` held-out battles per side (both sides, the mirror for blue;
+evaluation seeds from 9000 on, which no training run uses), and the rung against itself on
+the same battles as the baseline; one JSON line per pairing goes to
+``docs/figures/onpolicy-evaluation.jsonl``.  ``curve`` evaluates every checkpoint of the
+given runs against greedy (fewer battles, one seed) with the wall-clock time the run had
+trained when it wrote it (``wall_s`` in the checkpoint); ``figure`` draws those curves, one
+colour per algorithm, one line per training seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from agents import checkpoint  # noqa: E402
+from agents.evaluate import LearnerPolicy, evaluate  # noqa: E402
+from agents.run_config import RunConfig, preset  # noqa: E402
+from agents.teams import load_frozen, team_spec  # noqa: E402
+from envs.scripted import make_policy  # noqa: E402
+
+FIGURES = ROOT / "docs" / "figures"
+EVAL_SEED = 9000  # held out: training runs draw their battles from the run seed's streams
+RUNGS = ("random", "greedy", "tactical")
+
+
+def train(preset_name: str, seed: int, out: Path, *, local: bool, episodes: int | None) -> Path:
+    values = preset(preset_name).model_dump(mode="json")
+    values["seed"] = seed
+    values["name"] = f"{preset_name}-s{seed}"
+    if episodes is not None:
+        values["episodes"] = episodes
+    run = RunConfig.model_validate(values)
+    folder = out / run.name
+    if local:
+        from agents.trainer import LocalTrainer
+
+        result = LocalTrainer(run, folder).train()
+    else:
+        from services.coordinator import RunCoordinator
+
+        result = RunCoordinator(run, folder).run()
+    print(
+        f"{run.name}: {result.episodes} episodes, {result.env_steps} steps in "
+        f"{result.wall_s:.0f} s; last {run.metrics_window}: {result.win_rates}",
+        flush=True,
+    )
+    return folder
+
+
+def checkpoints(run_dir: Path) -> list[Path]:
+    return sorted((run_dir / "checkpoints").glob("ckpt-*.pt"))
+
+
+def team_policy(path: Path, team: str = "red") -> tuple[LearnerPolicy, RunConfig, dict[str, Any]]:
+    from agents.run_config import FrozenTeam
+
+    payload = checkpoint.load(path)
+    run = RunConfig.model_validate_json(payload["run_config"])
+    learner = load_frozen(
+        FrozenTeam(checkpoint=str(path), team=team),  # type: ignore[arg-type]
+        team_spec(run.scenario, team),
+        device="cpu",
+    )
+    meta = {
+        "episode": int(payload["episodes"]),
+        "env_steps": int(payload["env_steps"]),
+        "wall_s": float(payload.get("wall_s", float("nan"))),
+    }
+    return LearnerPolicy(learner), run, meta
+
+
+def evaluate_run(run_dir: Path, battles: int, seeds: int, rungs: tuple[str, ...]) -> Iterator[dict]:
+    """The run's final red team against each rung on held-out battles, both sides."""
+    path = checkpoints(run_dir)[-1]
+    policy, run, meta = team_policy(path)
+    eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
+    per_seed = max(1, battles // seeds)
+    for rung in rungs:
+        ev = evaluate(policy, make_policy(rung), run.scenario, per_seed, eval_seeds)
+        base = evaluate(make_policy(rung), make_policy(rung), run.scenario, per_seed, eval_seeds)
+        yield {
+            "run": run.name,
+            "checkpoint": path.name,
+            "algorithm": run.red.kind,
+            "opponent": rung,
+            "seed": run.seed,
+            "eval_seeds": list(eval_seeds),
+            **meta,
+            "result": ev.as_dict(),
+            "rung_against_itself": base.as_dict(),
+        }
+
+
+def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
+    """Every checkpoint's red team against greedy, with the run's training time then."""
+    for path in checkpoints(run_dir):
+        policy, run, meta = team_policy(path)
+        ev = evaluate(policy, make_policy("greedy"), run.scenario, battles, (EVAL_SEED + 100,))
+        total = ev.total
+        yield {
+            "run": run.name,
+            "algorithm": run.red.kind,
+            "seed": run.seed,
+            **meta,
+            "battles": total.episodes,
+            "win_rate": total.win_rate,
+            "loss_rate": total.losses / max(total.episodes, 1),
+        }
+
+
+def figure(points: list[dict], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"mappo": "tab:red", "maddpg": "tab:blue", "masac": "tab:green", "ippo": "tab:orange"}
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    runs: dict[str, list[dict]] = {}
+    for p in points:
+        runs.setdefault(p["run"], []).append(p)
+    labelled: set[str] = set()
+    for _run, pts in sorted(runs.items()):
+        pts.sort(key=lambda p: p["wall_s"])
+        algo = pts[0]["algorithm"]
+        ax.plot(
+            [p["wall_s"] / 60 for p in pts],
+            [100 * p["win_rate"] for p in pts],
+            color=colours.get(algo, "grey"),
+            marker=".",
+            alpha=0.8,
+            label=None if algo in labelled else algo,
+        )
+        labelled.add(algo)
+    ax.axhline(60, color="black", ls=":", lw=1, label="target: 60% wins")
+    ax.set_xlabel("wall-clock training time (min)")
+    ax.set_ylabel("win rate against greedy, held-out battles (%)")
+    ax.set_title("Time to strength: 5 vs 5 against greedy, greedy actions, both sides")
+    ax.set_ylim(0, 100)
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _append(path: Path, rows: Iterator[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            print(json.dumps(row), flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    t = sub.add_parser("train", help="train a preset for each seed")
+    t.add_argument("--preset", required=True)
+    t.add_argument("--seeds", type=int, nargs="+", default=[0])
+    t.add_argument("--out", type=Path, default=ROOT / "runs" / "onpolicy")
+    t.add_argument("--local", action="store_true", help="single-process trainer, no Ray")
+    t.add_argument("--episodes", type=int, default=None, help="override the preset's budget")
+    e = sub.add_parser("evaluate", help="final teams against the rungs, held-out battles")
+    e.add_argument("runs", type=Path, nargs="+")
+    e.add_argument("--battles", type=int, default=1000, help="battles per side and rung")
+    e.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
+    e.add_argument("--rungs", nargs="+", default=list(RUNGS), choices=RUNGS)
+    e.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
+    c = sub.add_parser("curve", help="every checkpoint against greedy, with its wall time")
+    c.add_argument("runs", type=Path, nargs="+")
+    c.add_argument("--battles", type=int, default=200, help="battles per side")
+    c.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
+    f = sub.add_parser("figure", help="draw the time-to-strength curves")
+    f.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
+    f.add_argument("--out", type=Path, default=FIGURES / "time-to-strength.png")
+    args = ap.parse_args(argv)
+    if args.what == "train":
+        for seed in args.seeds:
+            train(args.preset, seed, args.out, local=args.local, episodes=args.episodes)
+    elif args.what == "evaluate":
+        for run_dir in args.runs:
+            _append(args.jsonl, evaluate_run(run_dir, args.battles, args.seeds, tuple(args.rungs)))
+    elif args.what == "curve":
+        for run_dir in args.runs:
+            _append(args.jsonl, curve_points(run_dir, args.battles))
+    else:
+        points = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
+        print(figure(points, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
