@@ -294,7 +294,8 @@ class PPOLearner(TeamLearner):
     ) -> dict[str, float]:
         c = self.config
         ids = data["ids"][idx]
-        head = self.actor.forward_ids(data["obs"][idx], ids)
+        with self._autocast():  # the distribution and the losses stay float32
+            head = self.actor.forward_ids(data["obs"][idx], ids).float()
         logp = dist.log_prob(head, self.actor.log_std, data["raw"][idx])
         adv = data["advantage"][idx]
         if c.adv_norm and adv.numel() > 1:
@@ -305,7 +306,8 @@ class PPOLearner(TeamLearner):
         metrics["actor_grad_norm"] = self._step(
             policy_loss - c.entropy_coef * entropy, self.actor_opt, self.actor, "actor"
         )
-        v = self.critic.forward_ids(data["value_in"][idx], ids)
+        with self._autocast():
+            v = self.critic.forward_ids(data["value_in"][idx], ids).float()
         value_loss, value_metrics = ppo_value_loss(v, old_value[idx], target[idx], c.value_clip)
         metrics.update(value_metrics)
         metrics["critic_grad_norm"] = self._step(value_loss, self.critic_opt, self.critic, "value")

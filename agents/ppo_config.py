@@ -19,7 +19,10 @@ Names mean one thing each:
   * ``team_reward`` is the share of each UAV's reward replaced by its team's mean reward
     (OpenAI Five's "team spirit"): 0 keeps the simulator's per-UAV rewards, 1 gives every
     UAV of the team the same reward.
-See ``docs/agents.md`` ("On-policy learners: MAPPO and IPPO").
+The defaults are the recipe measured in ``docs/agents.md`` ("On-policy learners: MAPPO and
+IPPO"): 2x64 ReLU networks (MAPPO's reference width) and two epochs of four minibatches,
+which on a 2-core CPU trained stronger teams per minute than 2x128 tanh networks with four
+epochs, because they consume 3.5 times the data in the same time.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ class PPOConfig(FrozenModel):
         0.2, gt=0.0, le=10.0, description="PPO clip: the ratio is kept within 1 +/- this"
     )
     value_clip: float = Field(
-        0.2,
+        0.0,
         ge=0.0,
         le=100.0,
         description=(
@@ -68,15 +71,15 @@ class PPOConfig(FrozenModel):
     entropy_coef: float = Field(
         0.01, ge=0.0, le=10.0, description="Weight of the entropy bonus in the actor loss"
     )
-    epochs: int = Field(4, ge=1, le=100, description="Passes over each segment")
+    epochs: int = Field(2, ge=1, le=100, description="Passes over each segment")
     minibatches: int = Field(4, ge=1, le=1024, description="Gradient steps per pass")
     grad_clip: float = Field(
         0.5, ge=0.0, le=1e6, description="Max gradient norm of each network (0 disables)"
     )
     hidden: tuple[int, ...] = Field(
-        (128, 128), min_length=1, max_length=8, description="Hidden layer widths"
+        (64, 64), min_length=1, max_length=8, description="Hidden layer widths"
     )
-    activation: Activation = Field("tanh", description="Hidden activation: 'tanh' or 'relu'")
+    activation: Activation = Field("relu", description="Hidden activation: 'relu' or 'tanh'")
     share_parameters: bool = Field(
         True, description="One actor and one value network for the team, with an agent-id input"
     )
@@ -105,6 +108,14 @@ class PPOConfig(FrozenModel):
     )
     init_log_std: float = Field(
         -0.5, ge=-5.0, le=2.0, description="Initial log std of the turn and thrust Gaussians"
+    )
+    precision: Literal["float32", "bfloat16"] = Field(
+        "float32",
+        description=(
+            "Matmul precision of the update: 'bfloat16' runs the networks' forward passes "
+            "under torch autocast (weights, optimiser state, the distribution, the losses and "
+            "acting stay float32). Fast on GPUs and on CPUs with AMX or AVX512-BF16"
+        ),
     )
     max_policy_lag: int = Field(
         4,

@@ -268,15 +268,18 @@ def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
 
 
 # The on-policy recipe of docs/agents.md ("On-policy learners"): MAPPO with a centralized value
-# on the global state, 256 battles per segment of 32 steps (8192 battle-steps per update), the
-# heading autopilot and nearest-first observation slots.  Its budget is episodes, as for
-# every run: MAPPO_EPISODES is what one rollout worker and one learner on a 2-core machine
-# train in about 25 minutes (benchmarks/RESULTS.md).
+# on the global state, 2x64 ReLU networks, 256 battles per segment of 32 steps (8192
+# battle-steps per update, two epochs of four minibatches), the heading autopilot and
+# nearest-first observation slots.  Its budget is episodes, as for every run: MAPPO_EPISODES
+# is what one rollout worker and one learner on a 2-core machine train in well under 30
+# minutes (benchmarks/RESULTS.md).
 MAPPO_RECIPE = {
     "actor_lr": 5e-4,
     "critic_lr": 5e-4,
     "entropy_coef": 0.01,
-    "epochs": 4,
+    "hidden": (64, 64),
+    "activation": "relu",
+    "epochs": 2,
     "minibatches": 4,
     "segment_steps": 32,
     "value_clip": 0.0,

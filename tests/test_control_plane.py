@@ -401,3 +401,56 @@ def test_restart_loses_nothing(server, trained, tmp_path):
     logs = log_texts(server, across["id"])
     assert any("resumed from the checkpoint" in t for t in logs), logs
     assert swarm(["watch", across["id"], "--server", server.url]) == 0
+
+
+def test_presets_and_an_on_policy_run_through_the_api(server):
+    presets = server.get("/presets").json()
+    assert {"mappo-vs-greedy", "mappo-selfplay", "mappo-vs-tactical", "paper-maddpg"} <= set(
+        presets
+    )
+    assert presets["mappo-vs-greedy"]["red"]["kind"] == "mappo"
+    assert presets["mappo-vs-greedy"]["blue"]["name"] == "greedy"
+    unknown = server.post("/runs", json={"preset": "mappo-vs-nobody"})
+    assert unknown.status_code == 422
+    assert "preset must be one of" in detail_text(unknown) and "mappo-vs-greedy" in detail_text(
+        unknown
+    )
+    both = server.post("/runs", json={"preset": "mappo-vs-greedy", "config": small_run()})
+    assert both.status_code == 422 and "exactly one of config" in detail_text(both)
+    bad = small_run(red={"kind": "mappo", "config": {"segment_steps": 0}})
+    refused = server.post("/runs", json={"config": bad})
+    assert refused.status_code == 422 and "segment_steps" in detail_text(refused)
+
+    # A MAPPO team against a MADDPG team, through the control plane to its end.
+    mappo = {"kind": "mappo", "config": {"hidden": [16, 16], "segment_steps": 10, "epochs": 2}}
+    run = server.submit(small_run(name="on-policy", red=mappo, episodes=120))
+    done = server.wait_for(run["id"], lambda r: r["state"] in ("succeeded", "failed"), 300)
+    assert done["state"] == "succeeded", done
+    assert done["progress"]["updates"]["red"] > 0 and done["progress"]["updates"]["blue"] > 0
+    rows = server.get(f"/runs/{run['id']}/metrics", params={"name": "red_critic_loss"}).json()
+    values = [v for v in rows["episodes"]["red_critic_loss"] if v is not None and v == v]
+    assert values and all(v >= 0 for v in values)  # the value loss of the PPO updates
+    ev = server.post(
+        "/evaluations",
+        json={
+            "policy_a": {"kind": "checkpoint", "run_id": run["id"], "team": "red"},
+            "policy_b": {"kind": "scripted", "name": "greedy"},
+            "episodes": 10,
+        },
+    )
+    assert ev.status_code == 202, ev.text
+    deadline = time.monotonic() + 180
+    while (got := server.get(f"/evaluations/{ev.json()['id']}").json())["state"] == "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.5)
+    assert got["state"] == "succeeded", got
+    assert got["result"]["total"]["episodes"] == 20
+
+    # A preset by name: the stored run is the preset's config; stopped at once.
+    named = server.post("/runs", json={"preset": "mappo-vs-greedy", "submission_id": "preset-1"})
+    assert named.status_code == 201, named.text
+    assert named.json()["config"]["red"]["kind"] == "mappo"
+    assert named.json()["config"]["name"] == "mappo-vs-greedy"
+    stopped = server.post(f"/runs/{named.json()['id']}/stop")
+    assert stopped.status_code == 202
+    server.wait_for(named.json()["id"], lambda r: r["state"] in ("stopped", "succeeded"), 300)

@@ -18,7 +18,7 @@ from agents.segments import ActStep, Segment, SegmentRecorder, gae, team_rewards
 
 N, OBS, S = 3, 12, 20
 SPEC = TeamSpec("red", 0, N, 3, OBS, S)
-SMALL = dict(hidden=(16, 16))
+SMALL = dict(hidden=(16, 16), epochs=4)
 
 
 def heads(shape, seed=0):
@@ -258,7 +258,7 @@ def test_updates_move_the_policy_to_the_actions_that_pay(make):
 
 
 def test_the_first_minibatch_of_fresh_data_has_ratio_one():
-    learner = MAPPO(MAPPOConfig(epochs=1, minibatches=1, **SMALL), SPEC, device="cpu")
+    learner = MAPPO(MAPPOConfig(**{**SMALL, "epochs": 1, "minibatches": 1}), SPEC, device="cpu")
     rng = np.random.default_rng(3)
     learner.learn([bandit_segment(learner, rng)])  # the statistics now hold data
     m = learner.learn([bandit_segment(learner, rng)])

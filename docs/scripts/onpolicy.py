@@ -40,22 +40,57 @@ EVAL_SEED = 9000  # held out: training runs draw their battles from the run seed
 RUNGS = ("random", "greedy", "tactical")
 
 
-def train(preset_name: str, seed: int, out: Path, *, local: bool, episodes: int | None) -> Path:
+def train(
+    preset_name: str,
+    seed: int,
+    out: Path,
+    *,
+    local: bool,
+    episodes: int | None,
+    minutes: float | None = None,
+    red: dict[str, Any] | None = None,
+    tag: str = "",
+) -> Path:
+    """One run of the preset (``red`` overrides fields of its red team's config); with
+    ``minutes`` it is stopped at that wall-clock time (its last checkpoint is then)."""
+    import threading
+    import time
+
     values = preset(preset_name).model_dump(mode="json")
     values["seed"] = seed
-    values["name"] = f"{preset_name}-s{seed}"
+    values["name"] = f"{preset_name}{tag}-s{seed}"
     if episodes is not None:
         values["episodes"] = episodes
+    if red:
+        values["red"]["config"].update(red)
     run = RunConfig.model_validate(values)
     folder = out / run.name
+    deadline = None if minutes is None else time.monotonic() + 60.0 * minutes
     if local:
         from agents.trainer import LocalTrainer
 
-        result = LocalTrainer(run, folder).train()
+        trainer = LocalTrainer(run, folder)
+
+        def on_episode(t: LocalTrainer) -> None:
+            if deadline is not None and time.monotonic() > deadline:
+                t.book.stop(f"time limit of {minutes} min")
+
+        result = trainer.train(on_episode=on_episode)
     else:
         from services.coordinator import RunCoordinator
 
-        result = RunCoordinator(run, folder).run()
+        coordinator = RunCoordinator(run, folder)
+        if deadline is not None:
+
+            def watch() -> None:
+                while not coordinator.finished:
+                    if time.monotonic() > deadline:
+                        coordinator.stop(f"time limit of {minutes} min")
+                        return
+                    time.sleep(1.0)
+
+            threading.Thread(target=watch, daemon=True).start()
+        result = coordinator.run()
     print(
         f"{run.name}: {result.episodes} episodes, {result.env_steps} steps in "
         f"{result.wall_s:.0f} s; last {run.metrics_window}: {result.win_rates}",
@@ -163,6 +198,14 @@ def figure(points: list[dict], out: Path) -> Path:
     return out
 
 
+def _value(text: str) -> Any:
+    """A flag value as JSON where it parses (numbers, lists, true/false), else a string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def _append(path: Path, rows: Iterator[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as f:
@@ -181,6 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--out", type=Path, default=ROOT / "runs" / "onpolicy")
     t.add_argument("--local", action="store_true", help="single-process trainer, no Ray")
     t.add_argument("--episodes", type=int, default=None, help="override the preset's budget")
+    t.add_argument("--minutes", type=float, default=None, help="stop at this wall-clock time")
+    t.add_argument(
+        "--red",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a field of the red team's config (JSON values; repeatable)",
+    )
+    t.add_argument("--tag", default="", help="added to the run name before the seed")
     e = sub.add_parser("evaluate", help="final teams against the rungs, held-out battles")
     e.add_argument("runs", type=Path, nargs="+")
     e.add_argument("--battles", type=int, default=1000, help="battles per side and rung")
@@ -196,8 +248,18 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--out", type=Path, default=FIGURES / "time-to-strength.png")
     args = ap.parse_args(argv)
     if args.what == "train":
+        red = {k: _value(v) for k, v in (item.split("=", 1) for item in args.red)}
         for seed in args.seeds:
-            train(args.preset, seed, args.out, local=args.local, episodes=args.episodes)
+            train(
+                args.preset,
+                seed,
+                args.out,
+                local=args.local,
+                episodes=args.episodes,
+                minutes=args.minutes,
+                red=red,
+                tag=args.tag,
+            )
     elif args.what == "evaluate":
         for run_dir in args.runs:
             _append(args.jsonl, evaluate_run(run_dir, args.battles, args.seeds, tuple(args.rungs)))
