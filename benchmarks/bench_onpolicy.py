@@ -41,18 +41,21 @@ ROWS = {
 }
 
 
-def _budget(name: str, seconds: float) -> int:
+def _budget(name: str, seconds: float, battles: int) -> int:
     row = ROWS[name]
-    run = preset(name)
     episodes = int(seconds * row["steps_per_s"] / row["episode_steps"])
-    return max(episodes, 2 * run.n_battles)
+    return max(episodes, 2 * battles)
 
 
-def _run(name: str, seconds: float, *, local: bool = False) -> dict[str, Any]:
+def _run(
+    name: str, seconds: float, *, local: bool = False, battles: int | None = None
+) -> dict[str, Any]:
     from services.coordinator import RunCoordinator
 
     values = preset(name).model_dump(mode="json")
-    values.update(episodes=_budget(name, seconds), checkpoint_every=0)
+    if battles is not None:  # smaller loops, for the smoke test
+        values["n_battles"] = battles
+    values.update(episodes=_budget(name, seconds, values["n_battles"]), checkpoint_every=0)
     run = RunConfig.model_validate(values)
     if local:
         from agents.trainer import LocalTrainer
@@ -105,8 +108,10 @@ def run(
     *,
     torch_threads: int | None = None,
     progress: Callable[[str], None] = lambda m: None,
+    battles: int | None = None,
 ) -> dict[str, Any]:
-    """The two pipelines and MAPPO in one process, about ``seconds`` each."""
+    """The two pipelines and MAPPO in one process, about ``seconds`` each (``battles``
+    overrides the presets' battles per rollout loop)."""
     del warmup, torch_threads  # actors set one torch thread each; start-up is excluded
     from services.ray_runtime import ensure_ray
 
@@ -117,7 +122,7 @@ def run(
         ("mappo-vs-greedy", False),
         ("mappo-vs-greedy", True),
     ):
-        rows.append(_run(name, seconds, local=local))
+        rows.append(_run(name, seconds, local=local, battles=battles))
         progress(f"{rows[-1]['pipeline']}: {rows[-1]['env_steps_per_s']:,.0f} env steps/s")
     base = rows[0]["env_steps_per_s"]
     return {

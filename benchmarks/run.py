@@ -24,6 +24,7 @@ BENCHMARKS = {
     "api": "benchmarks.bench_api",
     "crossplay": "benchmarks.bench_crossplay",
     "rollout": "benchmarks.bench_rollout",
+    "onpolicy": "benchmarks.bench_onpolicy",
 }
 
 

@@ -99,3 +99,23 @@ def test_rollout_report_measures_each_teacher_against_the_plain_rollout() -> Non
     assert "tactical" in text and "x the steps per second" in text
     # The teacher's labels are really computed in the measured loop.
     assert bench_rollout.runner("greedy", 2).teaching and not bench_rollout.runner(None, 2).teaching
+
+
+@pytest.mark.slow
+def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
+    from benchmarks import bench_onpolicy
+
+    report = bench_onpolicy.run(seconds=1.0, battles=16)
+    names = [r["pipeline"] for r in report["rows"]]
+    assert names == ["paper-maddpg", "mappo-vs-greedy", "mappo-vs-greedy, single process"]
+    for row in report["rows"]:
+        assert row["env_steps"] > 0 and row["env_steps_per_s"] > 0
+    ray_row = report["rows"][1]
+    assert set(ray_row["worker_shares"]) == {"inference", "scripted", "simulation", "transfer"}
+    assert 0.0 < sum(ray_row["worker_shares"].values()) <= 1.0 + 1e-6
+    assert set(ray_row["learner_shares"]) == {"red"} and ray_row["segments"]["red"]["consumed"] > 0
+    assert report["mappo_vs_paper_maddpg"] == pytest.approx(
+        ray_row["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
+    )
+    json.dumps(report)
+    assert "limited by" in bench_onpolicy.format_report(report)

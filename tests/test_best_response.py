@@ -204,3 +204,30 @@ def test_a_best_response_to_the_tactical_rung_beats_its_self_play():
     assert mine["win_rate"] >= itself["win_rate"] + 0.05, (mine, itself)
     assert mine["wins"] > mine["losses"] + 50, mine
     assert r.reward_gap > 10.0
+
+
+def test_an_on_policy_best_response_to_a_frozen_mappo_team(tmp_path):
+    """MAPPO is a learner like the others here: it can be the target (a frozen checkpoint)
+    and the best response, and stage selection copies its weights and statistics."""
+    from agents.ppo_config import MAPPOConfig
+    from agents.run_config import MAPPOTeam
+
+    torch.set_num_threads(1)
+    mappo = MAPPOTeam(config=MAPPOConfig(hidden=(16, 16), segment_steps=8))
+    run = RunConfig(
+        name="mappo-target",
+        scenario=TINY,
+        red=mappo,
+        blue=ScriptedTeam(name="random"),
+        episodes=16,
+        n_battles=8,
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, tmp_path / "target")
+    trainer.train()
+    target = FrozenTeam(checkpoint=str(trainer.save_checkpoint()), team="red")
+    r = best_response(target, mappo, TINY, 48, n_battles=8, eval_episodes=10, snapshots=2)
+    assert r.learner == "mappo" and r.episodes >= 48 and r.env_steps > 0
+    assert r.chosen_episode in [s["episode"] for s in r.snapshots or []]
+    assert r.vs_target["episodes"] == 20
+    assert r.target_self_play["wins"] == r.target_self_play["losses"]

@@ -74,3 +74,22 @@ def test_train_bad_config_names_the_field(tmp_path, capsys):
     bad = write(tmp_path, {**SMALL_RUN, "blue": {"kind": "ppo"}})
     assert main(["train", "--local", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "kind must be one of" in capsys.readouterr().err
+
+
+def test_the_mappo_preset_trains_and_another_preset_cannot_resume_its_folder(tmp_path, capsys):
+    out = tmp_path / "mappo"
+    args = ["train", "--local", "--n-battles", "16", "--episodes", "24", "--out", str(out)]
+    assert main([*args, "--preset", "mappo-vs-greedy", "--quiet"]) == 0
+    assert "24 episodes" in capsys.readouterr().out
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["red"]["kind"] == "mappo" and saved["blue"]["name"] == "greedy"
+    assert saved["scenario"]["action_mode"] == "heading"
+    rows = (out / "metrics.csv").read_text()
+    ckpts = sorted(p.name for p in (out / "checkpoints").iterdir())
+    # Another preset's run into this folder: refused before any training, nothing touched.
+    code = main([*args, "--preset", "mappo-vs-tactical", "--resume", "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "another run configuration" in err and "blue" in err
+    assert (out / "metrics.csv").read_text() == rows
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ckpts

@@ -85,3 +85,21 @@ def test_run_view_columns_and_window_mean_rewards():
     view.add(4, "state", '{"state": "stopped", "reason": null}')
     assert view.state == "stopped" and view.logs[-1]["kind"] == "state"
     assert [s for s, *_ in view.after(2)] == [3, 4]
+
+
+def test_the_segment_queue_hands_over_everything_and_holds_workers_back():
+    from services.segment_queue import SegmentQueue, SegmentRef
+
+    q = SegmentQueue(["red"])
+    assert not q.full(workers=2)
+    q.put("red", SegmentRef(worker=0, version=3, refs=["a"]))
+    assert not q.full(workers=2) and q.full(workers=1)  # one queued segment per worker
+    q.put("red", SegmentRef(worker=1, version=4, refs=["b"]))
+    assert q.full(workers=2) and q.pending("red") == 2
+    taken = q.take("red")
+    assert [s.version for s in taken] == [3, 4] and q.pending("red") == 0
+    q.record("red", consumed=1, stale=1, lost=0)
+    assert q.counts["red"] == {"made": 2, "consumed": 1, "stale": 1, "lost": 0}
+    assert not q.full(workers=0)  # no active worker: a single queued segment would park one
+    q.put("red", SegmentRef(worker=0, version=5, refs=["c"]))
+    assert q.full(workers=0)
