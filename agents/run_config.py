@@ -270,9 +270,7 @@ def _paper(red: TeamConfig, blue: TeamConfig, name: str) -> RunConfig:
 # The on-policy recipe of docs/agents.md ("On-policy learners"): MAPPO with a centralized value
 # on the global state, 2x64 ReLU networks, 256 battles per segment of 32 steps (8192
 # battle-steps per update, two epochs of four minibatches), the heading autopilot and
-# nearest-first observation slots.  Its budget is episodes, as for every run: MAPPO_EPISODES
-# is what one rollout worker and one learner on a 2-core machine train in well under 30
-# minutes (benchmarks/RESULTS.md).
+# nearest-first observation slots.
 MAPPO_RECIPE = {
     "actor_lr": 5e-4,
     "critic_lr": 5e-4,
@@ -285,31 +283,52 @@ MAPPO_RECIPE = {
     "value_clip": 0.0,
 }
 MAPPO_SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}
-MAPPO_EPISODES = 60_000
+# Budgets in episodes, as for every run (about 98 steps each once the team fights), with the
+# learning rates annealed to a tenth over about the budget's steps. One rollout worker and
+# one learner on a 2-core machine train 60k episodes in about 10 minutes and 150k in about
+# 25 (benchmarks/RESULTS.md); against greedy the held-out win rate peaks by about 40k
+# episodes, against tactical it still rises at 150k (docs/agents.md).
+MAPPO_BUDGETS = {"greedy": (60_000, 6_000_000), "tactical": (150_000, 15_000_000)}
 
 
-def _mappo(blue: TeamConfig, name: str) -> RunConfig:
+def _mappo(blue: TeamConfig, name: str, budget: tuple[int, int]) -> RunConfig:
+    episodes, anneal = budget
+    config = MAPPOConfig(**MAPPO_RECIPE, lr_anneal_steps=anneal, lr_final_fraction=0.1)
     return RunConfig(
         name=name,
         scenario=ScenarioConfig(**MAPPO_SCENARIO),
-        red=MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE)),
+        red=MAPPOTeam(config=config),
         blue=blue,
-        episodes=MAPPO_EPISODES,
+        episodes=episodes,
         n_battles=256,
         checkpoint_every=5_000,
+        # A checkpoint holds the run's whole episode history: keep the newest three and the
+        # first past every 10k episodes (the stages time-to-strength curves read).
+        keep_checkpoints=3,
+        keep_checkpoint_every=10_000,
         distributed=DistributedConfig(workers=1, worker_cpus=1.0, learner_cpus=1.0),
     )
 
 
-PRESETS = {
-    "mappo-vs-greedy": lambda: _mappo(ScriptedTeam(name="greedy"), "mappo-vs-greedy"),
-    "mappo-vs-tactical": lambda: _mappo(ScriptedTeam(name="tactical"), "mappo-vs-tactical"),
+def _mappo_selfplay() -> RunConfig:
+    run = _mappo(ScriptedTeam(name="greedy"), "mappo-selfplay", MAPPO_BUDGETS["tactical"])
     # Two learners and a worker: half a CPU each learner, so that it fits two cores.
-    "mappo-selfplay": lambda: _mappo(
-        MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE)), "mappo-selfplay"
-    ).model_copy(
-        update={"distributed": DistributedConfig(workers=1, worker_cpus=1.0, learner_cpus=0.5)}
+    return run.model_copy(
+        update={
+            "blue": run.red,
+            "distributed": DistributedConfig(workers=1, worker_cpus=1.0, learner_cpus=0.5),
+        }
+    )
+
+
+PRESETS = {
+    "mappo-vs-greedy": lambda: _mappo(
+        ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"]
     ),
+    "mappo-vs-tactical": lambda: _mappo(
+        ScriptedTeam(name="tactical"), "mappo-vs-tactical", MAPPO_BUDGETS["tactical"]
+    ),
+    "mappo-selfplay": _mappo_selfplay,
     "paper-maddpg": lambda: _paper(
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),

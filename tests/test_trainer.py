@@ -346,6 +346,9 @@ def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_pat
         torch.equal(x, y)
         for x, y in zip(weights(straight, "red"), weights(resumed, "red"), strict=True)
     )
+    # Checkpoints record the training wall time, summed over the resume.
+    final = checkpoint.load(sorted((tmp_path / "c" / "checkpoints").glob("ckpt-*.pt"))[-1])
+    assert 0 < payload["wall_s"] < final["wall_s"]
 
 
 def test_ippo_self_play_and_a_frozen_mappo_team(tmp_path):

@@ -49,10 +49,12 @@ def train(
     episodes: int | None,
     minutes: float | None = None,
     red: dict[str, Any] | None = None,
+    blue: dict[str, Any] | None = None,
     tag: str = "",
 ) -> Path:
-    """One run of the preset (``red`` overrides fields of its red team's config); with
-    ``minutes`` it is stopped at that wall-clock time (its last checkpoint is then)."""
+    """One run of the preset (``red`` overrides fields of its red team's config, ``blue``
+    fields of its blue team, e.g. a scripted curriculum); with ``minutes`` it is stopped at
+    that wall-clock time (its last checkpoint is then)."""
     import threading
     import time
 
@@ -63,6 +65,8 @@ def train(
         values["episodes"] = episodes
     if red:
         values["red"]["config"].update(red)
+    if blue:
+        values["blue"].update(blue)
     run = RunConfig.model_validate(values)
     folder = out / run.name
     deadline = None if minutes is None else time.monotonic() + 60.0 * minutes
@@ -169,8 +173,8 @@ def figure(points: list[dict], out: Path) -> Path:
     colours = {"mappo": "tab:red", "maddpg": "tab:blue", "masac": "tab:green", "ippo": "tab:orange"}
     fig, ax = plt.subplots(figsize=(8, 4.5))
     runs: dict[str, list[dict]] = {}
-    for p in points:
-        runs.setdefault(p["run"], []).append(p)
+    for p in points:  # one line per run and training seed
+        runs.setdefault(f"{p['run']}-s{p['seed']}", []).append(p)
     labelled: set[str] = set()
     for _run, pts in sorted(runs.items()):
         pts.sort(key=lambda p: p["wall_s"])
@@ -232,6 +236,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FIELD=VALUE",
         help="override a field of the red team's config (JSON values; repeatable)",
     )
+    t.add_argument(
+        "--blue",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a field of the blue team (e.g. strength_start=0.3; repeatable)",
+    )
     t.add_argument("--tag", default="", help="added to the run name before the seed")
     e = sub.add_parser("evaluate", help="final teams against the rungs, held-out battles")
     e.add_argument("runs", type=Path, nargs="+")
@@ -249,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.what == "train":
         red = {k: _value(v) for k, v in (item.split("=", 1) for item in args.red)}
+        blue = {k: _value(v) for k, v in (item.split("=", 1) for item in args.blue)}
         for seed in args.seeds:
             train(
                 args.preset,
@@ -258,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
                 episodes=args.episodes,
                 minutes=args.minutes,
                 red=red,
+                blue=blue,
                 tag=args.tag,
             )
     elif args.what == "evaluate":
