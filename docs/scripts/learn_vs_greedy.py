@@ -109,6 +109,7 @@ def run_config(
     learner: dict[str, Any] | None = None,
     curriculum: tuple[float, int] | None = None,
     scenario: dict[str, Any] | None = None,
+    checkpoint_every: int = 1000,
 ) -> RunConfig:
     """The run; ``rewards`` overrides reward weights of the training scenario,
     ``learner`` fields of the learner's config (validated like any config), and
@@ -144,7 +145,7 @@ def run_config(
         episodes=episodes,
         n_battles=r["n_battles"],
         seed=seed,
-        checkpoint_every=1000,
+        checkpoint_every=checkpoint_every,
         replay={"capacity": 1_000_000},
     )
 
@@ -189,6 +190,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/vs-greedy"))
     ap.add_argument("--figures", type=Path, default=FIGURES, help="where figures go")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=1000,
+        help="episodes between checkpoints (each records the training wall time, for curves)",
+    )
     ap.add_argument(
         "--reward",
         action="append",
@@ -240,7 +247,15 @@ def main() -> None:
     ramp = None if args.curriculum is None else (float(args.curriculum[0]), int(args.curriculum[1]))
     torch.set_num_threads(args.threads)
     run = run_config(
-        args.algorithm, args.episodes, args.seed, args.recipe, rewards, learner, ramp, scenario
+        args.algorithm,
+        args.episodes,
+        args.seed,
+        args.recipe,
+        rewards,
+        learner,
+        ramp,
+        scenario,
+        checkpoint_every=args.checkpoint_every,
     )
     out = args.out / run.name
     t0 = time.perf_counter()

@@ -3,6 +3,7 @@
     python docs/scripts/onpolicy.py train --preset mappo-vs-greedy --seeds 0 1 2
     python docs/scripts/onpolicy.py evaluate runs/onpolicy/mappo-vs-greedy-s0 --battles 1000
     python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
+    python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
 ``train`` runs a preset through the Ray pipeline, exactly as ``swarm train --preset`` does
@@ -11,9 +12,10 @@ trainer).  ``evaluate`` plays a run's final red team, with greedy actions, again
 scripted rung on ``--battles`` held-out battles per side (both sides, the mirror for blue;
 evaluation seeds from 9000 on, which no training run uses), and the rung against itself on
 the same battles as the baseline; one JSON line per pairing goes to
-``docs/figures/onpolicy-evaluation.jsonl``.  ``curve`` evaluates every checkpoint of the
-given runs against greedy (fewer battles, one seed) with the wall-clock time the run had
-trained when it wrote it (``wall_s`` in the checkpoint); ``figure`` draws those curves, one
+``docs/figures/onpolicy-evaluation.jsonl``, which ``table`` prints with the issue's bars.
+``curve`` evaluates every checkpoint of the given runs against greedy (fewer battles, one
+seed) with the wall-clock time the run had trained when it wrote it (``wall_s`` in the
+checkpoint), and greedy itself on the same battles; ``figure`` draws those curves, one
 colour per algorithm, one line per training seed.
 """
 
@@ -51,10 +53,12 @@ def train(
     red: dict[str, Any] | None = None,
     blue: dict[str, Any] | None = None,
     tag: str = "",
+    fields: dict[str, Any] | None = None,
 ) -> Path:
     """One run of the preset (``red`` overrides fields of its red team's config, ``blue``
-    fields of its blue team, e.g. a scripted curriculum); with ``minutes`` it is stopped at
-    that wall-clock time (its last checkpoint is then)."""
+    fields of its blue team, e.g. a scripted curriculum, ``fields`` the run's own, e.g.
+    ``n_battles``); with ``minutes`` it is stopped at that wall-clock time (its last
+    checkpoint is then)."""
     import threading
     import time
 
@@ -63,6 +67,7 @@ def train(
     values["name"] = f"{preset_name}{tag}-s{seed}"
     if episodes is not None:
         values["episodes"] = episodes
+    values.update(fields or {})
     if red:
         values["red"]["config"].update(red)
     if blue:
@@ -148,11 +153,16 @@ def evaluate_run(run_dir: Path, battles: int, seeds: int, rungs: tuple[str, ...]
 
 
 def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
-    """Every checkpoint's red team against greedy, with the run's training time then."""
+    """Every checkpoint's red team against greedy, with the run's training time then, and
+    greedy itself on the same battles (the baseline)."""
+    seeds = (EVAL_SEED + 100,)
+    baseline: float | None = None
     for path in checkpoints(run_dir):
         policy, run, meta = team_policy(path)
-        ev = evaluate(policy, make_policy("greedy"), run.scenario, battles, (EVAL_SEED + 100,))
-        total = ev.total
+        greedy = make_policy("greedy")
+        if baseline is None:
+            baseline = evaluate(greedy, greedy, run.scenario, battles, seeds).total.win_rate
+        total = evaluate(policy, greedy, run.scenario, battles, seeds).total
         yield {
             "run": run.name,
             "algorithm": run.red.kind,
@@ -161,6 +171,7 @@ def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
             "battles": total.episodes,
             "win_rate": total.win_rate,
             "loss_rate": total.losses / max(total.episodes, 1),
+            "greedy_self_win_rate": baseline,
         }
 
 
@@ -189,6 +200,11 @@ def figure(points: list[dict], out: Path) -> Path:
         )
         labelled.add(algo)
     ax.axhline(60, color="black", ls=":", lw=1, label="target: 60% wins")
+    base = [p["greedy_self_win_rate"] for p in points if "greedy_self_win_rate" in p]
+    if base:
+        ax.axhline(
+            100 * sum(base) / len(base), color="grey", ls="--", lw=1, label="greedy against itself"
+        )
     ax.set_xlabel("wall-clock training time (min)")
     ax.set_ylabel("win rate against greedy, held-out battles (%)")
     ax.set_title("Time to strength: 5 vs 5 against greedy, greedy actions, both sides")
@@ -200,6 +216,50 @@ def figure(points: list[dict], out: Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+# The issue's bars for a team trained from scratch, per rung (held-out, both sides).
+TARGETS = {
+    "greedy": "at least 60% wins and at most 20% losses",
+    "tactical": "wins at least 10 points above losses",
+}
+
+
+def meets_target(opponent: str, total: dict[str, Any]) -> bool | None:
+    """Whether an evaluation's totals meet the rung's bar (None: the rung has none)."""
+    wins, losses = total["wins"] / total["episodes"], total["losses"] / total["episodes"]
+    if opponent == "greedy":
+        return wins >= 0.60 and losses <= 0.20
+    if opponent == "tactical":
+        return wins - losses >= 0.10
+    return None
+
+
+def table(rows: list[dict]) -> str:
+    """A markdown table of the evaluations, the newest row per run, seed, checkpoint and rung."""
+    latest: dict[tuple, dict] = {}
+    for row in rows:
+        latest[(row["run"], row["seed"], row["checkpoint"], row["opponent"])] = row
+    lines = [
+        "| run | seed | steps | wall | rung | W/D/L | wins (95% CI) | losses (95% CI) "
+        "| rung vs itself W/D/L | bar met |",
+        "|---|---:|---:|---:|---|---|---|---|---|---|",
+    ]
+    for (run, seed, _ckpt, rung), row in sorted(latest.items()):
+        t, base = row["result"]["total"], row["rung_against_itself"]["total"]
+        n = t["episodes"]
+        w_lo, w_hi = t["win_rate_ci95"]
+        l_lo, l_hi = t["loss_rate_ci95"]
+        met = meets_target(rung, t)
+        lines.append(
+            f"| {run} | {seed} | {row['env_steps'] / 1e6:.1f}M | {row['wall_s'] / 60:.1f} min "
+            f"| {rung} | {t['wins']}/{t['draws']}/{t['losses']} of {n} "
+            f"| {100 * t['wins'] / n:.1f}% ({100 * w_lo:.1f}-{100 * w_hi:.1f}) "
+            f"| {100 * t['losses'] / n:.1f}% ({100 * l_lo:.1f}-{100 * l_hi:.1f}) "
+            f"| {base['wins']}/{base['draws']}/{base['losses']} "
+            f"| {'-' if met is None else ('yes' if met else 'no')} |"
+        )
+    return "\n".join(lines)
 
 
 def _value(text: str) -> Any:
@@ -244,6 +304,13 @@ def main(argv: list[str] | None = None) -> int:
         help="override a field of the blue team (e.g. strength_start=0.3; repeatable)",
     )
     t.add_argument("--tag", default="", help="added to the run name before the seed")
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a field of the run (e.g. n_battles=64, checkpoint_every=1000)",
+    )
     e = sub.add_parser("evaluate", help="final teams against the rungs, held-out battles")
     e.add_argument("runs", type=Path, nargs="+")
     e.add_argument("--battles", type=int, default=1000, help="battles per side and rung")
@@ -254,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("runs", type=Path, nargs="+")
     c.add_argument("--battles", type=int, default=200, help="battles per side")
     c.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
+    tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
+    tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
     f = sub.add_parser("figure", help="draw the time-to-strength curves")
     f.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
     f.add_argument("--out", type=Path, default=FIGURES / "time-to-strength.png")
@@ -261,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "train":
         red = {k: _value(v) for k, v in (item.split("=", 1) for item in args.red)}
         blue = {k: _value(v) for k, v in (item.split("=", 1) for item in args.blue)}
+        fields = {k: _value(v) for k, v in (item.split("=", 1) for item in args.set)}
         for seed in args.seeds:
             train(
                 args.preset,
@@ -272,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
                 red=red,
                 blue=blue,
                 tag=args.tag,
+                fields=fields,
             )
     elif args.what == "evaluate":
         for run_dir in args.runs:
@@ -280,8 +351,8 @@ def main(argv: list[str] | None = None) -> int:
         for run_dir in args.runs:
             _append(args.jsonl, curve_points(run_dir, args.battles))
     else:
-        points = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
-        print(figure(points, args.out))
+        rows = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
+        print(table(rows) if args.what == "table" else figure(rows, args.out))
     return 0
 
 

@@ -1,0 +1,91 @@
+"""docs/scripts/onpolicy.py, which makes the MAPPO results of docs/agents.md: a small preset run
+trained, its final team evaluated on held-out battles, its checkpoints drawn as a curve, and
+the table that checks the issue's bars."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "docs" / "scripts"
+
+
+@pytest.fixture(scope="module")
+def onpolicy():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import onpolicy
+
+        yield onpolicy
+    finally:
+        sys.path.remove(str(SCRIPTS))
+
+
+def total(wins: int, draws: int, losses: int) -> dict:
+    n = wins + draws + losses
+    return {
+        "wins": wins,
+        "draws": draws,
+        "losses": losses,
+        "episodes": n,
+        "win_rate": wins / n,
+        "win_rate_ci95": [0.0, 1.0],
+        "loss_rate_ci95": [0.0, 1.0],
+    }
+
+
+def test_the_bars_are_the_issues(onpolicy) -> None:
+    assert onpolicy.meets_target("greedy", total(60, 20, 20)) is True
+    assert onpolicy.meets_target("greedy", total(60, 19, 21)) is False  # 21% losses
+    assert onpolicy.meets_target("greedy", total(59, 31, 10)) is False  # 59% wins
+    assert onpolicy.meets_target("tactical", total(45, 20, 35)) is True
+    assert onpolicy.meets_target("tactical", total(45, 21, 36)) is False  # 9 points
+    assert onpolicy.meets_target("random", total(1, 0, 0)) is None
+
+
+def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    folder = onpolicy.train(
+        "mappo-vs-greedy",
+        3,
+        tmp_path,
+        local=True,
+        episodes=96,
+        fields={"n_battles": 32, "checkpoint_every": 48, "keep_checkpoints": 0},
+        red={"lr_anneal_steps": 0},
+    )
+    assert folder == tmp_path / "mappo-vs-greedy-s3"
+    saved = json.loads((folder / "config.json").read_text())
+    assert saved["n_battles"] == 32 and saved["seed"] == 3
+    assert saved["red"]["config"]["lr_anneal_steps"] == 0
+    assert len(onpolicy.checkpoints(folder)) >= 2
+
+    jsonl = tmp_path / "evaluation.jsonl"
+    onpolicy._append(jsonl, onpolicy.evaluate_run(folder, 20, 2, ("greedy", "tactical")))
+    rows = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert [r["opponent"] for r in rows] == ["greedy", "tactical"]
+    for row in rows:
+        assert row["algorithm"] == "mappo" and row["seed"] == 3
+        assert row["eval_seeds"] == [onpolicy.EVAL_SEED, onpolicy.EVAL_SEED + 1]
+        assert row["result"]["total"]["episodes"] == 40  # 10 per seed and side
+        assert row["result"]["as_blue"] is not None  # both sides
+        assert row["rung_against_itself"]["total"]["episodes"] == 40
+        assert row["wall_s"] > 0 and row["env_steps"] > 0
+    text = onpolicy.table(rows + rows[:1])  # a repeated evaluation is one row
+    body = text.splitlines()[2:]
+    assert len(body) == 2 and all(line.startswith("| mappo-vs-greedy-s3 | 3 |") for line in body)
+    assert body[0].split("|")[5].strip() == "greedy"
+
+    curve = tmp_path / "curve.jsonl"
+    onpolicy._append(curve, onpolicy.curve_points(folder, 10))
+    points = [json.loads(line) for line in curve.read_text().splitlines()]
+    assert len(points) == len(onpolicy.checkpoints(folder))
+    walls = [p["wall_s"] for p in points]
+    assert walls == sorted(walls) and walls[0] > 0
+    assert len({p["greedy_self_win_rate"] for p in points}) == 1
+    png = onpolicy.figure(points, tmp_path / "tts.png")
+    assert png.stat().st_size > 10_000
