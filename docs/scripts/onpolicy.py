@@ -131,8 +131,9 @@ def team_policy(path: Path, team: str = "red") -> tuple[LearnerPolicy, RunConfig
 
 
 def evaluate_run(run_dir: Path, battles: int, seeds: int, rungs: tuple[str, ...]) -> Iterator[dict]:
-    """The run's final red team against each rung on held-out battles, both sides."""
-    path = checkpoints(run_dir)[-1]
+    """The run's final red team against each rung on held-out battles, both sides
+    (``run_dir`` may also name one checkpoint of a run)."""
+    path = run_dir if run_dir.is_file() else checkpoints(run_dir)[-1]
     policy, run, meta = team_policy(path)
     eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
     per_seed = max(1, battles // seeds)
@@ -206,10 +207,13 @@ def figure(points: list[dict], out: Path) -> Path:
             100 * sum(base) / len(base), color="grey", ls="--", lw=1, label="greedy against itself"
         )
     ax.set_xlabel("wall-clock training time (min)")
-    ax.set_ylabel("win rate against greedy, held-out battles (%)")
-    ax.set_title("Time to strength: 5 vs 5 against greedy, greedy actions, both sides")
+    ax.set_ylabel("win rate against greedy (%)")
+    battles = points[0]["battles"] if points else 0
+    ax.set_title(
+        f"Time to strength: 5 vs 5 against greedy, greedy actions, {battles} battles both sides"
+    )
     ax.set_ylim(0, 100)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -312,7 +316,9 @@ def main(argv: list[str] | None = None) -> int:
         help="override a field of the run (e.g. n_battles=64, checkpoint_every=1000)",
     )
     e = sub.add_parser("evaluate", help="final teams against the rungs, held-out battles")
-    e.add_argument("runs", type=Path, nargs="+")
+    e.add_argument(
+        "runs", type=Path, nargs="+", help="run folders (their last checkpoint) or checkpoints"
+    )
     e.add_argument("--battles", type=int, default=1000, help="battles per side and rung")
     e.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
     e.add_argument("--rungs", nargs="+", default=list(RUNGS), choices=RUNGS)
