@@ -1,8 +1,14 @@
-"""Hand-built battle states for tests."""
+"""Hand-built battle states for tests, and the docs scripts as modules."""
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import math
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -42,3 +48,14 @@ def far_apart(n: int, x0: float, spacing: float = 60.0) -> list[tuple[float, flo
 
 def sqrt2() -> float:
     return math.sqrt(2.0)
+
+
+@contextlib.contextmanager
+def docs_script(name: str) -> Iterator[ModuleType]:
+    """A script of docs/scripts imported as a module, for its tests."""
+    scripts = str(Path(__file__).resolve().parents[1] / "docs" / "scripts")
+    sys.path.insert(0, scripts)
+    try:
+        yield importlib.import_module(name)
+    finally:
+        sys.path.remove(scripts)

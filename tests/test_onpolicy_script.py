@@ -5,24 +5,18 @@ the table that checks the issue's bars."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "docs" / "scripts"
+from tests.helpers import docs_script
 
 
 @pytest.fixture(scope="module")
 def onpolicy():
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import onpolicy
-
-        yield onpolicy
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    with docs_script("onpolicy") as module:
+        yield module
 
 
 def total(wins: int, draws: int, losses: int) -> dict:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -22,20 +21,14 @@ from agents.run_config import RunConfig
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
 from services.coordinator import RunCoordinator
+from tests.helpers import docs_script
 from tests.serving import small_run
-
-SCRIPTS = Path(__file__).resolve().parents[1] / "docs" / "scripts"
 
 
 @pytest.fixture(scope="module")
 def report_module():
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import results_report
-
-        yield results_report
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    with docs_script("results_report") as module:
+        yield module
 
 
 @pytest.fixture(scope="module")

@@ -222,15 +222,10 @@ def figure(points: list[dict], out: Path) -> Path:
     return out
 
 
-# The issue's bars for a team trained from scratch, per rung (held-out, both sides).
-TARGETS = {
-    "greedy": "at least 60% wins and at most 20% losses",
-    "tactical": "wins at least 10 points above losses",
-}
-
-
 def meets_target(opponent: str, total: dict[str, Any]) -> bool | None:
-    """Whether an evaluation's totals meet the rung's bar (None: the rung has none)."""
+    """Whether an evaluation's totals meet the issue's bar for the rung (greedy: at least 60%
+    wins and at most 20% losses; tactical: wins at least 10 points above losses; None: the
+    rung has none)."""
     wins, losses = total["wins"] / total["episodes"], total["losses"] / total["episodes"]
     if opponent == "greedy":
         return wins >= 0.60 and losses <= 0.20
