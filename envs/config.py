@@ -175,7 +175,38 @@ class ScenarioConfig(FrozenModel):
                 f"spawn_margin + spawn_depth must be at most arena_size / 2 "
                 f"({self.arena_size / 2}), got {self.spawn_margin + self.spawn_depth}"
             )
+        for field in ("n_red", "n_blue"):
+            n, most = getattr(self, field), self.max_spawn_count
+            if n > most:
+                raise ValueError(
+                    f"{field} must be at most {most} for this arena: the spawn strip "
+                    f"({self.spawn_width:g} m by {self.spawn_depth:g} m) places no more UAVs "
+                    f"{self.spawn_gap:g} m apart (collision_radius + 2 v_max dt), got {n}"
+                )
         return self
+
+    @property
+    def spawn_width(self) -> float:
+        """Length of each team's spawn strip along y (m)."""
+        return self.arena_size - 2.0 * self.spawn_margin
+
+    @property
+    def spawn_gap(self) -> float:
+        """Least distance between two UAVs of a team at spawn: no first step can collide them."""
+        return self.collision_radius + 2.0 * self.v_max * self.dt
+
+    @property
+    def max_spawn_count(self) -> int:
+        """The largest team the spawn strip places ``spawn_gap`` apart (``spawn_layers``)."""
+        per_row = max(int(self.spawn_width // self.spawn_gap), 1)
+        rows = max(int(self.spawn_depth // self.spawn_gap), 1)
+        return per_row * rows
+
+    def spawn_layers(self, n: int) -> int:
+        """Rows of the spawn grid for a team of ``n``: the fewest whose bands along y are at
+        least ``spawn_gap`` wide (one row up to ``spawn_width / spawn_gap`` UAVs)."""
+        per_row = max(int(self.spawn_width // self.spawn_gap), 1)
+        return max(-(-n // per_row), 1)
 
     @property
     def n_agents(self) -> int:

@@ -111,8 +111,11 @@ def reset_from_keys(
     """Fresh battles whose spawn is fixed by ``keys`` (B,) uint64.
 
     Red spawns in a strip along the west edge facing east, blue along the east edge facing
-    west, each UAV in its own band of the strip (a shuffled, jittered column), so no two
-    UAVs of a team spawn closer than collision range.
+    west.  Each team's strip is a grid of ``cfg.spawn_layers(n)`` rows in depth (one up to
+    36 UAVs in the default arena) with a band along y per UAV of a row; each battle shuffles
+    the UAVs over the cells, so agent ids carry no fixed place, and jitters each inside its
+    cell by at most what keeps two UAVs of a team ``cfg.spawn_gap`` apart: no pair can meet
+    in the first step.
     """
     tb = tables(cfg)
     b, n, m = len(keys), cfg.n_red, cfg.n_blue
@@ -120,14 +123,21 @@ def reset_from_keys(
     zero_t = np.zeros(b, dtype=np.int32)
     u = prng.uniform(keys, zero_t, prng.SPAWN, (5, a))
     inner = tb.half - cfg.spawn_margin
-    # Bands along y, shuffled per battle and team so agent ids carry no fixed place.
-    team_sizes = np.where(tb.red, n, m)
+    # Cells shuffled per battle and team: rank p goes to row p % rows, band p // rows.
     order = np.empty((b, a), dtype=np.int64)
     order[:, :n] = np.argsort(u[:, 0, :n], axis=1)
     order[:, n:] = np.argsort(u[:, 0, n:], axis=1)
-    band = 2.0 * inner / team_sizes
-    y = -inner + (order + 0.5 + 0.7 * (u[:, 1] - 0.5)) * band
-    depth = u[:, 2] * cfg.spawn_depth
+    rows = np.where(tb.red, cfg.spawn_layers(n), cfg.spawn_layers(m))
+    band = cfg.spawn_width / -(-np.where(tb.red, n, m) // rows)
+    jitter = np.minimum(0.7, 1.0 - cfg.spawn_gap / band)
+    y = -inner + (order // rows + 0.5 + jitter * (u[:, 1] - 0.5)) * band
+    # One row: anywhere in the strip's depth; several: each row's cell, jittered as the bands.
+    cell = cfg.spawn_depth / rows
+    depth = np.where(
+        rows == 1,
+        u[:, 2] * cfg.spawn_depth,
+        (order % rows + 0.5 + np.minimum(0.7, 1.0 - cfg.spawn_gap / cell) * (u[:, 2] - 0.5)) * cell,
+    )
     x = np.where(tb.red, -inner + depth, inner - depth)
     spread = math.radians(cfg.spawn_heading_spread)
     heading = np.where(tb.red, math.pi / 2, -math.pi / 2) + spread * (2.0 * u[:, 3] - 1.0)
@@ -169,7 +179,10 @@ def build_state(
     heading = np.asarray(heading, dtype=np.float64)
     pw = pairwise(pos, heading)
     jammed = sensing.jammed_by(pw.dist, tb.enemy, alive, jam_on, cfg.jam_range)
-    adjacency, reach, picture = _picture(pw, alive, jam_on, tb)
+    det = sensing.detections(
+        pw.dist, tb.enemy, alive, jam_on, cfg.radar_range, cfg.jam_detect_range
+    )
+    adjacency, reach, picture = _picture(pw, alive, tb, det)
     return BattleState(
         pos=pos,
         heading=heading,
@@ -195,15 +208,12 @@ def build_state(
 
 
 def _picture(
-    pw: Pairwise, alive: np.ndarray, jam_on: np.ndarray, tb: Tables
+    pw: Pairwise, alive: np.ndarray, tb: Tables, detected: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    cfg = tb.cfg
-    adjacency = sensing.links(pw.dist, tb.ally, alive, cfg.comm_range)
+    """Comm links, their transitive reach and the team picture built from ``detected``."""
+    adjacency = sensing.links(pw.dist, tb.ally, alive, tb.cfg.comm_range)
     reach = sensing.reach(adjacency, alive)
-    det = sensing.detections(
-        pw.dist, tb.enemy, alive, jam_on, cfg.radar_range, cfg.jam_detect_range
-    )
-    return adjacency, reach, sensing.team_picture(det, reach)
+    return adjacency, reach, sensing.team_picture(detected, reach)
 
 
 def check_actions(actions: np.ndarray, alive: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
@@ -275,10 +285,17 @@ def step(
 
     t = state.t + 1
     jammed, range_meas = _jamming(state.key, t, pw, flying, jam_on, tb)
+    # Radar on the post-move geometry: a fire control locks only on what its own radar
+    # detects this step (a jammed range reading alone is not a track).
+    detected = sensing.detections(
+        pw.dist, tb.enemy, flying, jam_on & flying, cfg.radar_range, cfg.jam_detect_range
+    )
     lock, fired, target, hit, shot_down, locking = _fight(
-        state, t, pw, flying, jam_on, jammed, range_meas, tb
+        state, t, pw, flying, jam_on, jammed, range_meas, detected, tb
     )
     alive = flying & ~shot_down
+    if shot_down.any():  # detection needs both ends alive; nothing else changes with a shot
+        detected = detected & alive[:, :, None] & alive[:, None, :]
 
     died = active & ~alive
     cause = np.where(boundary, BOUNDARY, np.where(crash, COLLISION, MISSILE))
@@ -311,7 +328,7 @@ def step(
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
-    adjacency, reach, picture = _picture(pw, alive, jam_on & alive, tb)
+    adjacency, reach, picture = _picture(pw, alive, tb, detected)
     new = BattleState(
         pos=pos,
         heading=heading,
@@ -385,9 +402,14 @@ def _fight(
     jam_on: np.ndarray,
     jammed: np.ndarray,
     range_meas: np.ndarray,
+    detected: np.ndarray,
     tb: Tables,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Locks, shots and hits: (lock, fired, target, hit, shot_down, locking).
+
+    A lock grows only on an enemy the shooter's own radar ``detected`` this step (B, A, A):
+    a jammed range that reads inside the attack zone is no track of an enemy out of radar
+    range.
 
     ``locking`` (B, A) marks an armed UAV whose lock on some enemy grew this step toward a
     shot (to at most ``lock_steps``, where it fires): the lock reward term's event, computed
@@ -395,7 +417,7 @@ def _fight(
     """
     cfg = tb.cfg
     # A jamming UAV cannot hold a lock.
-    tracking = flying[:, :, None] & flying[:, None, :] & tb.enemy[None] & ~jam_on[:, :, None]
+    tracking = detected & ~jam_on[:, :, None]  # detections are of live enemies only
     zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
     lock = combat.update_locks(state.lock, zone & tracking)
     armed = flying & (state.missiles > 0)

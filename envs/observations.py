@@ -184,9 +184,10 @@ def observe(
     pair[..., 5] = (cj * ci + sj * si) * mask  # cos(psi_j - psi_i)
     near = np.minimum(s.range_meas * (1.0 / radar_range), 1.0)  # fine range where it matters
     pair[..., 6] = np.where(ally[None], speed_n[:, None, :], near) * mask
-    # picture and lock are only ever set on enemy pairs, so these stay 0 for allies.
+    # picture and lock are only ever set on enemy pairs, so these stay 0 for allies.  A lock
+    # needs the shooter's own radar, so it lies in the picture; the mask states it here.
     pair[..., 7] = pw.cos_de * s.picture
-    pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0)
+    pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0) * s.picture
 
     obs = np.empty((b, a, obs_dim(n_enemy_slots)), dtype=np.float32)
     own = obs[..., :n_own]

@@ -44,14 +44,22 @@ def test_target_held_for_lock_steps_is_fired_on_then():
 def test_losing_the_target_resets_the_lock():
     s = tail_chase()
     s, _ = core.step(s, straight(CFG, s), CFG, autoreset=False)
-    assert s.lock[0, 0, 1] == 1
-    # Blue breaks hard right out of the nose cone.
-    moved = core.build_state(CFG, s.pos, s.heading + np.array([[0.0, 1.6]]))
-    moved = BattleState(**{**moved.__dict__, "lock": s.lock})
-    a = straight(CFG, moved)
-    s2, _ = core.step(moved, a, CFG, autoreset=False)
-    s3, _ = core.step(s2, a, CFG, autoreset=False)
-    assert s3.lock[0, 0, 1] == 0
+    s, _ = core.step(s, straight(CFG, s), CFG, autoreset=False)
+    assert s.lock[0, 0, 1] == 2 == CFG.lock_steps - 1  # one step short of a shot
+    # Blue slides 150 m out to red's right wing (bearing 90 deg, far outside the 30 deg cone),
+    # still in radar range; the lock red built is carried over.
+    beside = s.pos.copy()
+    beside[0, 1] = s.pos[0, 0] + [150.0, 0.0]
+    out = BattleState(**{**core.build_state(CFG, beside, s.heading).__dict__, "lock": s.lock})
+    out, res = core.step(out, straight(CFG, out), CFG, autoreset=False)
+    assert out.lock[0, 0, 1] == 0 and not res.fired[0, 0]
+    # Back in the cone: the count starts again from 1, so no shot for lock_steps - 1 steps.
+    back = BattleState(**{**tail_chase().__dict__, "lock": out.lock})
+    for k in range(1, CFG.lock_steps):
+        back, res = core.step(back, straight(CFG, back), CFG, autoreset=False)
+        assert back.lock[0, 0, 1] == k and not res.fired[0, 0]
+    back, res = core.step(back, straight(CFG, back), CFG, autoreset=False)
+    assert res.fired[0, 0]
 
 
 def test_no_lock_while_jamming_and_no_shot_without_missiles():
@@ -183,3 +191,32 @@ def test_lock_term_pays_its_weight_per_shot_over_the_lock_steps_and_nothing_when
     # Off by default: no term at all.
     _, plain = core.step(tail_chase(), straight(CFG, tail_chase()), CFG, autoreset=False)
     assert "lock" not in plain.terms
+
+
+def test_no_lock_or_shot_on_an_enemy_no_radar_has_detected():
+    # The issue 19 reproduction: blue 0 flies 1000 m ahead of red (radar 800 m, no comm),
+    # blue 1 jams red from 300 m off its wing with a 90% range error, so red's range to
+    # blue 0 often reads inside the 350 m attack zone.  Red never detects blue 0: no lock,
+    # no shot and no lock progress in any observation may come of it.
+    cfg = ScenarioConfig(n_red=1, n_blue=2, jam_range_error=0.9, comm_range=0.0)
+    base = one_battle(cfg, [(0, -1000), (0, 0), (-300, -1000)], [0.0, 0.0, 0.0])
+    s = many(base, 2000)
+    a = straight(cfg, s)
+    a[:, 2, 2] = 1.0
+    enemy = slice(10 + 1 * 7, None)  # red's two enemy slots, 9 features each
+    jammed = 0
+    for _ in range(12):
+        s, res = core.step(s, a, cfg, autoreset=False)
+        jammed += int(s.jammed[:, 0].sum())
+        assert not s.lock[:, 0, 1].any()
+        assert not res.fired[:, 0].any()
+        slots = res.obs[:, 0, enemy].reshape(-1, 2, 9)
+        assert not ((slots[..., 0] == 0) & (slots[..., 8] > 0)).any()
+    assert jammed == 12 * 2000  # the jamming did corrupt every range red measured
+    # The same geometry at 700 m, inside radar range: the corrupted range does lock on.
+    near = many(one_battle(cfg, [(0, -700), (0, 0), (-300, -700)], [0.0, 0.0, 0.0]), 2000)
+    fired = 0
+    for _ in range(12):
+        near, res = core.step(near, a, cfg, autoreset=False)
+        fired += int(res.fired[:, 0].sum())
+    assert fired > 0

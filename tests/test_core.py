@@ -190,6 +190,37 @@ def test_out_of_range_actions_are_clipped_and_dead_agents_may_send_nan():
     core.step(dead, a, CFG)
 
 
+def test_spawn_keeps_teammates_a_first_step_apart_up_to_64_a_side():
+    # Before the fix the jitter let 64 a side start 8.4 m apart, inside the 10 m collision
+    # radius, and battles collided on their first step.
+    cfg = ScenarioConfig(n_red=64, n_blue=64)
+    assert cfg.spawn_gap == 50.0 and cfg.spawn_layers(64) == 2 and cfg.spawn_layers(5) == 1
+    rng = np.random.default_rng(3)
+    s = core.reset(cfg, rng, 100)
+    tb = core.tables(cfg)
+    d = np.linalg.norm(s.pos[:, :, None] - s.pos[:, None, :], axis=-1) + tb.far_diagonal
+    assert d[:, tb.ally].min() >= cfg.spawn_gap
+    assert d[:, tb.enemy].min() > 500.0
+    half = cfg.arena_size / 2 - cfg.spawn_margin
+    assert np.abs(s.pos[..., 1]).max() <= half and np.abs(s.pos[..., 0]).max() <= half
+    # Whatever they do first, nobody collides on step 1 (full thrust, hard random turns).
+    a = rng.uniform(-1, 1, (100, cfg.n_agents, 3))
+    a[..., 1] = 1.0
+    a[..., 0] = np.sign(a[..., 0])
+    _, res = core.step(s, a, cfg, autoreset=False)
+    assert not res.died.any()
+
+
+def test_a_team_the_spawn_strip_cannot_place_is_refused_with_the_field_named():
+    small = {"arena_size": 1200.0, "spawn_margin": 100.0, "spawn_depth": 100.0}
+    # 1000 m by 100 m: 20 bands of 50 m in each of 2 rows.
+    with pytest.raises(ValidationError, match=r"n_blue must be at most 40 for this arena.*got 41"):
+        ScenarioConfig(n_red=5, n_blue=41, **small)
+    s = core.reset(ScenarioConfig(n_red=40, n_blue=40, **small), np.random.default_rng(0), 50)
+    d = np.linalg.norm(s.pos[:, :40, None] - s.pos[:, None, :40], axis=-1) + np.eye(40) * 1e9
+    assert d.min() >= 50.0
+
+
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
