@@ -313,6 +313,7 @@ def step(
         active=active,
         kills=kills,
         died=died,
+        crashed=boundary | crash,
         agent_result=agent_result,
         done=done,
         advantage=adv,

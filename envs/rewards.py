@@ -3,7 +3,10 @@
 Per UAV that was alive at the start of the step:
   kill      = w_kill  * enemies it shot down this step
   death     = -w_death if it was destroyed this step (missile, collision or boundary)
-  outcome   = +w_win / -w_loss / w_draw on the final step, to every UAV alive at its start
+  outcome   = +w_win / -w_loss / w_draw on the final step, to every UAV alive at its start;
+              -w_loss at once to a UAV that crashes (leaves the arena or collides), whatever
+              the battle's result, and no other outcome: crashing out of a battle is never
+              better than fighting it to a loss
   advantage = w_adv * (max_j A_ij - max_j A_ji),  A_ij = (1 + cos ac_ij)/2 * (1 + cos de_ij)/2
               over live enemies within radar range: 1 for a perfect tail position on j
   closing   = w_close * (v_i cos ac_ij - v_j cos de_ij) / (2 v_max) for the nearest enemy j:
@@ -85,6 +88,7 @@ def reward_terms(
     active: np.ndarray,
     kills: np.ndarray,
     died: np.ndarray,
+    crashed: np.ndarray,
     agent_result: np.ndarray,
     done: np.ndarray,
     advantage: np.ndarray,
@@ -94,13 +98,16 @@ def reward_terms(
     edge: np.ndarray | None = None,
     locking: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """All reward terms, each (B, A) float64 and zero for UAVs that were already down."""
+    """All reward terms, each (B, A) float64 and zero for UAVs that were already down.
+
+    ``crashed`` (B, A) marks UAVs destroyed this step by the arena edge or a collision.
+    """
     if done.any():
-        final = done[:, None] & active
+        final = done[:, None] & active & ~crashed
         win = np.where(agent_result == WIN, w.win, np.where(agent_result == LOSS, -w.loss, w.draw))
-        end = np.where(final, win, 0.0)
+        end = np.where(final, win, 0.0) - w.loss * crashed
     else:
-        end = np.zeros(active.shape)
+        end = -w.loss * crashed
     terms = {
         "kill": w.kill * kills,
         "death": -w.death * died,

@@ -107,6 +107,44 @@ def test_mutual_destruction_is_a_draw():
     assert res.terminated[0].all()
 
 
+def test_crashing_out_of_a_lost_battle_is_no_better_than_fighting_it_to_the_loss():
+    # Issue 19 bug 4: 2 vs 3 over 3 steps, shaping off.  Red 0 flies out of the arena on
+    # step 1; red 1 flies on and loses at the time limit, 1 survivor against 3.
+    cfg = ScenarioConfig(
+        n_red=2, n_blue=3, max_steps=3, rewards=RewardConfig(advantage=0.0, closing=0.0)
+    )
+    half = cfg.arena_size / 2
+    s = one_battle(
+        cfg,
+        [(-half + 1.0, 0), (-1000, 500), (1000, -500), (1000, 0), (1000, 500)],
+        [-90.0, 90.0, -90.0, -90.0, -90.0],
+    )
+    returns = np.zeros(cfg.n_agents)
+    for _ in range(cfg.max_steps):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+        returns += res.reward[0]
+    assert res.done[0] and res.outcome[0].tolist() == [-1, 1]
+    w = cfg.rewards
+    assert returns[0] == pytest.approx(-w.death - w.loss)  # -30: the crash and the loss
+    assert returns[1] == pytest.approx(-w.loss)  # -20: fought to the end
+    np.testing.assert_allclose(returns[2:], w.win)
+    # The crash costs the loss even when the battle is not lost: blue starts with one UAV,
+    # red 1 holds a 1 vs 1 draw at the limit and gets the draw, red 0 still the loss.
+    s = one_battle(
+        cfg,
+        [(-half + 1.0, 0), (-1000, 500), (1000, -500), (1000, 0), (1000, 500)],
+        [-90.0, 90.0, -90.0, -90.0, -90.0],
+        alive=[True, True, False, False, True],
+    )
+    returns = np.zeros(cfg.n_agents)
+    for _ in range(cfg.max_steps):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+        returns += res.reward[0]
+    assert res.done[0] and res.outcome[0].tolist() == [0, 0]
+    assert returns[0] == pytest.approx(-w.death - w.loss)
+    assert returns[1] == pytest.approx(w.draw)
+
+
 def test_reward_is_the_sum_of_its_terms_and_down_uavs_get_nothing():
     rng = np.random.default_rng(2)
     s = core.reset(CFG, rng, 32)

@@ -42,6 +42,7 @@ def play_out(cfg: ScenarioConfig, red: str, blue: str, seed: int, n_battles: int
         "collision": (cause == COLLISION).sum(axis=1).tolist(),
         "boundary": (cause == BOUNDARY).sum(axis=1).tolist(),
         "red_return": ret[:, : cfg.n_red].sum(axis=1),
+        "blue_return": ret[:, cfg.n_red :].sum(axis=1),
         "red0_pos": s.pos[:, 0],
     }
 
@@ -50,6 +51,7 @@ def check(got: dict, want: dict) -> None:
     for key in ("result", "length", "kills", "fired", "missile", "collision", "boundary"):
         assert got[key] == want[key], key
     np.testing.assert_allclose(got["red_return"], want["red_return"], atol=2e-3)
+    np.testing.assert_allclose(got["blue_return"], want["blue_return"], atol=2e-3)
     np.testing.assert_allclose(got["red0_pos"], want["red0_pos"], atol=2e-3)
 
 
@@ -66,6 +68,7 @@ def test_default_rules_greedy_against_tactical():
             "collision": [0, 0, 0, 0, 0, 2],
             "boundary": [0] * 6,
             "red_return": [-50.129, -33.374, -50.104, -17.626, -35.722, -70.071],
+            "blue_return": [104.325, 90.4, 154.494, 21.359, 69.307, 89.464],
             "red0_pos": [
                 [-72.173, -44.864],
                 [-73.963, -182.883],
@@ -92,6 +95,9 @@ def test_heading_autopilot_tactical_against_random():
             "collision": [2, 0, 0, 0],
             "boundary": [0, 0, 1, 3],
             "red_return": [134.583, 163.419, 156.867, 125.45],
+            # Each crash of blue's random UAVs costs the loss at once (issue 19 bug 4): 2 in
+            # battle 0 and 3 in battle 3 mid-battle; battle 2's crash is its last step.
+            "blue_return": [-108.085, -71.966, -89.325, -120.642],
             "red0_pos": [
                 [-188.161, -988.149],
                 [554.681, 52.441],
