@@ -140,7 +140,10 @@ def test_replay_json_summary(tmp_path, capsys, scripted) -> None:
     assert cli.main(_replay_args(tmp_path, "--json", "--format", "acmi", *SMALL)) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["red"] == {"policy": "greedy", "strength": 1.0}
-    assert set(s["outcome"].values()) <= {"win", "loss", "draw"}
+    # Under the survivors rule the side with more UAVs left wins, wiped out or not.
+    lead = int(np.sign(s["survivors"]["red"] - s["survivors"]["blue"]))
+    names = {1: "win", 0: "draw", -1: "loss"}
+    assert s["outcome"] == {"red": names[lead], "blue": names[-lead]}
     assert s["files"] == [str(tmp_path / "battle-0.acmi"), str(tmp_path / "battle-0.config.json")]
 
 

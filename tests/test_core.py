@@ -200,10 +200,30 @@ def test_observations_shape_range_and_padding_for_uneven_teams():
         assert not res.obs[~s.alive].any()
 
 
-def test_global_state_shape_and_range():
-    s = core.reset(CFG, np.random.default_rng(0), 3)
-    g = core.global_states(s, CFG)
-    assert g.shape == (3, core.tables(CFG).state_dim) and np.all(np.abs(g) <= 1)
+def test_global_state_holds_each_uavs_true_state_and_the_time_left():
+    cfg = ScenarioConfig(n_red=1, n_blue=2)
+    s = one_battle(
+        cfg,
+        [(750.0, -300.0), (-1500.0, 0.0), (0.0, 0.0)],
+        [90.0, 0.0, 210.0],
+        speed=[40.0, 15.0, 27.5],
+        roll=np.radians([15.0, 0.0, -30.0]),
+        missiles=[1, 2, 0],
+        jam_on=[False, True, False],
+        alive=[True, True, False],
+    )
+    s = BattleState(**{**s.__dict__, "t": np.array([25], dtype=np.int32)})
+    g = core.global_states(s, cfg)
+    assert g.shape == (1, core.tables(cfg).state_dim) == (1, 31)
+    # alive, x/1500, y/1500, sin, cos heading, roll/30deg, speed 15..40 to -1..1, jam on,
+    # jammed, missiles/2; a down UAV is all zeros; last, the time left 1 - 25/100.
+    want = [
+        [1, 0.5, -0.2, 1, 0, 0.5, 1, 0, 0, 0.5],
+        [1, -1, 0, 0, 1, 0, -1, 1, 0, 1],
+        [0] * 10,
+    ]
+    np.testing.assert_allclose(g[0, :-1].reshape(3, 10), want, atol=1e-6)
+    assert g[0, -1] == pytest.approx(0.75)
 
 
 def test_bad_actions_are_refused_with_the_agent_named():

@@ -84,9 +84,14 @@ def test_speed_follows_force_minus_drag_within_limits():
     s1, _ = core.step(s, a, CFG)
     expected = v0 + (CFG.max_thrust / CFG.mass - CFG.drag_coef * v0**2) * CFG.dt
     assert s1.speed[0, 0] == pytest.approx(expected)
-    for _ in range(300):
-        s1, _ = core.step(s1, a, CFG)
-    assert s1.speed[0, 0] <= CFG.v_max
+    # Full thrust settles where thrust equals drag, sqrt(F / (m k)), unless v_max caps it:
+    # with k = 0.006 that is 31.6 m/s; with k = 0.002, 54.8 m/s, held at v_max = 40.
+    for drag, settled in ((0.006, math.sqrt(60.0 / (10.0 * 0.006))), (0.002, CFG.v_max)):
+        cfg = CFG.model_copy(update={"drag_coef": drag})
+        s1 = s
+        for _ in range(300):
+            s1, _ = core.step(s1, a, cfg)
+        assert s1.speed[0, 0] == pytest.approx(settled, rel=1e-6)
     s2 = s
     idle = straight(CFG, s, thrust=-1.0)
     for _ in range(300):
