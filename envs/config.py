@@ -154,7 +154,13 @@ class ScenarioConfig(FrozenModel):
         "by range with the nearest first",
     )
 
-    rewards: RewardConfig = Field(default_factory=RewardConfig, description="Reward weights")
+    rewards: RewardConfig = Field(
+        default_factory=RewardConfig,
+        description="Reward weights: red's, and blue's too unless blue_rewards is set",
+    )
+    blue_rewards: RewardConfig | None = Field(
+        None, description="Blue's own reward weights; None: the same as rewards"
+    )
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ScenarioConfig:
@@ -175,6 +181,11 @@ class ScenarioConfig(FrozenModel):
                 f"spawn_margin + spawn_depth must be at most arena_size / 2 "
                 f"({self.arena_size / 2}), got {self.spawn_margin + self.spawn_depth}"
             )
+        if self.blue_rewards is not None and self.blue_rewards.zero_sum != self.rewards.zero_sum:
+            raise ValueError(
+                f"blue_rewards.zero_sum must equal rewards.zero_sum ({self.rewards.zero_sum}): "
+                f"a zero-sum battle is zero-sum for both teams, got {self.blue_rewards.zero_sum}"
+            )
         for field in ("n_red", "n_blue"):
             n, most = getattr(self, field), self.max_spawn_count
             if n > most:
@@ -184,6 +195,12 @@ class ScenarioConfig(FrozenModel):
                     f"{self.spawn_gap:g} m apart (collision_radius + 2 v_max dt), got {n}"
                 )
         return self
+
+    def team_rewards(self, team: str) -> RewardConfig:
+        """The reward weights of ``team`` ("red" or "blue")."""
+        if team not in ("red", "blue"):
+            raise ValueError(f"team must be 'red' or 'blue', got {team!r}")
+        return self.blue_rewards if team == "blue" and self.blue_rewards else self.rewards
 
     @property
     def spawn_width(self) -> float:

@@ -23,7 +23,14 @@ from envs.config import ScenarioConfig
 from envs.dynamics import integrate, roll_rate_for_error
 from envs.geometry import Pairwise, pairwise
 from envs.observations import global_state, obs_dim, observe, slot_tables, state_dim
-from envs.rewards import advantage_scores, closing_rate, edge_proximity, outcome, reward_terms
+from envs.rewards import (
+    Weights,
+    advantage_scores,
+    closing_rate,
+    edge_proximity,
+    outcome,
+    reward_terms,
+)
 from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
 
 ACTION_DIM = 3
@@ -49,6 +56,7 @@ class Tables:
     cos_vulnerable: float
     obs_dim: int
     state_dim: int
+    weights: Weights  # reward weights per UAV (red's and blue's)
 
 
 @functools.lru_cache(maxsize=64)
@@ -74,6 +82,7 @@ def tables(cfg: ScenarioConfig) -> Tables:
         cos_vulnerable=math.cos(math.radians(cfg.vulnerable_half_angle)),
         obs_dim=obs_dim(cfg.max_team),
         state_dim=state_dim(n + m),
+        weights=Weights.of(cfg.rewards, cfg.team_rewards("blue"), red),
     )
 
 
@@ -309,7 +318,7 @@ def step(
     adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, cfg.radar_range)
     closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, cfg.v_max)
     terms = reward_terms(
-        cfg.rewards,
+        tb.weights,
         active=active,
         kills=kills,
         died=died,
@@ -321,8 +330,8 @@ def step(
         closing=closing,
         red=tb.red,
         edge=(
-            edge_proximity(pos, tb.half, cfg.rewards.boundary_margin)
-            if cfg.rewards.boundary > 0
+            edge_proximity(pos, tb.half, tb.weights.boundary_margin)
+            if tb.weights.uses("boundary")
             else None
         ),
         locking=None if locking is None else locking * (1.0 / cfg.lock_steps),
@@ -424,7 +433,7 @@ def _fight(
     armed = flying & (state.missiles > 0)
     locking = (
         armed & ((lock > state.lock) & (lock <= cfg.lock_steps)).any(axis=-1)
-        if cfg.rewards.lock > 0
+        if tb.weights.uses("lock")
         else None
     )
     fired, target = combat.choose_shots(lock, pw.cos_ac, armed, cfg.lock_steps)

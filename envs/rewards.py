@@ -19,17 +19,55 @@ Per UAV that was alive at the start of the step:
               step closer to a shot (a lock fires at lock_steps): w_lock per shot taken.  Not in
               the paper (weight 0 by default): its "locking and tracking" stage as a dense
               signal, since a jamming UAV's locks reset (see docs/environment.md)
+Red and blue may weigh the terms differently (``ScenarioConfig.blue_rewards``).
 With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
 n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields
+
 import numpy as np
 
 from envs.config import RewardConfig
 
 WIN, DRAW, LOSS = 1, 0, -1
+
+Weight = float | np.ndarray
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The reward weights per UAV: a float where both teams share it, else (A,) by team.
+
+    Built once per scenario (``envs.core.tables``) from red's and blue's ``RewardConfig``.
+    """
+
+    kill: Weight
+    death: Weight
+    win: Weight
+    loss: Weight
+    draw: Weight
+    advantage: Weight
+    closing: Weight
+    boundary: Weight
+    boundary_margin: Weight
+    lock: Weight
+    zero_sum: bool
+
+    @classmethod
+    def of(cls, red_w: RewardConfig, blue_w: RewardConfig, red: np.ndarray) -> Weights:
+        def per_uav(name: str) -> Weight:
+            a, b = getattr(red_w, name), getattr(blue_w, name)
+            return float(a) if a == b else np.where(red, float(a), float(b))
+
+        names = [f.name for f in fields(cls) if f.name != "zero_sum"]
+        return cls(**{n: per_uav(n) for n in names}, zero_sum=red_w.zero_sum)
+
+    def uses(self, name: str) -> bool:
+        """Whether some UAV's weight for the term ``name`` is above 0."""
+        return bool(np.any(np.asarray(getattr(self, name)) > 0))
 
 
 def outcome(
@@ -76,14 +114,14 @@ def closing_rate(
     return np.where(masked[bi, ai, nearest] < np.inf, rate * (0.5 / v_max), 0.0)
 
 
-def edge_proximity(pos: np.ndarray, half: float, margin: float) -> np.ndarray:
+def edge_proximity(pos: np.ndarray, half: float, margin: Weight) -> np.ndarray:
     """(B, A) in [0, 1]: 0 farther than ``margin`` from every edge, 1 at or beyond an edge."""
     depth = half - np.abs(pos).max(axis=-1)
     return np.clip(1.0 - depth / margin, 0.0, 1.0)
 
 
 def reward_terms(
-    w: RewardConfig,
+    w: Weights,
     *,
     active: np.ndarray,
     kills: np.ndarray,
@@ -115,9 +153,9 @@ def reward_terms(
         "advantage": w.advantage * (advantage - threat),
         "closing": w.closing * closing,
     }
-    if w.boundary > 0 and edge is not None:
+    if edge is not None and w.uses("boundary"):
         terms["boundary"] = -w.boundary * edge
-    if w.lock > 0 and locking is not None:
+    if locking is not None and w.uses("lock"):
         terms["lock"] = w.lock * locking
     live = active.astype(np.float64)
     terms = {k: v * live for k, v in terms.items()}

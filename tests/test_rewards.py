@@ -63,3 +63,43 @@ def test_closing_is_the_gap_closing_rate_on_the_nearest_enemy_over_twice_v_max()
     v40 = 40.0 - cfg2.drag_coef * 40.0**2 * cfg2.dt
     assert res.terms["closing"][0, 0] == pytest.approx(0.0, abs=1e-9)
     assert res.terms["closing"][0, 2] == pytest.approx((v40 - v25) / (2 * cfg2.v_max))
+
+
+def test_each_team_may_weigh_the_terms_its_own_way():
+    # Red 0 tail-chases blue 0 from 150 m and shoots it down on its third step in most battles.
+    blue_w = RewardConfig(kill=0.0, death=3.0, win=0.0, loss=7.0, advantage=0.5, closing=0.0)
+    cfg = ScenarioConfig(n_red=1, n_blue=1, rewards=RewardConfig(closing=0.0), blue_rewards=blue_w)
+    assert cfg.team_rewards("red") == cfg.rewards and cfg.team_rewards("blue") == blue_w
+    s = core.BattleState.concat([one_battle(cfg, [(0, -150), (0, 0)], [0.0, 0.0])] * 64)
+    s = s.put(
+        np.arange(64), core.BattleState(**{**s.__dict__, "key": np.arange(1, 65, dtype=np.uint64)})
+    )
+    first = None
+    for _ in range(cfg.lock_steps):
+        s, res = core.step(s, straight(cfg, s), cfg, autoreset=False)
+        first = res if first is None else first
+    np.testing.assert_allclose(first.terms["advantage"][:, 0], 0.2)  # red's weight
+    np.testing.assert_allclose(first.terms["advantage"][:, 1], -0.5)  # blue's own
+    hit = res.hit[:, 0]
+    assert hit.any()
+    np.testing.assert_allclose(res.terms["kill"][:, 0], 10.0 * hit)
+    np.testing.assert_allclose(res.terms["death"][:, 1], -3.0 * hit)
+    np.testing.assert_allclose(res.terms["outcome"][:, 1], -7.0 * hit)
+    np.testing.assert_allclose(res.terms["outcome"][:, 0], 20.0 * hit)
+
+
+def test_zero_sum_cancels_with_per_team_weights_and_must_be_chosen_for_both():
+    from pydantic import ValidationError
+
+    red_w = RewardConfig(zero_sum=True, advantage=1.0)
+    blue_w = RewardConfig(zero_sum=True, kill=2.0, advantage=0.3, closing=0.4)
+    cfg = ScenarioConfig(n_red=2, n_blue=3, rewards=red_w, blue_rewards=blue_w)
+    s = core.reset(cfg, np.random.default_rng(4), 32)
+    rng = np.random.default_rng(5)
+    red = core.tables(cfg).red
+    for _ in range(40):
+        s, res = core.step(s, rng.uniform(-1, 1, (32, cfg.n_agents, 3)), cfg)
+        r = res.reward.astype(np.float64)
+        np.testing.assert_allclose(r[:, red].sum(1), -r[:, ~red].sum(1), atol=1e-3)
+    with pytest.raises(ValidationError, match=r"blue_rewards.zero_sum must equal rewards.zero_sum"):
+        ScenarioConfig(rewards=red_w, blue_rewards=RewardConfig())
