@@ -124,7 +124,8 @@ class EpisodeLog:
             red_win_rate=rates["red"],
             blue_win_rate=rates["blue"],
             draw_rate=rates["draw"],
-            **asdict(result),
+            # the league member blue played is the league's to count (agents.league)
+            **{k: v for k, v in asdict(result).items() if k != "opponent"},
             **learner,  # type: ignore[arg-type]
         )
         self.history.append(rec)

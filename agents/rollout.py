@@ -42,6 +42,7 @@ class EpisodeResult:
     blue_return: float
     red_kills: int
     blue_kills: int
+    opponent: str = ""  # the league member blue played, where blue is a league
 
 
 class BattleRunner:
@@ -79,6 +80,9 @@ class BattleRunner:
         # Where the loop's time goes: the learners' networks, the scripted or frozen teams'
         # decisions, and the simulator (step, observations, global state).
         self.seconds = {"inference": 0.0, "scripted": 0.0, "simulation": 0.0}
+        self.league = teams["blue"].league  # blue as an opponent pool: each battle its member
+        if self.league is not None:
+            self.league.draw(np.arange(n_battles), self.rng)
 
     def actions(self, explore: bool) -> np.ndarray:
         """Both teams' joint actions (B, A, 3); a down UAV's action is zero.  With
@@ -95,7 +99,7 @@ class BattleRunner:
                 parts.append(step.actions)
             else:
                 parts.append(c.act(self.obs, self.state, self.cfg, self.rng, explore))
-            kind = "scripted" if c.policy is not None else "inference"
+            kind = "scripted" if c.policy is not None or c.league is not None else "inference"
             self.seconds[kind] += time.perf_counter() - t0
         acts = np.concatenate(parts, axis=1)
         return np.where(self.state.alive[..., None], acts, 0.0).astype(np.float32)
@@ -168,6 +172,7 @@ class BattleRunner:
         done = np.flatnonzero(res.done)
         kills = ended.kills  # type: ignore[attr-defined]
         red = self.red
+        opponents = self.league.opponents(done) if self.league is not None else [""] * len(done)
         out = [
             EpisodeResult(
                 length=int(res.length[b]),
@@ -177,10 +182,13 @@ class BattleRunner:
                 blue_return=float(self.returns[b, ~red].sum()),
                 red_kills=int(kills[b, red].sum()),
                 blue_kills=int(kills[b, ~red].sum()),
+                opponent=opponent,
             )
-            for b in done
+            for b, opponent in zip(done, opponents, strict=True)
         ]
         self.returns[done] = 0.0
+        if self.league is not None:
+            self.league.draw(done, self.rng)
         return out
 
     def restore_observations(self) -> None:

@@ -85,6 +85,111 @@ class FrozenTeam(FrozenModel):
     )
 
 
+Rung = Literal["random", "greedy", "tactical"]
+RUNGS: tuple[Rung, ...] = ("random", "greedy", "tactical")
+
+
+class LeagueMember(FrozenModel):
+    """A frozen checkpoint of another run, as a member of a league's pool."""
+
+    checkpoint: str = Field(..., min_length=1, description="Path of a checkpoint file")
+    team: Literal["red", "blue"] = Field("red", description="Which team of the checkpoint plays")
+
+
+class LeagueTeam(FrozenModel):
+    """An opponent pool (``agents.league``, ``docs/league.md``): each battle's opponent is
+    drawn from scripted anchors, frozen snapshots of the learning team taken during the run
+    (playing through the east-west mirror), frozen checkpoints of other runs, and the
+    learning team itself ("latest")."""
+
+    kind: Literal["league"] = "league"
+    anchors: list[Rung] = Field(
+        default_factory=lambda: list(RUNGS),
+        max_length=3,
+        description="Scripted rungs always in the pool (never evicted)",
+    )
+    frozen: list[LeagueMember] = Field(
+        default_factory=list, max_length=64, description="Checkpoints of other runs in the pool"
+    )
+    sampler: Literal["uniform", "latest", "pfsp"] = Field(
+        "pfsp",
+        description=(
+            "How the past members are drawn: evenly, the newest snapshot, or prioritized "
+            "fictitious self-play by the live win rate against each"
+        ),
+    )
+    pfsp_weighting: Literal["hard", "linear", "variance", "even"] = Field(
+        "hard",
+        description=(
+            "PFSP weight of a member against which the learning team scores p: (1-p)^2 "
+            "(hard), 1-p (linear), p(1-p) (variance) or 1 (even)"
+        ),
+    )
+    latest_share: float = Field(
+        0.2, ge=0.0, le=1.0, description="Share of battles against the learning team itself"
+    )
+    anchor_share: float = Field(
+        0.3, ge=0.0, le=1.0, description="Share of battles against the scripted anchors"
+    )
+    snapshot_every: int = Field(
+        5_000,
+        ge=0,
+        le=100_000_000,
+        description="Episodes between snapshots of the learning team offered to the pool (0: none)",
+    )
+    max_members: int = Field(
+        16,
+        ge=1,
+        le=64,
+        description="Largest pool (anchors, frozen and snapshots); the eviction rule keeps it",
+    )
+    gate: Literal["none", "beats_previous"] = Field(
+        "none",
+        description=(
+            "Snapshot admission: always, or only a snapshot that beats the previous one and "
+            "loses no ground against the anchors"
+        ),
+    )
+    gate_battles: int = Field(
+        200, ge=2, le=100_000, description="Battles per side of each admission match"
+    )
+    gate_tolerance: float = Field(
+        0.05,
+        ge=0.0,
+        le=1.0,
+        description="Score against an anchor a snapshot may drop below the previous one's",
+    )
+    window: int = Field(
+        200, ge=1, le=100_000, description="Recent battles per member in its live win rate"
+    )
+
+    @model_validator(mode="after")
+    def _check_pool(self) -> LeagueTeam:
+        if self.latest_share + self.anchor_share > 1.0 + 1e-9:
+            raise ValueError(
+                f"latest_share + anchor_share must be at most 1, got {self.latest_share} + "
+                f"{self.anchor_share} = {self.latest_share + self.anchor_share}"
+            )
+        if len(set(self.anchors)) != len(self.anchors):
+            raise ValueError(f"anchors must not repeat a rung, got {self.anchors}")
+        if not (self.anchors or self.frozen or self.snapshot_every or self.latest_share):
+            raise ValueError(
+                "the pool is empty: give anchors, frozen members, snapshot_every > 0 or "
+                "latest_share > 0"
+            )
+        fixed = len(self.anchors) + len(self.frozen)
+        room = 1 if self.snapshot_every else 0
+        if fixed + room > self.max_members:
+            raise ValueError(
+                f"max_members must be at least {fixed + room} (anchors {len(self.anchors)} + "
+                f"frozen {len(self.frozen)}{' + one snapshot' if room else ''}), "
+                f"got {self.max_members}"
+            )
+        if self.anchor_share > 0 and not self.anchors:
+            raise ValueError(f"anchor_share is {self.anchor_share} but anchors is empty")
+        return self
+
+
 def _kind(value: Any) -> str | None:
     return value.get("kind") if isinstance(value, dict) else getattr(value, "kind", None)
 
@@ -97,12 +202,13 @@ TeamConfig = Annotated[
     | Annotated[MAPPOTeam, Tag("mappo")]
     | Annotated[IPPOTeam, Tag("ippo")]
     | Annotated[ScriptedTeam, Tag("scripted")]
-    | Annotated[FrozenTeam, Tag("frozen")],
+    | Annotated[FrozenTeam, Tag("frozen")]
+    | Annotated[LeagueTeam, Tag("league")],
     Discriminator(
         _kind,
         custom_error_type="team_kind",
         custom_error_message=(
-            "kind must be one of 'maddpg', 'masac', 'mappo', 'ippo', 'scripted', 'frozen'"
+            "kind must be one of 'maddpg', 'masac', 'mappo', 'ippo', 'scripted', 'frozen', 'league'"
         ),
     ),
 ]
@@ -198,8 +304,30 @@ class RunConfig(FrozenModel):
 
     def team(
         self, name: str
-    ) -> MADDPGTeam | MASACTeam | MAPPOTeam | IPPOTeam | ScriptedTeam | FrozenTeam:
+    ) -> MADDPGTeam | MASACTeam | MAPPOTeam | IPPOTeam | ScriptedTeam | FrozenTeam | LeagueTeam:
         return self.red if name == "red" else self.blue
+
+    @property
+    def league(self) -> LeagueTeam | None:
+        """Blue's opponent pool, when blue is one."""
+        return self.blue if isinstance(self.blue, LeagueTeam) else None
+
+    @model_validator(mode="after")
+    def _check_league(self) -> RunConfig:
+        if isinstance(self.red, LeagueTeam):
+            raise ValueError("red.kind must not be 'league': a league is blue's opponent pool")
+        if self.league is not None:
+            if self.red.kind not in LEARNING_KINDS:
+                raise ValueError(
+                    f"blue is a league, so red must learn (one of {list(LEARNING_KINDS)}), "
+                    f"got red.kind={self.red.kind!r}"
+                )
+            if self.scenario.n_red != self.scenario.n_blue:
+                raise ValueError(
+                    "a league needs equal teams (its snapshots of red play blue), got "
+                    f"n_red={self.scenario.n_red}, n_blue={self.scenario.n_blue}"
+                )
+        return self
 
     @property
     def teacher_actions(self) -> bool:

@@ -22,7 +22,7 @@ from agents.maddpg import MADDPG
 from agents.masac import MASAC
 from agents.ppo import IPPO, MAPPO, PPOLearner
 from agents.ppo_config import IPPOConfig, MAPPOConfig
-from agents.run_config import FrozenTeam, ScriptedTeam, TeamConfig
+from agents.run_config import FrozenTeam, LeagueTeam, ScriptedTeam, TeamConfig
 from envs import core
 from envs.config import ScenarioConfig
 from envs.policy import Policy
@@ -84,6 +84,7 @@ class Controller:
     policy: Policy | None = None  # a scripted rung
     scripted: ScriptedTeam | None = None  # the rung's config, whose strength may ramp
     teacher: Policy | None = None  # the rung that labels a learner's states (``teacher``)
+    league: Any = None  # an agents.league.LeaguePlayer: each battle against a pool member
 
     @property
     def learns(self) -> bool:
@@ -116,6 +117,8 @@ class Controller:
         """Team actions (B, n, 3); ``obs`` is the joint observation (B, A, O)."""
         if self.policy is not None:
             return self.policy(state, cfg, self.team, rng)
+        if self.league is not None:
+            return self.league.act(obs, state, rng)
         net = self.learner if self.learner is not None else self.actor
         assert net is not None
         return net.act(obs[:, self.spec.own], explore and self.learns, rng)
@@ -174,10 +177,58 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
     return learner
 
 
+def check_league(league: LeagueTeam, main: TeamLearner, spec: TeamSpec) -> None:
+    """Refuse a frozen member that cannot stand in the main team's pool: another team
+    size or observations, another algorithm, or other networks (``structural`` fields)."""
+    for k, member in enumerate(league.frozen):
+        where = f"blue.frozen[{k}].checkpoint"
+        try:
+            learner = load_frozen(FrozenTeam(checkpoint=member.checkpoint, team=member.team), spec)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        if learner.config.algorithm != main.config.algorithm:
+            raise ValueError(
+                f"{where} holds a {learner.config.algorithm} team; the league's main team is "
+                f"{main.config.algorithm}"
+            )
+        for key in main.structural:
+            theirs, mine = getattr(learner.config, key), getattr(main.config, key)
+            if theirs != mine:
+                raise ValueError(f"{where} has {key}={theirs!r}; the main team has {mine!r}")
+
+
+def league_controller(
+    league: LeagueTeam, cfg: ScenarioConfig, main: Controller, n_battles: int, device: Any = None
+) -> Controller:
+    """Blue as an opponent pool around the learning red ``main`` (``agents.league``)."""
+    from agents.league import LeaguePlayer
+
+    spec = team_spec(cfg, "blue")
+    learner = main.learner
+    assert learner is not None
+    check_league(league, learner, spec)
+
+    def build(weights: dict[str, np.ndarray]) -> TeamLearner:
+        copy = make_learner(learner.config, learner.spec, seed=0, device=device)
+        copy.set_weights(weights)
+        for module in copy.modules().values():
+            module.requires_grad_(False)
+        return copy
+
+    def frozen(member_id: str) -> TeamLearner:
+        member = league.frozen[int(member_id.split(":")[1])]
+        return load_frozen(FrozenTeam(checkpoint=member.checkpoint, team=member.team), spec)
+
+    player = LeaguePlayer(cfg, spec, learner, build, frozen, n_battles)
+    return Controller("blue", spec, league=player)
+
+
 def build_controller(
     team_cfg: TeamConfig, cfg: ScenarioConfig, team: str, *, seed: int, device: Any = None
 ) -> Controller:
     spec = team_spec(cfg, team)
+    if isinstance(team_cfg, LeagueTeam):
+        raise ValueError("a league is built around its main team: use league_controller")
     if team_cfg.kind in ALGORITHMS:
         from envs.scripted import make_policy
 

@@ -28,18 +28,22 @@ from typing import Any
 import numpy as np
 
 from agents import checkpoint
+from agents.league import League, admission_scores, event_text
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.replay import ReplayBuffer
-from agents.rollout import TEAMS, BattleRunner
+from agents.rollout import TEAMS, BattleRunner, EpisodeResult
 from agents.run_config import RunConfig
 from agents.run_loop import RESUMABLE, RunBook, RunResult, check_resumable, write_config
-from agents.teams import Controller, build_controller, team_seed
+from agents.teams import Controller, build_controller, league_controller, team_seed
 from envs import core
 
 __all__ = ["RESUMABLE", "LocalTrainer", "TrainResult", "check_resumable", "write_config"]
 
 TrainResult = RunResult  # the one result type of a run (agents.run_loop)
+# Admission matches play on seeds from here on (the run's episode count added), apart from
+# the training streams and from the held-out evaluation seeds of docs/ (9000-9100).
+GATE_SEED = 1_000_000
 
 
 class LocalTrainer:
@@ -65,12 +69,20 @@ class LocalTrainer:
                 seed=run.seed + 2,
                 teacher=run.teacher_actions,
             )
-        self.teams: dict[str, Controller] = {
-            team: build_controller(
+        self.teams: dict[str, Controller] = {}
+        self.league: League | None = None
+        for team in TEAMS:
+            if team == "blue" and run.league is not None:
+                self.league = League(run.league)
+                blue = league_controller(
+                    run.league, self.cfg, self.teams["red"], run.n_battles, device
+                )
+                blue.league.sync(self.league.probabilities(), self.league.playable)
+                self.teams[team] = blue
+                continue
+            self.teams[team] = build_controller(
                 run.team(team), self.cfg, team, seed=team_seed(run.seed, team), device=device
             )
-            for team in TEAMS
-        }
         self.runner = BattleRunner(
             self.cfg,
             self.teams,
@@ -144,7 +156,36 @@ class LocalTrainer:
                 c.learner.observe_env_steps(self.run.n_battles)
             c.follow_run(self.env_steps)
         recorded = [self.book.add_episode(ep) for ep in finished]
+        if self.league is not None and finished:
+            self._follow_league(finished)
         return sum(r is not None for r in recorded)
+
+    def _follow_league(self, finished: list[EpisodeResult]) -> None:
+        """Count the battles against each member, take a snapshot when one is due, and
+        hand the new sampling weights to the player."""
+        league = self.league
+        assert league is not None and league.cfg is self.run.league
+        for ep in finished:
+            league.record(ep.opponent, ep.red_outcome)
+        if league.snapshot_due(self.episodes):
+            red = self.teams["red"].learner
+            assert red is not None
+            scores = None
+            if league.cfg.gate == "beats_previous":
+                player = self.teams["blue"].league
+                prev = league.previous_snapshot()
+                scores = admission_scores(
+                    red,
+                    None if prev is None else player.build(league.weights[prev]),
+                    list(league.cfg.anchors),
+                    self.cfg,
+                    league.cfg.gate_battles,
+                    seed=GATE_SEED + self.episodes,
+                )
+            seen = len(league.events)
+            league.offer(self.episodes, red.get_weights(), scores)
+            self.book.events.extend(event_text(e) for e in league.events[seen:])
+        self.teams["blue"].league.sync(league.probabilities(), league.playable)
 
     def learn(self) -> None:
         for segment in self.runner.take_segments():
@@ -193,6 +234,9 @@ class LocalTrainer:
                 t: checkpoint.pack_arrays(r.state_dict()) for t, r in runner.recorders.items()
             },
         }
+        if self.league is not None:  # the pool, its results and each battle's opponent
+            extra["league"] = self.league.state_dict()
+            extra["league_battles"] = json.dumps(self.teams["blue"].league.state_dict())
         if self.run.checkpoint_replay and self.buffer is not None:
             extra["replay"] = checkpoint.pack_arrays(_replay_arrays(self.buffer))
             extra["replay_meta"] = json.dumps(_replay_meta(self.buffer))
@@ -227,6 +271,11 @@ class LocalTrainer:
         for t, packed in payload.get("segments", {}).items():
             runner.recorders[t].load_state_dict(checkpoint.unpack_arrays(packed))
         self.since_round = dict(payload["since_round"])
+        if self.league is not None:
+            self.league.load_state_dict(payload["league"])
+            player = self.teams["blue"].league
+            player.load_state_dict(json.loads(payload["league_battles"]), self.league.playable)
+            player.sync(self.league.probabilities(), self.league.playable)
         if "replay" in payload and self.buffer is not None:
             state = checkpoint.unpack_arrays(payload["replay"])
             state.update({k: np.array(v) for k, v in json.loads(payload["replay_meta"]).items()})

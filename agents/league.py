@@ -1,0 +1,442 @@
+"""An opponent pool for blue: its members, their live results, sampling, admission, eviction.
+
+    league = League(run.league)                   # the book: one per run
+    player = LeaguePlayer(spec, cfg, main=red)     # the acting side: one per rollout loop
+    player.sync(league.probabilities(), league.playable)
+    ...
+    league.record(episode.opponent, episode.red_outcome)
+
+The **book** (``League``) keeps the members in joining order, each with the learning team's
+(red's) wins, draws and losses against it, all-time and over its last ``window`` battles, and
+decides who plays: ``probabilities()`` gives each member's share of the next battles. It takes
+snapshots of the learning team on a schedule (``offer``), admits or refuses them (the gate),
+evicts when the pool is full, and writes every join and leave as an event. It holds the
+snapshots' weights, so a checkpoint of the book restores the pool exactly.
+
+The **player** (``LeaguePlayer``) is blue's controller in a rollout loop: each battle has its
+opponent, drawn when the battle starts from the book's latest probabilities, and one step
+acts member by member on the battles each plays (a loop over at most ``max_members`` members,
+never over battles). A snapshot was trained as red: it plays blue through the east-west
+mirror, as evaluation plays a side swap.
+
+Members: ``latest`` (the learning team itself, its current weights), ``anchor:<rung>``
+(scripted), ``frozen:<n>`` (a checkpoint of another run) and ``snapshot:<episode>``.
+Sampling (``docs/league.md``): ``latest_share`` of the battles go to ``latest``,
+``anchor_share`` to the anchors, the rest to the past members (snapshots and frozen); a share
+whose group is empty goes to the anchors, then to ``latest``. Within a group the ``sampler``
+decides: evenly, the newest, or PFSP, a weight ``f(p)`` of red's live score p against each
+member (wins plus half the draws, with one win and one loss of prior).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents import checkpoint
+from agents.batch import TeamSpec
+from agents.learner import TeamLearner
+from agents.run_config import LeagueTeam
+from envs.config import ScenarioConfig
+from envs.observations import ACTION_MIRROR, mirror_signs
+from envs.state import BattleState
+
+log = logging.getLogger(__name__)
+
+LATEST = "latest"
+
+WEIGHTINGS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "hard": lambda p: (1.0 - p) ** 2,  # AlphaStar's f_hard: the members red cannot beat
+    "linear": lambda p: 1.0 - p,
+    "variance": lambda p: p * (1.0 - p),  # AlphaStar's f_var: the even matches
+    "even": lambda p: np.ones_like(p),
+}
+
+
+@dataclass
+class Member:
+    """One member of the pool, with the learning team's results against it."""
+
+    id: str
+    kind: str  # "latest" | "anchor" | "frozen" | "snapshot"
+    joined: int  # the run's episode count when it joined
+    window: int
+    wins: int = 0
+    draws: int = 0
+    losses: int = 0
+    recent: deque[int] = field(default_factory=deque)  # red's last outcomes, +1 / 0 / -1
+    admission: dict[str, float] = field(default_factory=dict)  # gate scores when it joined
+
+    def record(self, outcome: int) -> None:
+        if outcome > 0:
+            self.wins += 1
+        elif outcome < 0:
+            self.losses += 1
+        else:
+            self.draws += 1
+        self.recent.append(int(outcome))
+        while len(self.recent) > self.window:
+            self.recent.popleft()
+
+    @property
+    def games(self) -> int:
+        return self.wins + self.draws + self.losses
+
+    @property
+    def score(self) -> float:
+        """Red's live score against it: (wins + draws/2 + 1) / (battles + 2), recent ones."""
+        r = np.asarray(self.recent, dtype=np.float64)
+        return float(((r > 0).sum() + 0.5 * (r == 0).sum() + 1.0) / (len(r) + 2.0))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "joined": self.joined,
+            "wins": self.wins,
+            "draws": self.draws,
+            "losses": self.losses,
+            "recent": list(self.recent),
+            "admission": dict(self.admission),
+        }
+
+
+class League:
+    """The pool of one run: members, results, sampling, snapshots, admission and eviction."""
+
+    def __init__(self, cfg: LeagueTeam) -> None:
+        self.cfg = cfg
+        self.members: dict[str, Member] = {}
+        self.weights: dict[str, dict[str, np.ndarray]] = {}  # snapshot id -> actor weights
+        # Weights of snapshots that left since the last offer: battles that were already
+        # playing one finish against it (a battle is far shorter than a snapshot period).
+        self.retired: dict[str, dict[str, np.ndarray]] = {}
+        self.events: list[dict[str, Any]] = []
+        self.departed: dict[str, Member] = {}  # members that left, with their results
+        self.next_snapshot: int | None = cfg.snapshot_every or None
+        self._join(LATEST, "latest", 0)
+        for rung in cfg.anchors:
+            self._join(f"anchor:{rung}", "anchor", 0)
+        for k, _ in enumerate(cfg.frozen):
+            self._join(f"frozen:{k}", "frozen", 0)
+
+    # -- membership ---------------------------------------------------------------------
+    def _join(self, member_id: str, kind: str, episode: int, **extra: Any) -> Member:
+        m = Member(member_id, kind, episode, self.cfg.window, **extra)
+        self.members[member_id] = m
+        if kind in ("snapshot", "frozen"):
+            self.events.append({"event": "join", "member": member_id, "episode": episode})
+        return m
+
+    def _leave(self, member_id: str, episode: int, reason: str) -> None:
+        self.departed[member_id] = self.members.pop(member_id)
+        if member_id in self.weights:  # battles already against it finish against it
+            self.retired[member_id] = self.weights.pop(member_id)
+        self.events.append(
+            {"event": "leave", "member": member_id, "episode": episode, "reason": reason}
+        )
+
+    @property
+    def pool_size(self) -> int:
+        """Members counted against ``max_members``: all but ``latest``."""
+        return len(self.members) - 1
+
+    @property
+    def playable(self) -> dict[str, dict[str, np.ndarray]]:
+        """The weights a player may need: the members' and the just-retired ones'."""
+        return {**self.retired, **self.weights}
+
+    def by_kind(self, *kinds: str) -> list[Member]:
+        return [m for m in self.members.values() if m.kind in kinds]
+
+    def frozen_checkpoint(self, member_id: str) -> str:
+        return self.cfg.frozen[int(member_id.split(":")[1])].checkpoint
+
+    def drop(self, member_id: str, episode: int, reason: str) -> None:
+        """Take a member out of the pool (its file vanished, say); the run goes on."""
+        if member_id in self.members and member_id != LATEST:
+            log.warning("league member %s dropped: %s", member_id, reason)
+            self._leave(member_id, episode, reason)
+
+    # -- results and sampling ----------------------------------------------------------
+    def record(self, member_id: str, red_outcome: int) -> None:
+        """A finished battle against ``member_id`` (counted for it even after it left)."""
+        m = self.members.get(member_id) or self.departed.get(member_id)
+        if m is not None:
+            m.record(red_outcome)
+        else:
+            log.warning("a battle against %r, which the league never had", member_id)
+
+    def _within(self, group: list[Member]) -> np.ndarray:
+        if self.cfg.sampler == "uniform" or (
+            self.cfg.sampler == "latest" and group[0].kind == "anchor"
+        ):
+            w = np.ones(len(group))
+        elif self.cfg.sampler == "latest":
+            newest = max(range(len(group)), key=lambda i: (group[i].joined, i))
+            w = np.zeros(len(group))
+            w[newest] = 1.0
+        else:
+            p = np.array([m.score for m in group])
+            w = WEIGHTINGS[self.cfg.pfsp_weighting](p)
+            if not w.sum() > 0:
+                w = np.ones(len(group))
+        return w / w.sum()
+
+    def probabilities(self) -> dict[str, float]:
+        """Each member's share of the next battles (they sum to 1)."""
+        cfg = self.cfg
+        anchors, past = self.by_kind("anchor"), self.by_kind("snapshot", "frozen")
+        mass = {"latest": cfg.latest_share, "anchor": cfg.anchor_share}
+        mass["past"] = max(0.0, 1.0 - mass["latest"] - mass["anchor"])
+        if not past:
+            mass["anchor" if anchors else "latest"] += mass.pop("past")
+        if not anchors:
+            mass["latest"] += mass.pop("anchor")
+        probs = {m: 0.0 for m in self.members}
+        probs[LATEST] = mass["latest"]
+        for key, group in (("anchor", anchors), ("past", past)):
+            if group and mass.get(key, 0.0) > 0:
+                for m, w in zip(group, self._within(group), strict=True):
+                    probs[m.id] = mass[key] * float(w)
+        total = sum(probs.values())
+        return {k: v / total for k, v in probs.items()}
+
+    # -- snapshots ---------------------------------------------------------------------
+    def snapshot_due(self, episodes: int) -> bool:
+        return self.next_snapshot is not None and episodes >= self.next_snapshot
+
+    def previous_snapshot(self) -> str | None:
+        snaps = self.by_kind("snapshot")
+        return snaps[-1].id if snaps else None
+
+    def offer(
+        self,
+        episode: int,
+        weights: dict[str, np.ndarray],
+        scores: dict[str, float] | None = None,
+    ) -> tuple[str | None, list[str]]:
+        """A snapshot of the learning team at ``episode``: (its id if admitted, the ids
+        evicted to make room).  ``scores`` are its admission match scores (the gate's:
+        ``previous`` against the last snapshot, ``anchor:<rung>`` against each anchor)."""
+        every = self.cfg.snapshot_every
+        self.next_snapshot = (episode // every + 1) * every
+        self.retired = {}
+        member_id = f"snapshot:{episode}"
+        if self.cfg.gate == "beats_previous" and scores is not None:
+            refused = self._refusal(scores)
+            if refused:
+                self.events.append(
+                    {"event": "refused", "member": member_id, "episode": episode, "reason": refused}
+                )
+                return None, []
+        evicted = []
+        while self.pool_size + 1 > self.cfg.max_members:
+            out = self._evictee()
+            self._leave(out, episode, "evicted: the pool is full and red beats it most")
+            evicted.append(out)
+        self._join(member_id, "snapshot", episode, admission=dict(scores or {}))
+        self.weights[member_id] = {k: np.array(v, copy=True) for k, v in weights.items()}
+        return member_id, evicted
+
+    def _refusal(self, scores: dict[str, float]) -> str | None:
+        if "previous" in scores and scores["previous"] < 0.5:
+            return f"scores {scores['previous']:.3f} against the previous snapshot (below 0.5)"
+        prev = self.previous_snapshot()
+        before = self.members[prev].admission if prev else {}
+        for key, s in scores.items():
+            if key.startswith("anchor:") and key in before:
+                if s < before[key] - self.cfg.gate_tolerance:
+                    return (
+                        f"scores {s:.3f} against {key}, below the previous snapshot's "
+                        f"{before[key]:.3f} by more than {self.cfg.gate_tolerance}"
+                    )
+        return None
+
+    def _evictee(self) -> str:
+        """The eviction rule: the snapshot red scores best against (the least to learn
+        from), the oldest on a tie; never the newest snapshot (it has hardly played yet),
+        and never an anchor or a frozen member."""
+        snaps = self.by_kind("snapshot")
+        candidates = snaps[:-1] if len(snaps) > 1 else snaps
+        return max(candidates, key=lambda m: (round(m.score, 12), -m.joined)).id
+
+    # -- reporting and checkpoints ----------------------------------------------------
+    def table(self) -> list[dict[str, Any]]:
+        """The members as ``GET /runs/{id}/league`` lists them."""
+        probs = self.probabilities()
+        rows = []
+        for m in self.members.values():
+            n = len(m.recent)
+            rows.append(
+                {
+                    "id": m.id,
+                    "kind": m.kind,
+                    "joined_episode": m.joined,
+                    "weight": probs[m.id],
+                    "games": m.games,
+                    "wins": m.wins,
+                    "draws": m.draws,
+                    "losses": m.losses,
+                    "recent_games": n,
+                    "score": m.score,
+                }
+            )
+        return rows
+
+    def state_dict(self) -> dict[str, Any]:
+        """For a checkpoint (``agents.checkpoint``: strings and tensors only)."""
+        return {
+            "members": json.dumps([m.as_dict() for m in self.members.values()]),
+            "departed": json.dumps([m.as_dict() for m in self.departed.values()]),
+            "weights": {k: checkpoint.pack_arrays(w) for k, w in self.weights.items()},
+            "retired": {k: checkpoint.pack_arrays(w) for k, w in self.retired.items()},
+            "events": json.dumps(self.events),
+            "next_snapshot": json.dumps(self.next_snapshot),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        def member(d: dict[str, Any]) -> Member:
+            recent = deque(int(x) for x in d.pop("recent"))
+            return Member(**d, window=self.cfg.window, recent=recent)
+
+        self.members = {d["id"]: member(d) for d in json.loads(state["members"])}
+        self.departed = {d["id"]: member(d) for d in json.loads(state["departed"])}
+        self.weights = {k: checkpoint.unpack_arrays(w) for k, w in state["weights"].items()}
+        self.retired = {k: checkpoint.unpack_arrays(w) for k, w in state["retired"].items()}
+        self.events = list(json.loads(state["events"]))
+        self.next_snapshot = json.loads(state["next_snapshot"])
+
+
+def event_text(event: dict[str, Any]) -> str:
+    """A league event as a line of the run's event log."""
+    what = {"join": "joined", "leave": "left", "refused": "was refused"}[event["event"]]
+    why = f": {event['reason']}" if event.get("reason") else ""
+    return f"league: {event['member']} {what} at episode {event['episode']}{why}"
+
+
+def admission_scores(
+    candidate: TeamLearner,
+    previous: TeamLearner | None,
+    anchors: list[str],
+    cfg: ScenarioConfig,
+    battles: int,
+    seed: int,
+) -> dict[str, float]:
+    """The gate's matches: the candidate's score (wins + draws/2, both sides, ``battles``
+    per side) against the previous snapshot and each anchor."""
+    from agents.evaluate import LearnerPolicy, evaluate
+    from envs.scripted import make_policy
+
+    me = LearnerPolicy(candidate)
+    rivals: dict[str, Any] = {} if previous is None else {"previous": LearnerPolicy(previous)}
+    rivals.update({f"anchor:{rung}": make_policy(rung) for rung in anchors})
+    scores = {}
+    for key, rival in rivals.items():
+        t = evaluate(me, rival, cfg, episodes=battles, seeds=(seed,)).total
+        scores[key] = (t.wins + 0.5 * t.draws) / t.episodes
+    return scores
+
+
+# -- acting ------------------------------------------------------------------------------
+class _Act:
+    """How one member acts: on blue's observations (B', n, O) or on the battle states."""
+
+    def __init__(
+        self,
+        learner: TeamLearner | None = None,
+        policy: Callable[..., np.ndarray] | None = None,
+    ) -> None:
+        self.learner, self.policy = learner, policy
+
+
+class LeaguePlayer:
+    """Blue in a rollout loop: each battle against its own member of the pool.
+
+    ``main`` is the learning team's learner (the ``latest`` member acts with it, so it
+    always has the current weights); ``build`` makes a member's learner from weights.
+    """
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        spec: TeamSpec,
+        main: TeamLearner,
+        build: Callable[[dict[str, np.ndarray]], TeamLearner],
+        frozen: Callable[[str], TeamLearner],
+        n_battles: int,
+    ) -> None:
+        self.cfg, self.spec, self.main = cfg, spec, main
+        self.build, self.frozen = build, frozen
+        self.signs = mirror_signs(cfg.max_team)
+        self.acts: dict[str, _Act] = {}
+        self.ids: list[str] = []
+        self.probs = np.zeros(0)
+        self.assigned = np.full(n_battles, "", dtype=object)
+
+    def _actor(self, member_id: str, weights: dict[str, dict[str, np.ndarray]]) -> _Act:
+        if member_id == LATEST:
+            return _Act(learner=self.main)
+        if member_id.startswith("anchor:"):
+            from envs.scripted import make_policy
+
+            return _Act(policy=make_policy(member_id.split(":", 1)[1]))
+        if member_id.startswith("frozen:"):
+            return _Act(learner=self.frozen(member_id))
+        return _Act(learner=self.build(weights[member_id]))
+
+    def sync(
+        self, probabilities: dict[str, float], weights: dict[str, dict[str, np.ndarray]]
+    ) -> None:
+        """Follow the book: new members get their policies (built once), members that
+        left stop being drawn (battles already against one finish against it)."""
+        for member_id in probabilities:
+            if member_id not in self.acts:
+                self.acts[member_id] = self._actor(member_id, weights)
+        self.ids = list(probabilities)
+        self.probs = np.array([probabilities[m] for m in self.ids])
+        playing = set(self.assigned)
+        for gone in [m for m in self.acts if m not in probabilities and m not in playing]:
+            del self.acts[gone]
+
+    def draw(self, battles: np.ndarray, rng: np.random.Generator) -> None:
+        """Opponents for the battles that start now (indices into the loop's battles)."""
+        if len(battles):
+            pick = rng.choice(len(self.ids), size=len(battles), p=self.probs)
+            self.assigned[battles] = np.asarray(self.ids, dtype=object)[pick]
+
+    def opponents(self, battles: np.ndarray) -> list[str]:
+        return [str(x) for x in self.assigned[battles]]
+
+    def act(self, obs: np.ndarray, state: BattleState, rng: np.random.Generator) -> np.ndarray:
+        """Blue's actions (B, n, 3); ``obs`` is the joint observation (B, A, O)."""
+        own = self.spec.own
+        out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
+        for member_id in set(self.assigned):
+            idx = np.flatnonzero(self.assigned == member_id)
+            a = self.acts[member_id]
+            if a.policy is not None:
+                out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)
+                continue
+            assert a.learner is not None
+            mine = obs[idx][:, own]
+            if a.learner.spec.team == "blue":
+                out[idx] = a.learner.act(mine, False, rng)
+            else:  # trained as red: the battle mirrored east-west, its turns mirrored back
+                out[idx] = a.learner.act(mine * self.signs, False, rng) * ACTION_MIRROR
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"assigned": [str(x) for x in self.assigned]}
+
+    def load_state_dict(self, state: dict[str, Any], weights: dict[str, Any]) -> None:
+        self.assigned = np.asarray(state["assigned"], dtype=object)
+        for member_id in set(self.assigned):
+            if member_id not in self.acts:
+                self.acts[member_id] = self._actor(member_id, weights)
