@@ -30,8 +30,10 @@ member (wins plus half the draws, with one win and one loss of prior).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,6 +52,9 @@ from envs.state import BattleState
 log = logging.getLogger(__name__)
 
 LATEST = "latest"
+# Admission matches play on seeds from here on (the run's episode count added), apart from
+# the training streams and from the held-out evaluation seeds of docs/ (9000-9100).
+GATE_SEED = 1_000_000
 
 WEIGHTINGS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "hard": lambda p: (1.0 - p) ** 2,  # AlphaStar's f_hard: the members red cannot beat
@@ -157,6 +162,15 @@ class League:
 
     def frozen_checkpoint(self, member_id: str) -> str:
         return self.cfg.frozen[int(member_id.split(":")[1])].checkpoint
+
+    def check_files(self, episode: int) -> list[dict[str, Any]]:
+        """Drop the frozen members whose checkpoint file has vanished; the events."""
+        seen = len(self.events)
+        for m in self.by_kind("frozen"):
+            path = self.frozen_checkpoint(m.id)
+            if not os.path.isfile(path):
+                self.drop(m.id, episode, f"its checkpoint {path} vanished")
+        return self.events[seen:]
 
     def drop(self, member_id: str, episode: int, reason: str) -> None:
         """Take a member out of the pool (its file vanished, say); the run goes on."""
@@ -321,6 +335,34 @@ def event_text(event: dict[str, Any]) -> str:
     return f"league: {event['member']} {what} at episode {event['episode']}{why}"
 
 
+def take_snapshot(
+    league: League,
+    episode: int,
+    weights: dict[str, np.ndarray],
+    build: Callable[[dict[str, np.ndarray]], TeamLearner],
+    cfg: ScenarioConfig,
+    lock: contextlib.AbstractContextManager[Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Offer the learning team's acting ``weights`` as a snapshot at ``episode``, playing
+    the gate's admission matches first when there is a gate; the events it caused.  The
+    book changes only inside ``lock`` (the matches play outside it)."""
+    scores = None
+    if league.cfg.gate == "beats_previous":
+        prev = league.previous_snapshot()
+        scores = admission_scores(
+            build(weights),
+            None if prev is None else build(league.weights[prev]),
+            list(league.cfg.anchors),
+            cfg,
+            league.cfg.gate_battles,
+            seed=GATE_SEED + episode,
+        )
+    with lock or contextlib.nullcontext():
+        seen = len(league.events)
+        league.offer(episode, weights, scores)
+        return league.events[seen:]
+
+
 def admission_scores(
     candidate: TeamLearner,
     previous: TeamLearner | None,
@@ -379,6 +421,7 @@ class LeaguePlayer:
         self.ids: list[str] = []
         self.probs = np.zeros(0)
         self.assigned = np.full(n_battles, "", dtype=object)
+        self.missing: set[str] = set()  # frozen members whose checkpoints are gone
 
     def _actor(self, member_id: str, weights: dict[str, dict[str, np.ndarray]]) -> _Act:
         if member_id == LATEST:
@@ -395,12 +438,21 @@ class LeaguePlayer:
         self, probabilities: dict[str, float], weights: dict[str, dict[str, np.ndarray]]
     ) -> None:
         """Follow the book: new members get their policies (built once), members that
-        left stop being drawn (battles already against one finish against it)."""
+        left stop being drawn (battles already against one finish against it).  A frozen
+        member whose checkpoint cannot be read any more is left out and reported in
+        ``missing`` (the book drops it)."""
         for member_id in probabilities:
-            if member_id not in self.acts:
-                self.acts[member_id] = self._actor(member_id, weights)
-        self.ids = list(probabilities)
-        self.probs = np.array([probabilities[m] for m in self.ids])
+            if member_id not in self.acts and member_id not in self.missing:
+                try:
+                    self.acts[member_id] = self._actor(member_id, weights)
+                except (OSError, ValueError) as exc:
+                    if not member_id.startswith("frozen:"):
+                        raise
+                    log.warning("league member %s cannot play: %s", member_id, exc)
+                    self.missing.add(member_id)
+        self.ids = [m for m in probabilities if m in self.acts]
+        probs = np.array([probabilities[m] for m in self.ids])
+        self.probs = probs / probs.sum() if probs.sum() > 0 else np.full(len(probs), 1 / len(probs))
         playing = set(self.assigned)
         for gone in [m for m in self.acts if m not in probabilities and m not in playing]:
             del self.acts[gone]

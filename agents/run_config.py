@@ -416,7 +416,11 @@ MAPPO_SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}
 # one learner on a 2-core machine train 60k episodes in about 10 minutes and 150k in about
 # 25 (benchmarks/RESULTS.md); against greedy the held-out win rate peaks by about 40k
 # episodes, against tactical it still rises at 150k (docs/agents.md).
-MAPPO_BUDGETS = {"greedy": (60_000, 6_000_000), "tactical": (150_000, 15_000_000)}
+MAPPO_BUDGETS = {
+    "greedy": (60_000, 6_000_000),
+    "tactical": (150_000, 15_000_000),
+    "league": (150_000, 15_000_000),
+}
 
 
 def _mappo(blue: TeamConfig, name: str, budget: tuple[int, int]) -> RunConfig:
@@ -449,6 +453,22 @@ def _mappo_selfplay() -> RunConfig:
     )
 
 
+def _league_mappo() -> RunConfig:
+    run = _mappo(ScriptedTeam(name="greedy"), "league-mappo", MAPPO_BUDGETS["league"])
+    # Half the battles against the scripted ladder (PFSP leans on the rung red beats least),
+    # a fifth against red itself, the rest against its past snapshots.
+    league = LeagueTeam(
+        anchors=list(RUNGS),
+        sampler="pfsp",
+        pfsp_weighting="hard",
+        latest_share=0.2,
+        anchor_share=0.5,
+        snapshot_every=10_000,
+        max_members=16,
+    )
+    return run.model_copy(update={"blue": league})
+
+
 PRESETS = {
     "mappo-vs-greedy": lambda: _mappo(
         ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"]
@@ -457,6 +477,7 @@ PRESETS = {
         ScriptedTeam(name="tactical"), "mappo-vs-tactical", MAPPO_BUDGETS["tactical"]
     ),
     "mappo-selfplay": _mappo_selfplay,
+    "league-mappo": _league_mappo,
     "paper-maddpg": lambda: _paper(
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),

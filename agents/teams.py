@@ -8,6 +8,7 @@ system dispatches on.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -197,23 +198,54 @@ def check_league(league: LeagueTeam, main: TeamLearner, spec: TeamSpec) -> None:
                 raise ValueError(f"{where} has {key}={theirs!r}; the main team has {mine!r}")
 
 
+def check_league_run(run: Any) -> None:
+    """``check_league`` for a run's config before anything starts (a RunConfig whose blue is
+    a league); ValueError names the member."""
+    if run.league is None or not run.league.frozen:
+        return
+    cfg = run.scenario
+    main = make_learner(run.red.config, team_spec(cfg, "red"), seed=0, device="cpu")
+    check_league(run.league, main, team_spec(cfg, "blue"))
+
+
+def snapshot_builder(
+    algorithm_config: AlgorithmConfig, spec: TeamSpec, device: Any = None
+) -> Callable[[dict[str, np.ndarray]], TeamLearner]:
+    """Makes a frozen, acting-only learner from a learner's acting weights (``get_weights``):
+    how a league's snapshots of the learning team play."""
+
+    def build(weights: dict[str, np.ndarray]) -> TeamLearner:
+        copy = make_learner(algorithm_config, spec, seed=0, device=device)
+        copy.set_weights(weights)
+        for module in copy.modules().values():
+            module.requires_grad_(False)
+        return copy
+
+    return build
+
+
 def league_controller(
-    league: LeagueTeam, cfg: ScenarioConfig, main: Controller, n_battles: int, device: Any = None
+    league: LeagueTeam,
+    cfg: ScenarioConfig,
+    main: Controller,
+    n_battles: int,
+    device: Any = None,
+    *,
+    check: bool = True,
 ) -> Controller:
-    """Blue as an opponent pool around the learning red ``main`` (``agents.league``)."""
+    """Blue as an opponent pool around the learning red ``main`` (``agents.league``).
+
+    ``check`` refuses unfit frozen members first (a run's start); a rollout worker joining a
+    run later skips it: a member whose file has gone since is the book's to drop.
+    """
     from agents.league import LeaguePlayer
 
     spec = team_spec(cfg, "blue")
     learner = main.learner
     assert learner is not None
-    check_league(league, learner, spec)
-
-    def build(weights: dict[str, np.ndarray]) -> TeamLearner:
-        copy = make_learner(learner.config, learner.spec, seed=0, device=device)
-        copy.set_weights(weights)
-        for module in copy.modules().values():
-            module.requires_grad_(False)
-        return copy
+    if check:
+        check_league(league, learner, spec)
+    build = snapshot_builder(learner.config, learner.spec, device)
 
     def frozen(member_id: str) -> TeamLearner:
         member = league.frozen[int(member_id.split(":")[1])]

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from agents import checkpoint
-from agents.league import League, admission_scores, event_text
+from agents.league import League, event_text, take_snapshot
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.replay import ReplayBuffer
@@ -41,9 +41,6 @@ from envs import core
 __all__ = ["RESUMABLE", "LocalTrainer", "TrainResult", "check_resumable", "write_config"]
 
 TrainResult = RunResult  # the one result type of a run (agents.run_loop)
-# Admission matches play on seeds from here on (the run's episode count added), apart from
-# the training streams and from the held-out evaluation seeds of docs/ (9000-9100).
-GATE_SEED = 1_000_000
 
 
 class LocalTrainer:
@@ -157,34 +154,23 @@ class LocalTrainer:
             c.follow_run(self.env_steps)
         recorded = [self.book.add_episode(ep) for ep in finished]
         if self.league is not None and finished:
-            self._follow_league(finished)
+            self._follow_league([ep for ep, r in zip(finished, recorded, strict=True) if r])
         return sum(r is not None for r in recorded)
 
     def _follow_league(self, finished: list[EpisodeResult]) -> None:
-        """Count the battles against each member, take a snapshot when one is due, and
-        hand the new sampling weights to the player."""
+        """Count the battles of the run against each member, take a snapshot when one is
+        due, drop members whose files vanished, and hand the new weights to the player."""
         league = self.league
-        assert league is not None and league.cfg is self.run.league
+        assert league is not None
         for ep in finished:
             league.record(ep.opponent, ep.red_outcome)
+        self.book.events.extend(event_text(e) for e in league.check_files(self.episodes))
         if league.snapshot_due(self.episodes):
             red = self.teams["red"].learner
             assert red is not None
-            scores = None
-            if league.cfg.gate == "beats_previous":
-                player = self.teams["blue"].league
-                prev = league.previous_snapshot()
-                scores = admission_scores(
-                    red,
-                    None if prev is None else player.build(league.weights[prev]),
-                    list(league.cfg.anchors),
-                    self.cfg,
-                    league.cfg.gate_battles,
-                    seed=GATE_SEED + self.episodes,
-                )
-            seen = len(league.events)
-            league.offer(self.episodes, red.get_weights(), scores)
-            self.book.events.extend(event_text(e) for e in league.events[seen:])
+            build = self.teams["blue"].league.build
+            events = take_snapshot(league, self.episodes, red.get_weights(), build, self.cfg)
+            self.book.events.extend(event_text(e) for e in events)
         self.teams["blue"].league.sync(league.probabilities(), league.playable)
 
     def learn(self) -> None:

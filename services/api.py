@@ -43,6 +43,7 @@ from services.schemas import (
     EvaluationPublic,
     EvaluationsPublic,
     Health,
+    LeaguePublic,
     Progress,
     ReplaysPublic,
     RunCreate,
@@ -146,6 +147,11 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
                 "replays": f"{base}/replays",
                 "stop": f"{base}/stop",
                 "scale": f"{base}/scale",
+                **(
+                    {"league": f"{base}/league"}
+                    if row["config"]["blue"].get("kind") == "league"
+                    else {}
+                ),
             },
         )
 
@@ -249,8 +255,9 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
             int | None, Query(ge=0, le=2**62, description="Resume after this event id")
         ] = None,
     ) -> StreamingResponse:
-        """Server-Sent Events: ``episode``, ``throughput``, ``log`` and ``state`` items as they
-        arrive, each with its id; ``end`` once the run has ended and everything is sent."""
+        """Server-Sent Events: ``episode``, ``throughput``, ``log``, ``league`` (a member of a
+        league's pool joined, left or was refused) and ``state`` items as they arrive, each
+        with its id; ``end`` once the run has ended and everything is sent."""
         m.get(run_id)
         start = last_event_id if last_event_id is not None else (after or 0)
 
@@ -281,6 +288,12 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
+
+    @app.get("/runs/{run_id}/league", response_model=LeaguePublic)
+    def get_league(run_id: RunId, m: Manager) -> LeaguePublic:
+        """A league run's opponent pool: each member's sampling weight, games and the
+        learning team's wins, draws and losses against it; joins and leaves so far."""
+        return LeaguePublic.model_validate(m.league(run_id))
 
     @app.get("/runs/{run_id}/checkpoints", response_model=CheckpointsPublic)
     def list_checkpoints(run_id: RunId, m: Manager) -> CheckpointsPublic:

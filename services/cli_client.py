@@ -293,6 +293,33 @@ def stop(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("league", help="show a league run's opponent pool", add_arguments=_id_arguments)
+@_guarded
+def league(args: argparse.Namespace) -> int:
+    """Print a league run's pool: each member's sampling weight, battles, and the learning
+    team's wins, draws and losses against it, then the pool's joins and leaves."""
+    body = request(args, "GET", f"/runs/{args.run_id}/league")
+    _print(args, body, league_text(body))
+    return 0
+
+
+def league_text(body: dict[str, Any]) -> str:
+    lines = [
+        f"run {body['run_id']}: league at episode {body['episode']} ({body['sampler']} sampler)",
+        f"{'member':<20} {'kind':<9} {'weight':>7} {'games':>7} {'W':>6} {'D':>6} {'L':>6}"
+        f" {'score':>6}",
+    ]
+    for m in body["members"]:
+        lines.append(
+            f"{m['id']:<20} {m['kind']:<9} {m['weight']:>7.3f} {m['games']:>7} {m['wins']:>6}"
+            f" {m['draws']:>6} {m['losses']:>6} {m['score']:>6.3f}"
+        )
+    for e in body.get("events", [])[-10:]:
+        why = f" ({e['reason']})" if e.get("reason") else ""
+        lines.append(f"episode {e['episode']}: {e['member']} {e['event']}{why}")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------------------------
 # swarm crossplay
 

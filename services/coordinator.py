@@ -47,11 +47,13 @@ from typing import Any
 
 import numpy as np
 
+from agents.league import League, event_text, take_snapshot
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.rollout import TEAMS, EpisodeResult
 from agents.run_config import RunConfig
 from agents.run_loop import RunBook, RunResult
+from agents.teams import check_league_run, snapshot_builder, team_spec
 from envs import core
 from services.rate_limit import team_rates
 from services.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
@@ -162,6 +164,14 @@ class RunCoordinator:
         self._last_report = (self._t0, 0, 0, dict(self.updates))
         self.started = False
         self.finished = False
+        # Blue as an opponent pool (agents.league): the book is here, each worker plays it.
+        self.league: League | None = None
+        self.league_refs: dict[str, Any] = {}  # snapshot id -> its weights in the object store
+        self.league_events: list[dict[str, Any]] = []  # joins and leaves, for the feed
+        if run.league is not None:
+            self.league = League(run.league)
+            learner = run.red.config  # type: ignore[union-attr]
+            self.build_member = snapshot_builder(learner, team_spec(run.scenario, "red"), "cpu")
 
     # -- what the run loop keeps (agents.run_loop.RunBook) -----------------------------
     @property
@@ -235,14 +245,30 @@ class RunCoordinator:
                 "finished": self.finished,
                 "throughput": self.throughput[-1] if self.throughput else None,
                 "segments": {t: dict(c) for t, c in self.segments.counts.items()},
+                "league": None if self.league is None else self.league_status(),
             }
 
+    def league_status(self) -> dict[str, Any]:
+        """The pool as ``GET /runs/{id}/league`` shows it (call with the lock held)."""
+        assert self.league is not None
+        return {
+            "episode": self.log.episodes,
+            "sampler": self.league.cfg.sampler,
+            "members": self.league.table(),
+            "departed": [
+                {k: v for k, v in m.as_dict().items() if k != "recent"}
+                for m in self.league.departed.values()
+            ],
+        }
+
     def since(
-        self, episodes: int, throughput: int, events: int
-    ) -> tuple[list[EpisodeRecord], list[float], list[dict[str, float]], list[str]]:
+        self, episodes: int, throughput: int, events: int, league: int = 0
+    ) -> tuple[
+        list[EpisodeRecord], list[float], list[dict[str, float]], list[str], list[dict[str, Any]]
+    ]:
         """For observers: episode records past the given counts with the wall-clock time each
-        left its worker (NaN for episodes restored from a checkpoint), throughput rows and
-        events."""
+        left its worker (NaN for episodes restored from a checkpoint), throughput rows,
+        events and league events (members joining and leaving)."""
         with self._lock:
             restored = len(self.log.history) - len(self.reported_at)
             return (
@@ -251,10 +277,12 @@ class RunCoordinator:
                 + self.reported_at[max(0, episodes - restored) :],
                 self.throughput[throughput:],
                 self.events[events:],
+                self.league_events[league:],
             )
 
     # -- start -------------------------------------------------------------------------
     def start(self) -> None:
+        check_league_run(self.run_config)  # unfit frozen members: refused before any actor
         ensure_ray()
         most = self.max_workers()
         if self.target_workers > most:
@@ -437,8 +465,28 @@ class RunCoordinator:
             return
         slot.parked = False
         slot.ref = slot.handle.rollout.remote(
-            dict(self.weights), self.env_steps, self._shard_of(slot.worker_id)
+            dict(self.weights), self.env_steps, self._shard_of(slot.worker_id), self._league_arg()
         )
+
+    def _league_arg(self) -> dict[str, Any] | None:
+        """What a worker needs to play the pool: each member's share, and the object-store
+        reference of every snapshot's weights (put once; in a list, so Ray passes the
+        reference and a worker fetches only the members new to it)."""
+        import ray
+
+        if self.league is None:
+            return None
+        with self._lock:
+            playable = self.league.playable
+            for member_id, w in playable.items():
+                if member_id not in self.league_refs:
+                    self.league_refs[member_id] = ray.put(w)
+            for gone in [m for m in self.league_refs if m not in playable]:
+                del self.league_refs[gone]
+            return {
+                "probs": self.league.probabilities(),
+                "refs": {m: [ref] for m, ref in self.league_refs.items()},
+            }
 
     def _active_workers(self) -> int:
         return len([w for w in self.workers.values() if not w.retiring])
@@ -552,11 +600,53 @@ class RunCoordinator:
                 if self.book.add_episode(ep) is not None:
                     accepted += 1
                     self.reported_at.append(float(out.get("reported_at", math.nan)))
+                    if self.league is not None:
+                        self.league.record(ep.opponent, ep.red_outcome)
             self.episodes_by_worker[out["worker"]] = (
                 self.episodes_by_worker.get(out["worker"], 0) + accepted
             )
+        if self.league is not None:
+            self._follow_league(out.get("league_missing", []))
         if accepted and self.on_episode is not None:
             self.on_episode(self)
+
+    def _follow_league(self, missing: list[str]) -> None:
+        """Drop members a worker could not load or whose files vanished; take a snapshot of
+        red's latest published weights when one is due."""
+        import ray
+
+        league = self.league
+        assert league is not None
+        with self._lock:
+            episode = self.log.episodes
+            events = league.check_files(episode)
+            for member_id in missing:
+                seen = len(league.events)
+                league.drop(member_id, episode, "a rollout worker could not load it")
+                events += league.events[seen:]
+            due = league.snapshot_due(episode) and bool(self.weights.get("red", (0, []))[1])
+            ref = self.weights["red"][1][0] if due else None
+        if ref is not None:
+            try:
+                weights = ray.get(ref, timeout=60)
+            except ray.exceptions.RayError as exc:  # the learner died: the next one will do
+                with self._lock:
+                    self.events.append(f"league snapshot postponed ({type(exc).__name__})")
+                weights = None
+            if weights is not None:
+                # The gate's matches (if any) play here, in this thread: seconds per snapshot.
+                events += take_snapshot(
+                    league,
+                    episode,
+                    weights,
+                    self.build_member,
+                    self.run_config.scenario,
+                    lock=self._lock,
+                )
+        if events:
+            with self._lock:
+                self.league_events.extend(events)
+                self.events.extend(event_text(e) for e in events)
 
     def _learner_done(self, team: str, ref: Any) -> None:
         import ray
@@ -623,7 +713,7 @@ class RunCoordinator:
             self.save_checkpoint()
 
     def _checkpoint_parts(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        extra = {
+        extra: dict[str, Any] = {
             "distributed": json.dumps(
                 {
                     "next_worker_id": self.next_worker_id,
@@ -632,6 +722,8 @@ class RunCoordinator:
                 }
             )
         }
+        if self.league is not None:
+            extra["league"] = self.league.state_dict()
         return {t: self.team_states.get(t) for t in TEAMS}, extra
 
     def checkpoint_payload(self) -> dict[str, Any]:
@@ -657,6 +749,8 @@ class RunCoordinator:
         self.episodes_by_worker = {
             int(k): int(v) for k, v in extra.get("episodes_by_worker", {}).items()
         }
+        if self.league is not None and "league" in payload:
+            self.league.load_state_dict(payload["league"])
         self.events.append(f"resumed at episode {self.log.episodes}")
         self.updates = {
             t: int(s["updates"]) for t, s in self.team_states.items() if t in self.learning

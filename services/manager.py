@@ -37,6 +37,7 @@ from typing import Any
 
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from agents.run_config import LEARNING_KINDS, FrozenTeam, RunConfig
+from agents.teams import check_league_run
 from envs.config import ScenarioConfig
 from services.coordinator import THROUGHPUT_COLUMNS, cpus_needed, placeable_workers
 from services.crossplay import CrossplayCreate
@@ -110,6 +111,7 @@ class RunView:
     throughput: dict[str, list[Any]] = field(default_factory=dict)
     recent: dict[str, deque[float]] = field(default_factory=dict)
     logs: list[dict[str, Any]] = field(default_factory=list)  # log and state items
+    league: list[dict[str, Any]] = field(default_factory=list)  # league members joining, leaving
     state: str | None = None  # the latest state item's
     replies: dict[tuple[Any, ...], bytes] = field(default_factory=dict)
 
@@ -140,6 +142,8 @@ class RunView:
             self.logs.append({"seq": seq, "kind": kind, **item})
             if kind == "state":
                 self.state = item["state"]
+        elif kind == "league":
+            self.league.append({"seq": seq, **json.loads(data)})
         elif kind == "throughput":
             row = json.loads(data)
             self.throughput["episode"].append(row.get("episodes"))
@@ -269,8 +273,19 @@ class RunManager:
         for team in ("red", "blue"):
             cfg = run.team(team)
             if isinstance(cfg, FrozenTeam):
-                values[team]["checkpoint"] = str(self._frozen_path(team, cfg.checkpoint))
-        return RunConfig.model_validate(values)
+                values[team]["checkpoint"] = str(self._frozen_path((team,), cfg.checkpoint))
+        if run.league is not None:
+            for k, member in enumerate(run.league.frozen):
+                loc = ("blue", "frozen", k)
+                values["blue"]["frozen"][k]["checkpoint"] = str(
+                    self._frozen_path(loc, member.checkpoint)
+                )
+        resolved = RunConfig.model_validate(values)
+        try:
+            check_league_run(resolved)
+        except ValueError as exc:
+            raise InvalidInput(("body", "config", "blue", "frozen"), str(exc)) from None
+        return resolved
 
     def _resolved(self, run: RunConfig) -> dict[str, Any]:
         """The config as stored: frozen checkpoints as absolute paths (when they resolve)."""
@@ -279,21 +294,25 @@ class RunManager:
             cfg = run.team(team)
             if isinstance(cfg, FrozenTeam):
                 values[team]["checkpoint"] = str((self.data_dir / cfg.checkpoint).resolve())
+        if run.league is not None:
+            for k, member in enumerate(run.league.frozen):
+                path = (self.data_dir / member.checkpoint).resolve()
+                values["blue"]["frozen"][k]["checkpoint"] = str(path)
         return values
 
-    def _frozen_path(self, team: str, checkpoint: str) -> Path:
+    def _frozen_path(self, where: tuple[str | int, ...], checkpoint: str) -> Path:
         path = (self.data_dir / checkpoint).resolve()
         if not path.is_relative_to(self.data_dir) or not re.fullmatch(
             CHECKPOINT_PATTERN[1:-1], path.name
         ):
             raise InvalidInput(
-                ("body", "config", team, "checkpoint"),
+                ("body", "config", *where, "checkpoint"),
                 "checkpoint must name a checkpoint inside the server's runs folder, as "
                 f"RUN_ID/checkpoints/ckpt-NNNNNNNN.pt, got {checkpoint!r}",
             )
         if not path.is_file():
             raise InvalidInput(
-                ("body", "config", team, "checkpoint"), f"no checkpoint at {checkpoint!r}"
+                ("body", "config", *where, "checkpoint"), f"no checkpoint at {checkpoint!r}"
             )
         return path
 
@@ -593,6 +612,23 @@ class RunManager:
             reply = dumps(body).encode()
             view.replies[key] = reply
             return reply
+
+    def league(self, run_id: str) -> dict[str, Any]:
+        """A league run's pool as its host last reported it, with the joins and leaves."""
+        row = self.get(run_id)
+        if row["config"].get("blue", {}).get("kind") != "league":
+            raise NotFound(f"run {run_id!r} has no league: its blue team is not a league")
+        pool = row["progress"].get("league") or {}
+        with self._lock:
+            events = list(self._view(run_id).league)
+        return {
+            "run_id": run_id,
+            "episode": pool.get("episode", 0),
+            "sampler": pool.get("sampler", row["config"]["blue"].get("sampler")),
+            "members": pool.get("members", []),
+            "departed": pool.get("departed", []),
+            "events": events,
+        }
 
     def latest(self, run_id: str) -> dict[str, Any]:
         with self._lock:

@@ -51,8 +51,28 @@ class RunsCollector:
             "Weight versions the workers act behind the learners",
             labels=["run", "quantile"],
         )
+        # A league run's pool, one series per member (at most max_members + 1 per run).
+        member_weight = GaugeMetricFamily(
+            "swarm_league_member_weight",
+            "Share of the next battles against a league member (0-1)",
+            labels=["run", "member"],
+        )
+        member_games = GaugeMetricFamily(
+            "swarm_league_member_games",
+            "Battles played against a league member",
+            labels=["run", "member"],
+        )
+        member_score = GaugeMetricFamily(
+            "swarm_league_member_score",
+            "The learning team's live score against a league member (wins + draws/2, 0-1)",
+            labels=["run", "member"],
+        )
         for row in rows:
             rid, p = row["id"], row["progress"]
+            for member in (p.get("league") or {}).get("members", []):
+                member_weight.add_metric([rid, member["id"]], float(member["weight"]))
+                member_games.add_metric([rid, member["id"]], float(member["games"]))
+                member_score.add_metric([rid, member["id"]], float(member["score"]))
             latest: dict[str, Any] = m.latest(rid)
             for team, rate in (p.get("win_rates") or {}).items():
                 win.add_metric([rid, team], float(rate))
@@ -74,6 +94,7 @@ class RunsCollector:
                 if v is not None:
                     lag.add_metric([rid, q], float(v))
         yield from (win, reward, episodes, steps, updates, workers, speed, lag)
+        yield from (member_weight, member_games, member_score)
 
 
 def exposition(manager: RunManager) -> tuple[bytes, str]:

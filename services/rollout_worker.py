@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.league import League
 from agents.rollout import TEAMS, BattleRunner
 from agents.run_config import RunConfig
-from agents.teams import build_controller, team_seed
+from agents.teams import Controller, build_controller, league_controller, team_seed
 
 
 def _concat(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -52,10 +53,21 @@ class RolloutWorker:
         self.worker_id = worker_id
         self.replay = replay
         cfg = run.scenario
-        self.teams = {
-            t: build_controller(run.team(t), cfg, t, seed=team_seed(run.seed, t), device="cpu")
-            for t in TEAMS
-        }
+        self.teams: dict[str, Controller] = {}
+        for t in TEAMS:
+            if t == "blue" and run.league is not None:
+                # The pool as a fresh book knows it (anchors, frozen members, red itself)
+                # until the first call brings the run's.
+                blue = league_controller(
+                    run.league, cfg, self.teams["red"], run.n_battles, "cpu", check=False
+                )
+                book = League(run.league)
+                blue.league.sync(book.probabilities(), book.playable)
+                self.teams[t] = blue
+            else:
+                self.teams[t] = build_controller(
+                    run.team(t), cfg, t, seed=team_seed(run.seed, t), device="cpu"
+                )
         self.runner = BattleRunner(
             cfg,
             self.teams,
@@ -86,16 +98,36 @@ class RolloutWorker:
                 continue  # its learner died before we fetched it; a newer version will come
             self.versions[team] = version
 
+    def _take_league(self, league: dict[str, Any]) -> None:
+        """The pool's latest shares; the weights of members new to this worker fetched."""
+        import ray
+
+        player = self.teams["blue"].league
+        new = {
+            m: refs[0]
+            for m, refs in league["refs"].items()
+            if m not in player.acts and m in league["probs"]
+        }
+        fetched = dict(zip(new, ray.get(list(new.values())), strict=True)) if new else {}
+        player.sync(league["probs"], fetched)
+
     def rollout(
-        self, weights: dict[str, tuple[int, list[Any]]], env_steps: int, replay: Any = None
+        self,
+        weights: dict[str, tuple[int, list[Any]]],
+        env_steps: int,
+        replay: Any = None,
+        league: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
         """Step ``steps_per_call`` times and send the chunk to ``replay`` (the shard it was
-        given last when None: the coordinator passes a replacement after a shard died)."""
+        given last when None: the coordinator passes a replacement after a shard died).
+        ``league``: the pool's shares and snapshot references, where blue is a league."""
         import ray
 
         if replay is not None:
             self.replay = replay
         self._take_weights(weights)
+        if league is not None:
+            self._take_league(league)
         for c in self.teams.values():  # exploration and curricula follow the run
             if c.learner is not None:
                 c.learner.env_steps = env_steps
@@ -140,4 +172,7 @@ class RolloutWorker:
             "call_s": time.perf_counter() - t0,
             "seconds": parts,  # of step_s: inference, scripted, simulation; transfer after it
             "reported_at": time.time(),  # wall clock: when these episodes left the worker
+            "league_missing": sorted(self.teams["blue"].league.missing)
+            if self.teams["blue"].league is not None
+            else [],
         }

@@ -10,6 +10,7 @@ plane pulls with :meth:`RunHost.poll`::
     (seq, "episode", EpisodeRecord fields)      one per finished episode, in order
     (seq, "throughput", throughput row)         every ``report_every_s`` seconds
     (seq, "log", {"text": ...})                 scaling, worker and learner deaths, resumes
+    (seq, "league", {"event", "member", ...})   a league member joined, left or was refused
 
 ``poll(after)`` also acknowledges: items up to ``after`` are stored by the caller and are
 dropped here, so a host's memory does not grow with a long run.  Host states:
@@ -52,7 +53,8 @@ class RunHost:
         self.resumed_at = 0  # episodes restored from a checkpoint
         self._feed: list[tuple[int, str, dict[str, Any]]] = []
         self._seq = 0
-        self._cursors = [0, 0, 0]  # episodes, throughput rows, events taken from the coordinator
+        # episodes, throughput rows, events and league events taken from the coordinator
+        self._cursors = [0, 0, 0, 0]
         self._asked: str | None = None  # "stop" or "suspend"
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._main, name="run-host", daemon=True)
@@ -69,7 +71,12 @@ class RunHost:
                     self.coordinator.restore(checkpoint.load(latest))
                     self.resumed_at = self.coordinator.log.episodes
                 # The restored history is already stored by the control plane.
-                self._cursors = [self.resumed_at, 0, max(0, len(self.coordinator.events) - 1)]
+                self._cursors = [
+                    self.resumed_at,
+                    0,
+                    max(0, len(self.coordinator.events) - 1),
+                    len(self.coordinator.league_events),
+                ]
             self.coordinator.start()
             with self._lock:
                 if self.state == "starting":
@@ -121,14 +128,16 @@ class RunHost:
             "versions": s["versions"],
             "policy_lag": s["policy_lag"],
             "resumed_at": self.resumed_at,
+            "league": s["league"],
         }
 
     def _collect(self) -> None:
-        episodes, reported, rows, events = self.coordinator.since(*self._cursors)
+        episodes, reported, rows, events, league = self.coordinator.since(*self._cursors)
         with self._lock:
             self._cursors[0] += len(episodes)
             self._cursors[1] += len(rows)
             self._cursors[2] += len(events)
+            self._cursors[3] += len(league)
             for kind, payloads in (
                 (
                     "episode",
@@ -139,6 +148,7 @@ class RunHost:
                 ),
                 ("throughput", rows),
                 ("log", [{"text": e} for e in events]),
+                ("league", league),  # a member joined, left or was refused
             ):
                 for payload in payloads:
                     self._seq += 1

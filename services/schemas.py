@@ -86,6 +86,32 @@ class RunPublic(BaseModel):
     links: dict[str, str]
 
 
+class LeagueMemberPublic(BaseModel):
+    id: str = Field(..., description="latest, anchor:<rung>, frozen:<n> or snapshot:<episode>")
+    kind: str
+    joined_episode: int
+    weight: float = Field(..., description="Share of the next battles against it (0-1)")
+    games: int
+    wins: int = Field(..., description="The learning (red) team's wins against it")
+    draws: int
+    losses: int
+    recent_games: int = Field(..., description="Battles in its live window")
+    score: float = Field(..., description="Red's live score against it: wins + draws/2")
+
+
+class LeaguePublic(BaseModel):
+    run_id: str
+    episode: int = Field(..., description="The run's episode count when the pool was reported")
+    sampler: str | None = None
+    members: list[LeagueMemberPublic]
+    departed: list[dict[str, Any]] = Field(
+        default_factory=list, description="Members that left, with their results"
+    )
+    events: list[dict[str, Any]] = Field(
+        default_factory=list, description="Joins, leaves and refused snapshots, in order"
+    )
+
+
 class RunsPublic(BaseModel):
     data: list[RunPublic]
     count: int = Field(..., description="Runs matching the filter in all pages")

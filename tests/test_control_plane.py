@@ -454,3 +454,72 @@ def test_presets_and_an_on_policy_run_through_the_api(server):
     stopped = server.post(f"/runs/{named.json()['id']}/stop")
     assert stopped.status_code == 202
     server.wait_for(named.json()["id"], lambda r: r["state"] in ("stopped", "succeeded"), 300)
+
+
+LEAGUE = {
+    "kind": "league",
+    "anchors": ["random", "greedy"],
+    "snapshot_every": 40,
+    "max_members": 4,
+    "latest_share": 0.2,
+    "anchor_share": 0.4,
+}
+SMALL_MAPPO = {"kind": "mappo", "config": {"hidden": [16, 16], "segment_steps": 10, "epochs": 1}}
+
+
+def test_a_league_run_shows_its_pool_over_http_sse_prometheus_and_the_cli(server, capsys):
+    # Bad input first: nothing is stored.
+    bad = server.post(
+        "/runs", json={"config": small_run(red=SMALL_MAPPO, blue={**LEAGUE, "anchors": ["boss"]})}
+    )
+    assert bad.status_code == 422 and "anchors" in detail_text(bad)
+    shares = {**LEAGUE, "latest_share": 0.7, "anchor_share": 0.6}
+    bad = server.post("/runs", json={"config": small_run(red=SMALL_MAPPO, blue=shares)})
+    assert bad.status_code == 422 and "latest_share + anchor_share" in detail_text(bad)
+    outside = {**LEAGUE, "frozen": [{"checkpoint": "/etc/passwd"}]}
+    bad = server.post("/runs", json={"config": small_run(red=SMALL_MAPPO, blue=outside)})
+    assert bad.status_code == 422
+    assert bad.json()["detail"][0]["loc"] == ["body", "config", "blue", "frozen", 0, "checkpoint"]
+
+    run = server.submit(small_run(name="league", red=SMALL_MAPPO, blue=LEAGUE, episodes=400))
+    assert run["links"]["league"] == f"/runs/{run['id']}/league"
+    rid = run["id"]
+
+    def pooled() -> dict | None:
+        body = server.get(f"/runs/{rid}/league").json()
+        return body if any(m["kind"] == "snapshot" for m in body["members"]) else None
+
+    deadline = time.monotonic() + 180
+    while (pool := pooled()) is None:
+        assert time.monotonic() < deadline, "no snapshot joined"
+        time.sleep(0.5)
+    assert sum(m["weight"] for m in pool["members"]) == pytest.approx(1.0)
+    assert {"latest", "anchor:random", "anchor:greedy"} <= {m["id"] for m in pool["members"]}
+    text = server.get("/metrics").text
+    families = {f.name: f for f in text_string_to_metric_families(text)}
+    members = {s.labels["member"] for s in families["swarm_league_member_weight"].samples}
+    assert "anchor:greedy" in members
+    done = server.wait_for(rid, lambda r: r["state"] in ("succeeded", "failed"), 300)
+    assert done["state"] == "succeeded", done
+
+    pool = server.get(f"/runs/{rid}/league").json()
+    games = sum(m["games"] for m in pool["members"]) + sum(
+        d["wins"] + d["draws"] + d["losses"] for d in pool["departed"]
+    )
+    assert games == 400
+    assert all(m["wins"] + m["draws"] + m["losses"] == m["games"] for m in pool["members"])
+    joins = [e for e in pool["events"] if e["event"] == "join"]
+    assert len(joins) >= 3 and any(e["event"] == "leave" for e in pool["events"])
+    # The same joins and leaves came over the event stream, as `league` events.
+    streamed = [
+        d for _, kind, d in sse_events(f"{server.url}/runs/{rid}/events") if kind == "league"
+    ]
+    assert [(e["event"], e["member"]) for e in streamed] == [
+        (e["event"], e["member"]) for e in pool["events"]
+    ]
+    assert swarm(["league", rid, "--server", server.url]) == 0
+    out = capsys.readouterr().out
+    assert "anchor:greedy" in out and joins[0]["member"] in out
+    # A run without a league has no pool.
+    other = server.get(f"/runs/{server.submit(small_run(episodes=8))['id']}/league")
+    assert other.status_code == 404 and "not a league" in other.text

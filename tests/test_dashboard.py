@@ -199,3 +199,32 @@ def test_dashboard_draws_a_crossplay_heat_map(server: Server, browser: Any) -> N
     assert "over 8 battles" in details.text and "draws" in details.text
 
     assert js_errors(browser) == []
+
+
+def league_rows(driver: Any) -> dict[str, list[str]]:
+    return driver.execute_script(  # type: ignore[no-any-return]
+        "const out = {}; for (const tr of document.querySelectorAll('#league-table tbody tr'))"
+        " out[tr.dataset.member] = Array.from(tr.cells, (td) => td.textContent); return out"
+    )
+
+
+def test_dashboard_shows_a_league_pool_as_it_trains(server: Server, browser: Any) -> None:
+    mappo = {"kind": "mappo", "config": {"hidden": [16, 16], "segment_steps": 10, "epochs": 1}}
+    league = {"kind": "league", "anchors": ["greedy"], "snapshot_every": 40, "max_members": 3}
+    run_id = server.submit(small_run(name="league", red=mappo, blue=league, episodes=3000))["id"]
+    browser.get(f"{server.url}/#run={run_id}")
+    wait_until(lambda: browser.find_element("id", "league").is_displayed(), 60, "the pool")
+    rows = wait_until(lambda: league_rows(browser).get("anchor:greedy"), 60, "the anchor's row")
+    assert rows[1] == "anchor"
+    # Snapshots join while it trains, and the battle counts grow without a reload.
+    wait_until(
+        lambda: any(m.startswith("snapshot:") for m in league_rows(browser)), 90, "a snapshot"
+    )
+    first = int(league_rows(browser)["anchor:greedy"][3])
+    wait_until(
+        lambda: int(league_rows(browser)["anchor:greedy"][3]) > first, 60, "the games to grow"
+    )
+    assert "league: snapshot:" in browser.find_element("id", "log").text
+    server.post(f"/runs/{run_id}/stop")
+    server.wait_for(run_id, lambda r: r["state"] in ("stopped", "succeeded"), timeout=60)
+    assert js_errors(browser) == []

@@ -378,3 +378,56 @@ def test_an_on_policy_run_stops_and_resumes_from_its_folder(tmp_path):
     numbers = [int(r["episode"]) for r in rows(tmp_path / "metrics.csv")]
     assert numbers == list(range(1, 201))
     assert result.updates["red"] > payload["teams"]["red"]["updates"]
+
+
+def test_a_league_plays_its_pool_on_every_worker_through_scaling_a_kill_and_a_resume(tmp_path):
+    from agents.run_config import LeagueTeam
+    from agents.trainer import LocalTrainer
+
+    # A checkpoint of another run, to stand in the pool as a frozen member.
+    LocalTrainer(ppo_run(episodes=16, checkpoint_every=0), tmp_path / "other").train()
+    other = tmp_path / "other" / "checkpoints" / "ckpt-00000016.pt"
+    league = LeagueTeam(
+        anchors=["greedy", "random"],
+        frozen=[{"checkpoint": str(other)}],
+        snapshot_every=40,
+        max_members=5,
+        latest_share=0.2,
+        anchor_share=0.3,
+    )
+    run = ppo_run(blue=league, episodes=360, checkpoint_every=80)
+    coordinator = RunCoordinator(run, tmp_path / "run")
+    with in_background(coordinator) as (thread, box):
+        wait_for(lambda: coordinator.league.by_kind("snapshot"))
+        coordinator.scale(2)
+        wait_for(lambda: len(coordinator.worker_pids()) == 2)
+        wait_for(lambda: coordinator.league.members["frozen:0"].games > 0)
+        other.unlink()  # the frozen member's file vanishes mid-run: dropped, the run goes on
+        wait_for(lambda: "frozen:0" not in coordinator.league.members)
+        victim, pid = max(coordinator.worker_pids().items())
+        os.kill(pid, signal.SIGKILL)  # its replacement builds the pool without the frozen file
+        wait_for(lambda: any(f"worker {victim} died" in e for e in coordinator.events))
+        thread.join(timeout=300)
+    result = box["result"]
+    exact_count(result, run, tmp_path / "run")
+    assert result.stopped_reason is None
+    book = coordinator.league
+    played = {row["id"]: row["games"] for row in book.table()}
+    played.update({m: d.games for m, d in book.departed.items()})
+    assert sum(played.values()) == run.episodes  # every battle counted against its member
+    assert played["latest"] > 0 and played["anchor:greedy"] > 0 and played["anchor:random"] > 0
+    snaps = [m for m in played if m.startswith("snapshot:")]
+    assert len(snaps) >= 3 and sum(played[m] for m in snaps) > 0
+    assert len(book.members) - 1 <= league.max_members
+    assert any("frozen:0 left" in e and "vanished" in e for e in result.events)
+    kinds = [e["event"] for e in coordinator.league_events]
+    assert "join" in kinds and "leave" in kinds
+    status = coordinator.status()["league"]
+    assert {m["id"] for m in status["members"]} == set(book.members)
+    assert sum(m["weight"] for m in status["members"]) == pytest.approx(1.0)
+    # The final checkpoint holds the pool; a resumed coordinator has it exactly.
+    payload = checkpoint.load(tmp_path / "run" / "checkpoints" / f"ckpt-{run.episodes:08d}.pt")
+    resumed = RunCoordinator(run.model_copy(update={"episodes": 400}), tmp_path / "run")
+    resumed.restore(payload)
+    assert resumed.league.table() == book.table()
+    assert resumed.league.playable.keys() == book.playable.keys()
