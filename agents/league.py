@@ -398,6 +398,51 @@ class _Act:
         self.learner, self.policy = learner, policy
 
 
+class SnapshotStack:
+    """Several snapshots of one team, acting in one pass: their greedy policies
+    (``TeamLearner.greedy_module``) with the weights stacked, mapped over the members
+    (``torch.func.vmap``), each on its own battles padded to the largest share.  One pass
+    instead of one per member: a small network's call costs mostly its fixed overhead."""
+
+    def __init__(self, ids: tuple[str, ...], learners: list[TeamLearner]) -> None:
+        import copy
+
+        import torch
+        from torch.func import functional_call, stack_module_state, vmap
+
+        self.ids = ids
+        modules = [x.greedy_module() for x in learners]
+        self.params, self.buffers = stack_module_state(modules)  # type: ignore[arg-type]
+        base = copy.deepcopy(modules[0]).to("meta")
+
+        def one(params: Any, buffers: Any, x: torch.Tensor) -> torch.Tensor:
+            return functional_call(base, (params, buffers), (x,))  # type: ignore[no-any-return]
+
+        self._call = vmap(one)
+        self.device = learners[0].device
+
+    def act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O)."""
+        import torch
+
+        obs = {m: o for m, o in obs.items() if len(o)}
+        if not obs:
+            return {}
+        # Only the members with battles this step, in stack order.
+        present = [m for m in self.ids if m in obs]
+        sel = torch.as_tensor([self.ids.index(m) for m in present], device=self.device)
+        some = obs[present[0]]
+        width = max(len(x) for x in obs.values())
+        x = np.zeros((len(present), some.shape[1], width, some.shape[2]), np.float32)
+        for i, m in enumerate(present):
+            x[i, :, : len(obs[m])] = obs[m].swapaxes(0, 1)
+        params = {k: v[sel] for k, v in self.params.items()}
+        buffers = {k: v[sel] for k, v in self.buffers.items()}
+        with torch.no_grad():
+            y = self._call(params, buffers, torch.as_tensor(x, device=self.device)).cpu().numpy()
+        return {m: y[i, :, : len(obs[m])].swapaxes(0, 1) for i, m in enumerate(present)}
+
+
 class LeaguePlayer:
     """Blue in a rollout loop: each battle against its own member of the pool.
 
@@ -422,6 +467,7 @@ class LeaguePlayer:
         self.probs = np.zeros(0)
         self.assigned = np.full(n_battles, "", dtype=object)
         self.missing: set[str] = set()  # frozen members whose checkpoints are gone
+        self._stack: SnapshotStack | None = None
 
     def _actor(self, member_id: str, weights: dict[str, dict[str, np.ndarray]]) -> _Act:
         if member_id == LATEST:
@@ -467,22 +513,44 @@ class LeaguePlayer:
         return [str(x) for x in self.assigned[battles]]
 
     def act(self, obs: np.ndarray, state: BattleState, rng: np.random.Generator) -> np.ndarray:
-        """Blue's actions (B, n, 3); ``obs`` is the joint observation (B, A, O)."""
+        """Blue's actions (B, n, 3); ``obs`` is the joint observation (B, A, O).
+
+        Members act in a fixed (sorted) order, so the random streams do not depend on the
+        process; the snapshots act together in one batched pass over their stacked weights
+        (``SnapshotStack``), each on its own battles.
+        """
         own = self.spec.own
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
-        for member_id in set(self.assigned):
-            idx = np.flatnonzero(self.assigned == member_id)
+        groups = {m: np.flatnonzero(self.assigned == m) for m in sorted(set(self.assigned))}
+        stack = self._snapshot_stack()
+        if stack is not None:
+            mine = {m: obs[groups[m]][:, own] * self.signs for m in stack.ids if m in groups}
+            for m, actions in stack.act(mine).items():
+                out[groups[m]] = actions * ACTION_MIRROR
+        for member_id, idx in groups.items():
             a = self.acts[member_id]
+            if stack is not None and member_id in stack.ids:
+                continue
             if a.policy is not None:
                 out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)
                 continue
             assert a.learner is not None
-            mine = obs[idx][:, own]
+            mine_obs = obs[idx][:, own]
             if a.learner.spec.team == "blue":
-                out[idx] = a.learner.act(mine, False, rng)
+                out[idx] = a.learner.act(mine_obs, False, rng)
             else:  # trained as red: the battle mirrored east-west, its turns mirrored back
-                out[idx] = a.learner.act(mine * self.signs, False, rng) * ACTION_MIRROR
+                out[idx] = a.learner.act(mine_obs * self.signs, False, rng) * ACTION_MIRROR
         return out
+
+    def _snapshot_stack(self) -> SnapshotStack | None:
+        """The snapshots' greedy policies stacked (rebuilt when the snapshots change)."""
+        ids = tuple(sorted(m for m in self.acts if m.startswith("snapshot:")))
+        if len(ids) < 2:
+            return None
+        if self._stack is None or self._stack.ids != ids:
+            learners = [self.acts[m].learner for m in ids]
+            self._stack = SnapshotStack(ids, [x for x in learners if x is not None])
+        return self._stack
 
     def state_dict(self) -> dict[str, Any]:
         return {"assigned": [str(x) for x in self.assigned]}

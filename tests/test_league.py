@@ -159,6 +159,8 @@ def test_the_player_draws_each_battle_its_member_and_plays_it_as_that_member_wou
     player: LeaguePlayer = blue.league
     league = League(run.blue)
     league.offer(16, red.learner.get_weights())
+    other = {k: v + 0.3 * np.sign(v) for k, v in red.learner.get_weights().items()}
+    league.offer(32, other)  # two snapshots: they act together, stacked
     probs = league.probabilities()
     player.sync(probs, league.playable)
     rng = np.random.default_rng(0)
@@ -169,14 +171,18 @@ def test_the_player_draws_each_battle_its_member_and_plays_it_as_that_member_wou
     state = core.reset(SCEN, np.random.default_rng(1), 600)
     obs = core.observations(state, SCEN)
     acts = player.act(obs, state, np.random.default_rng(2))
-    for member in ("anchor:greedy", "snapshot:16", LATEST):
+    assert player._snapshot_stack() is not None
+    builds = {"snapshot:16": red.learner, "snapshot:32": player.build(other), LATEST: red.learner}
+    for member in ("anchor:greedy", "snapshot:16", "snapshot:32", LATEST):
         idx = np.flatnonzero(player.assigned == member)
+        assert len(idx) > 0
         sub = state.take(idx)
         if member.startswith("anchor:"):
             want = make_policy("greedy")(sub, SCEN, "blue", np.random.default_rng(3))
         else:  # a red learner playing blue: the mirror, as evaluation plays a side swap
-            want = LearnerPolicy(red.learner)(sub, SCEN, "blue", np.random.default_rng(3))
-        np.testing.assert_allclose(acts[idx], want, atol=1e-6)
+            want = LearnerPolicy(builds[member])(sub, SCEN, "blue", np.random.default_rng(3))
+        np.testing.assert_allclose(acts[idx], want, atol=1e-5)
+    assert not np.allclose(acts[player.assigned == "snapshot:32"][:5], 0.0)
 
 
 def test_a_league_run_snapshots_red_counts_every_member_and_resumes_exactly(tmp_path):
@@ -267,3 +273,27 @@ def test_a_league_needs_a_learning_red_team_and_equal_sides():
         RunConfig(red={"kind": "league"}, blue=MAPPO)
     with pytest.raises(ValidationError, match=r"a league needs equal teams"):
         RunConfig(scenario={"n_red": 3, "n_blue": 2}, red=MAPPO, blue={"kind": "league"})
+
+
+@pytest.mark.parametrize("kind", ["maddpg", "masac", "ippo"])
+def test_every_learning_algorithm_trains_against_a_league_of_its_snapshots(kind, tmp_path):
+    config = {"hidden": [16, 16]}
+    if kind in ("maddpg", "masac"):
+        config.update(batch_size=64, update_every=8, warmup_steps=64)
+    else:
+        config.update(segment_steps=8, epochs=1)
+    run = RunConfig(
+        scenario=SCEN,
+        red={"kind": kind, "config": config},
+        blue={"kind": "league", "snapshot_every": 8, "max_members": 6, "anchors": ["greedy"]},
+        episodes=48,
+        n_battles=8,
+        replay={"capacity": 5000},
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, tmp_path)
+    result = trainer.train()
+    assert result.updates["red"] > 0
+    snaps = trainer.league.by_kind("snapshot")
+    assert len(snaps) >= 2  # so the stacked pass played
+    assert sum(m.games for m in snaps) > 0
