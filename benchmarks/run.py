@@ -25,6 +25,7 @@ BENCHMARKS = {
     "crossplay": "benchmarks.bench_crossplay",
     "rollout": "benchmarks.bench_rollout",
     "onpolicy": "benchmarks.bench_onpolicy",
+    "league": "benchmarks.bench_league",
 }
 
 

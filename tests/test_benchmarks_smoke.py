@@ -119,3 +119,15 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     )
     json.dumps(report)
     assert "limited by" in bench_onpolicy.format_report(report)
+
+
+def test_league_rollout_report_beside_one_fixed_opponent() -> None:
+    from benchmarks import bench_league
+
+    report = bench_league.run(seconds=0.6, warmup=0.1, n_battles=16, rounds=2)
+    assert [r["id"] for r in report["rows"]] == list(bench_league.ROWS)
+    assert all(r["env_steps"] > 0 and r["env_steps_per_s"] > 0 for r in report["rows"])
+    league = next(r for r in report["rows"] if r["id"] == "league16")
+    assert league["shares"]["scripted"] > 0  # the anchors and snapshots acted
+    assert set(report["costs"]) == {"league16 vs fixed-greedy", "league16 vs fixed-snapshot"}
+    assert "15% bar" in bench_league.format_report(report)
