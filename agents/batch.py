@@ -36,6 +36,7 @@ class TeamSpec:
     action_dim: int = 3
     slot_order: str = "index"  # ScenarioConfig.slot_order: what the observation slots mean
     action_mode: str = "roll_rate"  # ScenarioConfig.action_mode: what the turn action means
+    obs_k: int | None = None  # ScenarioConfig.obs_k: the nearest k UAVs have slots
 
     @property
     def own(self) -> slice:

@@ -49,7 +49,7 @@ class LearnerPolicy:
         own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, cfg.n_agents)
         if not (self.mirror and team != self.learner.spec.team):
             return self.learner.act(obs[:, own], self.explore, rng)
-        signs = mirror_signs(cfg.max_team)
+        signs = mirror_signs(cfg.max_team, cfg.obs_k)
         return self.learner.act(obs[:, own] * signs, self.explore, rng) * ACTION_MIRROR
 
 

@@ -42,6 +42,7 @@ def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
         state_dim=tb.state_dim,
         slot_order=cfg.slot_order,
         action_mode=cfg.action_mode,
+        obs_k=cfg.obs_k,
     )
 
 
@@ -137,6 +138,7 @@ class Controller:
 MEANINGS = {
     "slot_order": "the observation slots would mean other UAVs",
     "action_mode": "its turn actions would mean another command",
+    "obs_k": "its observation slots would hold other UAVs",
 }
 
 

@@ -154,6 +154,14 @@ class ScenarioConfig(FrozenModel):
         "by range with the nearest first",
     )
 
+    obs_k: int | None = Field(
+        None,
+        ge=1,
+        le=MAX_TEAM_SIZE,
+        description="Observe only the nearest k allies and k enemies (None: every UAV has a "
+        "slot); at most the larger team",
+    )
+
     rewards: RewardConfig = Field(
         default_factory=RewardConfig,
         description="Reward weights: red's, and blue's too unless blue_rewards is set",
@@ -180,6 +188,10 @@ class ScenarioConfig(FrozenModel):
             raise ValueError(
                 f"spawn_margin + spawn_depth must be at most arena_size / 2 "
                 f"({self.arena_size / 2}), got {self.spawn_margin + self.spawn_depth}"
+            )
+        if self.obs_k is not None and self.obs_k > self.max_team:
+            raise ValueError(
+                f"obs_k must be at most the larger team ({self.max_team}), got {self.obs_k}"
             )
         if self.blue_rewards is not None and self.blue_rewards.zero_sum != self.rewards.zero_sum:
             raise ValueError(

@@ -80,7 +80,7 @@ def tables(cfg: ScenarioConfig) -> Tables:
         max_roll_rate=math.radians(cfg.max_roll_rate),
         cos_attack=math.cos(math.radians(cfg.attack_half_angle)),
         cos_vulnerable=math.cos(math.radians(cfg.vulnerable_half_angle)),
-        obs_dim=obs_dim(cfg.max_team),
+        obs_dim=obs_dim(cfg.max_team, cfg.obs_k),
         state_dim=state_dim(n + m),
         weights=Weights.of(cfg.rewards, cfg.team_rewards("blue"), red),
     )
@@ -486,6 +486,7 @@ def _observe(s: BattleState, pw: Pairwise, tb: Tables) -> np.ndarray:
         lock_steps=cfg.lock_steps,
         radar_range=cfg.radar_range,
         nearest_first=cfg.slot_order == "nearest",
+        k=cfg.obs_k,
     )
 
 

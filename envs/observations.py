@@ -68,8 +68,16 @@ STATE_FEATURES = (
 )
 
 
-def obs_dim(max_team: int) -> int:
-    return len(OWN_FEATURES) + (max_team - 1) * len(ALLY_FEATURES) + max_team * len(ENEMY_FEATURES)
+def slot_counts(max_team: int, k: int | None = None) -> tuple[int, int]:
+    """Ally and enemy slots per UAV: K - 1 and K (K the larger team), or with ``k`` (the
+    nearest k, ``ScenarioConfig.obs_k``) at most k of each."""
+    allies, enemies = max_team - 1, max_team
+    return (allies, enemies) if k is None else (min(k, allies), min(k, enemies))
+
+
+def obs_dim(max_team: int, k: int | None = None) -> int:
+    allies, enemies = slot_counts(max_team, k)
+    return len(OWN_FEATURES) + allies * len(ALLY_FEATURES) + enemies * len(ENEMY_FEATURES)
 
 
 # Features that change sign under the mirror x -> -x (headings psi -> -psi, roll -> -roll):
@@ -77,7 +85,7 @@ def obs_dim(max_team: int) -> int:
 _MIRRORED = {"x", "sin_heading", "roll", "bearing_sin", "sin_rel_heading"}
 
 
-def mirror_signs(max_team: int) -> np.ndarray:
+def mirror_signs(max_team: int, k: int | None = None) -> np.ndarray:
     """(obs_dim,) of +/-1: multiplying an observation by it mirrors the battle east-west.
 
     A team trained on the west side sees a battle from the east side, mirrored, as the one it
@@ -87,8 +95,9 @@ def mirror_signs(max_team: int) -> np.ndarray:
     def block(names: tuple[str, ...]) -> list[float]:
         return [-1.0 if n in _MIRRORED else 1.0 for n in names]
 
-    signs = block(OWN_FEATURES) + block(ALLY_FEATURES) * (max_team - 1)
-    signs += block(ENEMY_FEATURES) * max_team
+    allies, enemies = slot_counts(max_team, k)
+    signs = block(OWN_FEATURES) + block(ALLY_FEATURES) * allies
+    signs += block(ENEMY_FEATURES) * enemies
     return np.asarray(signs, dtype=np.float32)
 
 
@@ -143,11 +152,13 @@ def observe(
     lock_steps: int,
     radar_range: float,
     nearest_first: bool = False,
+    k: int | None = None,
 ) -> np.ndarray:
     """Observations (B, A, obs_dim) float32 of every UAV; zeros for UAVs that are down.
 
     With ``nearest_first`` each UAV's ally and enemy slots are ordered by the range it
-    knows, nearest first, empty slots last (``sort_slots``); otherwise by UAV index.
+    knows, nearest first, empty slots last (``sort_slots``); otherwise by UAV index.  With
+    ``k`` only the nearest k of each are kept (sorted so, whatever ``nearest_first`` says).
 
     A pair (i, j) is either allies or enemies, never both, so one pairwise feature array
     holds the ally features on ally pairs and the enemy features on enemy pairs; each slot
@@ -189,7 +200,7 @@ def observe(
     pair[..., 7] = pw.cos_de * s.picture
     pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0) * s.picture
 
-    obs = np.empty((b, a, obs_dim(n_enemy_slots)), dtype=np.float32)
+    obs = np.empty((b, a, obs_dim(n_enemy_slots)), dtype=np.float32)  # every slot, then k
     own = obs[..., :n_own]
     own[..., 0] = s.pos[..., 0] * (1.0 / half)
     own[..., 1] = s.pos[..., 1] * (1.0 / half)
@@ -212,10 +223,20 @@ def observe(
     ):
         if flat.shape[1]:
             block[...] = np.take(flat_pairs, flat, axis=1)[..., :width]
-    if nearest_first:
+    if nearest_first or k is not None:
         sort_slots(ally_block)
         sort_slots(enemy_block)
-    return obs
+    if k is None or k >= n_enemy_slots:
+        return obs
+    keep_a, keep_e = slot_counts(n_enemy_slots, k)
+    return np.concatenate(
+        [
+            obs[..., :n_own],
+            ally_block[:, :, :keep_a].reshape(b, a, -1),
+            enemy_block[:, :, :keep_e].reshape(b, a, -1),
+        ],
+        axis=-1,
+    )
 
 
 def sort_slots(block: np.ndarray) -> None:

@@ -316,17 +316,18 @@ def test_enemy_bearing_in_the_observation_is_off_the_nose_positive_right():
     assert left[10 + 2] == pytest.approx(-np.sqrt(0.5), abs=1e-6)
 
 
-def test_mirror_signs_turn_an_observation_into_that_of_the_mirrored_battle():
+@pytest.mark.parametrize("obs_k", [None, 2])
+def test_mirror_signs_turn_an_observation_into_that_of_the_mirrored_battle(obs_k):
     from envs.observations import mirror_signs
 
-    cfg = ScenarioConfig(n_red=3, n_blue=4)
+    cfg = ScenarioConfig(n_red=3, n_blue=4, obs_k=obs_k)
     rng = np.random.default_rng(8)
     pos = rng.uniform(-600, 600, (1, 7, 2))
     heading = rng.uniform(-np.pi, np.pi, (1, 7))
     roll = rng.uniform(-0.4, 0.4, (1, 7))
     s = core.build_state(cfg, pos, heading, roll=roll)
     mirrored = core.build_state(cfg, pos * [-1.0, 1.0], -heading, roll=-roll)
-    signs = mirror_signs(cfg.max_team)
+    signs = mirror_signs(cfg.max_team, cfg.obs_k)
     np.testing.assert_allclose(
         core.observations(mirrored, cfg), core.observations(s, cfg) * signs, atol=1e-6
     )
@@ -362,6 +363,43 @@ def test_nearest_slot_order_sorts_each_uavs_slots_by_range_and_keeps_their_conte
             np.testing.assert_array_equal(np.sort(blk_r, axis=2), np.sort(blk_i, axis=2))
         contacts += _slot_blocks(by_range, 5)[1][..., 0].sum()
     assert contacts > 100  # the battles had contacts to sort
+
+
+def test_obs_k_keeps_the_nearest_k_allies_and_enemies_of_each_uav():
+    # 20 vs 20, 8 slots each side: the observation does not grow with the teams.
+    full = ScenarioConfig(n_red=20, n_blue=20, slot_order="nearest")
+    k8 = full.model_copy(update={"obs_k": 8})
+    assert core.tables(k8).obs_dim == 10 + 8 * 7 + 8 * 9 == 138
+    assert core.tables(ScenarioConfig(n_red=64, n_blue=64, obs_k=8)).obs_dim == 138
+    s = core.reset(full, np.random.default_rng(2), 8)
+    contacts = 0.0
+    for t in range(50):
+        s, res = core.step(s, greedy_actions(s, full), full, autoreset=False)
+        if t % 10 == 9:
+            whole, near = core.observations(s, full), core.observations(s, k8)
+            ally, enemy = _slot_blocks(whole, 20)
+            np.testing.assert_array_equal(near[..., :10], whole[..., :10])
+            np.testing.assert_array_equal(
+                near[..., 10 : 10 + 56], ally[:, :, :8].reshape(8, 40, -1)
+            )
+            np.testing.assert_array_equal(near[..., 10 + 56 :], enemy[:, :, :8].reshape(8, 40, -1))
+            contacts += enemy[..., 0].sum()
+    assert contacts > 100
+    # The nearest k whatever the slot order (index order is sorted first, then cut).
+    by_index = ScenarioConfig(n_red=20, n_blue=20, obs_k=8)
+    np.testing.assert_array_equal(core.observations(s, by_index), core.observations(s, k8))
+    # 2 against 3 with k = 3: 2 ally slots (K - 1, padding for red) and 3 enemy slots.
+    small = ScenarioConfig(n_red=2, n_blue=3, obs_k=3)
+    assert core.tables(small).obs_dim == 10 + 2 * 7 + 3 * 9
+
+
+def test_obs_k_beyond_the_larger_team_is_refused_with_the_field_named():
+    with pytest.raises(
+        ValidationError, match=r"obs_k must be at most the larger team \(5\), got 6"
+    ):
+        ScenarioConfig(obs_k=6)
+    with pytest.raises(ValidationError, match=r"obs_k must be between 1 and 64, got 0"):
+        ScenarioConfig(obs_k=0)
 
 
 def test_nearest_slot_order_puts_the_nearest_enemy_first_even_at_a_higher_index():

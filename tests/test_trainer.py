@@ -397,3 +397,24 @@ def test_bad_on_policy_fields_are_refused_with_the_field_named(red, extra, messa
 
     with pytest.raises(ValidationError, match=message):
         RunConfig.model_validate({"red": red, **extra})
+
+
+def test_a_large_team_trains_on_its_nearest_k_slots(tmp_path):
+    from agents.evaluate import LearnerPolicy, evaluate
+    from envs.scripted import make_policy
+
+    scen = ScenarioConfig(n_red=12, n_blue=12, max_steps=20, obs_k=4)
+    run = RunConfig(
+        scenario=scen,
+        red={"kind": "mappo", "config": {"hidden": [16, 16], "segment_steps": 8, "epochs": 1}},
+        blue={"kind": "scripted", "name": "greedy"},
+        episodes=16,
+        n_battles=8,
+        checkpoint_every=0,
+    )
+    trainer = LocalTrainer(run, tmp_path)
+    assert trainer.teams["red"].spec.obs_dim == 10 + 4 * 7 + 4 * 9
+    assert trainer.train().updates["red"] > 0
+    # Both sides, the blue one mirrored, on the k-slot observations.
+    result = evaluate(LearnerPolicy(trainer.teams["red"].learner), make_policy("greedy"), scen, 4)
+    assert result.total.episodes == 8
