@@ -37,7 +37,7 @@ import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +48,9 @@ from agents.run_config import LeagueTeam
 from envs.config import ScenarioConfig
 from envs.observations import ACTION_MIRROR, mirror_signs
 from envs.state import BattleState
+
+if TYPE_CHECKING:
+    import torch
 
 log = logging.getLogger(__name__)
 
@@ -407,7 +410,6 @@ class SnapshotStack:
     def __init__(self, ids: tuple[str, ...], learners: list[TeamLearner]) -> None:
         import copy
 
-        import torch
         from torch.func import functional_call, stack_module_state, vmap
 
         self.ids = ids
@@ -421,23 +423,36 @@ class SnapshotStack:
         self._call = vmap(one)
         self.device = learners[0].device
 
-    def act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O)."""
+    def act(
+        self, obs: dict[str, np.ndarray], live: torch.nn.Module | None = None
+    ) -> dict[str, np.ndarray]:
+        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O).
+
+        ``live``: the learning team's own greedy module (same networks), joining the pass
+        with its current weights for the battles of ``latest``.
+        """
         import torch
 
         obs = {m: o for m, o in obs.items() if len(o)}
-        if not obs:
-            return {}
-        # Only the members with battles this step, in stack order.
+        # Only the members with battles this step, in stack order, then the live one.
         present = [m for m in self.ids if m in obs]
+        with_live = live is not None and LATEST in obs
+        if not present and not with_live:
+            return {}
         sel = torch.as_tensor([self.ids.index(m) for m in present], device=self.device)
+        params = {k: v[sel] for k, v in self.params.items()}
+        buffers = {k: v[sel] for k, v in self.buffers.items()}
+        if with_live:
+            assert live is not None
+            present.append(LATEST)
+            for mine, named in ((params, live.named_parameters()), (buffers, live.named_buffers())):
+                for k, v in named:
+                    mine[k] = torch.cat([mine[k], v.detach()[None]])
         some = obs[present[0]]
-        width = max(len(x) for x in obs.values())
+        width = max(len(obs[m]) for m in present)
         x = np.zeros((len(present), some.shape[1], width, some.shape[2]), np.float32)
         for i, m in enumerate(present):
             x[i, :, : len(obs[m])] = obs[m].swapaxes(0, 1)
-        params = {k: v[sel] for k, v in self.params.items()}
-        buffers = {k: v[sel] for k, v in self.buffers.items()}
         with torch.no_grad():
             y = self._call(params, buffers, torch.as_tensor(x, device=self.device)).cpu().numpy()
         return {m: y[i, :, : len(obs[m])].swapaxes(0, 1) for i, m in enumerate(present)}
@@ -468,6 +483,9 @@ class LeaguePlayer:
         self.assigned = np.full(n_battles, "", dtype=object)
         self.missing: set[str] = set()  # frozen members whose checkpoints are gone
         self._stack: SnapshotStack | None = None
+        # The learning team's greedy policy on its live weights, to join the stacked pass
+        # (a red team playing blue: mirrored like the snapshots).
+        self._live = main.greedy_module() if main.spec.team == "red" else None
 
     def _actor(self, member_id: str, weights: dict[str, dict[str, np.ndarray]]) -> _Act:
         if member_id == LATEST:
@@ -523,13 +541,16 @@ class LeaguePlayer:
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
         groups = {m: np.flatnonzero(self.assigned == m) for m in sorted(set(self.assigned))}
         stack = self._snapshot_stack()
+        stacked: set[str] = set()
         if stack is not None:
-            mine = {m: obs[groups[m]][:, own] * self.signs for m in stack.ids if m in groups}
-            for m, actions in stack.act(mine).items():
+            members = [m for m in (*stack.ids, LATEST) if m in groups]
+            mine = {m: obs[groups[m]][:, own] * self.signs for m in members}
+            for m, actions in stack.act(mine, live=self._live).items():
                 out[groups[m]] = actions * ACTION_MIRROR
+                stacked.add(m)
         for member_id, idx in groups.items():
             a = self.acts[member_id]
-            if stack is not None and member_id in stack.ids:
+            if member_id in stacked:
                 continue
             if a.policy is not None:
                 out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)

@@ -183,6 +183,15 @@ def test_the_player_draws_each_battle_its_member_and_plays_it_as_that_member_wou
             want = LearnerPolicy(builds[member])(sub, SCEN, "blue", np.random.default_rng(3))
         np.testing.assert_allclose(acts[idx], want, atol=1e-5)
     assert not np.allclose(acts[player.assigned == "snapshot:32"][:5], 0.0)
+    # "latest" is red as it trains: new weights play at once, the snapshots stay frozen.
+    red.learner.set_weights({k: v * 1.5 for k, v in red.learner.get_weights().items()})
+    again = player.act(obs, state, np.random.default_rng(2))
+    idx = np.flatnonzero(player.assigned == LATEST)
+    want = LearnerPolicy(red.learner)(state.take(idx), SCEN, "blue", np.random.default_rng(3))
+    np.testing.assert_allclose(again[idx], want, atol=1e-5)
+    assert not np.allclose(again[idx], acts[idx])
+    frozen = player.assigned == "snapshot:16"
+    np.testing.assert_allclose(again[frozen], acts[frozen], atol=1e-6)
 
 
 def test_a_league_run_snapshots_red_counts_every_member_and_resumes_exactly(tmp_path):
