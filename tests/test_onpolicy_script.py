@@ -83,3 +83,30 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     assert len({p["greedy_self_win_rate"] for p in points}) == 1
     png = onpolicy.figure(points, tmp_path / "tts.png")
     assert png.stat().st_size > 10_000
+
+
+def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    folder = onpolicy.train(
+        "league-mappo",
+        1,
+        tmp_path,
+        local=True,
+        episodes=96,
+        fields={"n_battles": 32, "checkpoint_every": 48},
+        blue={"snapshot_every": 32, "max_members": 5},
+    )
+    text = onpolicy.league_table(folder)
+    assert text.startswith("league-mappo-s1 at episode 96")
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    ids = [r.split("`")[1] for r in rows]
+    assert ids[:4] == ["latest", "anchor:random", "anchor:greedy", "anchor:tactical"]
+    assert any(i.startswith("snapshot:") for i in ids)
+    battles = sum(int(r.split("|")[3]) for r in rows)
+    assert battles == 96  # every battle counted against its member, left ones too
+    with pytest.raises(SystemExit, match="not a league"):
+        onpolicy.league_table(
+            onpolicy.train(
+                "mappo-vs-greedy", 1, tmp_path, local=True, episodes=32, fields={"n_battles": 32}
+            )
+        )

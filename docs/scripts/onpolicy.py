@@ -278,6 +278,37 @@ def _append(path: Path, rows: Iterator[dict]) -> None:
             print(json.dumps(row), flush=True)
 
 
+def league_table(run_dir: Path) -> str:
+    """The pool of a league run at its last checkpoint: each member's share of the battles
+    that would come next, its battles and red's results and live score against it, then the
+    members that left."""
+    from agents.league import League
+
+    ckpt = sorted((run_dir / "checkpoints").glob("ckpt-*.pt"))[-1]
+    payload = checkpoint.load(ckpt)
+    run = RunConfig.model_validate_json(payload["run_config"])
+    if run.league is None:
+        raise SystemExit(f"{run_dir}: its blue team is not a league")
+    league = League(run.league)
+    league.load_state_dict(payload["league"])
+    lines = [
+        f"{run.name} at episode {payload['episodes']} ({ckpt.name}):",
+        "",
+        "| member | weight | battles | red W / D / L | red's live score |",
+        "|---|---:|---:|---|---:|",
+    ]
+    for r in league.table():
+        lines.append(
+            f"| `{r['id']}` | {r['weight']:.3f} | {r['games']} | {r['wins']} / {r['draws']} / "
+            f"{r['losses']} | {r['score']:.3f} |"
+        )
+    for m in league.departed.values():
+        lines.append(
+            f"| `{m.id}` (left) | | {m.games} | {m.wins} / {m.draws} / {m.losses} | {m.score:.3f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -324,6 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
     tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
+    lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
+    lg.add_argument("run", type=Path, help="the run folder")
     f = sub.add_parser("figure", help="draw the time-to-strength curves")
     f.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
     f.add_argument("--out", type=Path, default=FIGURES / "time-to-strength.png")
@@ -351,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "curve":
         for run_dir in args.runs:
             _append(args.jsonl, curve_points(run_dir, args.battles))
+    elif args.what == "league":
+        print(league_table(args.run))
     else:
         rows = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
         print(table(rows) if args.what == "table" else figure(rows, args.out))
