@@ -481,32 +481,39 @@ def test_a_league_run_shows_its_pool_over_http_sse_prometheus_and_the_cli(server
     assert bad.status_code == 422
     assert bad.json()["detail"][0]["loc"] == ["body", "config", "blue", "frozen", 0, "checkpoint"]
 
-    run = server.submit(small_run(name="league", red=SMALL_MAPPO, blue=LEAGUE, episodes=400))
+    # Long enough to be still training while it is looked at; stopped at the end.
+    run = server.submit(small_run(name="league", red=SMALL_MAPPO, blue=LEAGUE, episodes=100_000))
     assert run["links"]["league"] == f"/runs/{run['id']}/league"
     rid = run["id"]
 
     def pooled() -> dict | None:
         body = server.get(f"/runs/{rid}/league").json()
-        return body if any(m["kind"] == "snapshot" for m in body["members"]) else None
+        left = any(e["event"] == "leave" for e in body["events"])
+        return body if left and any(m["kind"] == "snapshot" for m in body["members"]) else None
 
-    deadline = time.monotonic() + 180
+    deadline = time.monotonic() + 240
     while (pool := pooled()) is None:
-        assert time.monotonic() < deadline, "no snapshot joined"
+        assert time.monotonic() < deadline, "no snapshot joined and left"
         time.sleep(0.5)
     assert sum(m["weight"] for m in pool["members"]) == pytest.approx(1.0)
     assert {"latest", "anchor:random", "anchor:greedy"} <= {m["id"] for m in pool["members"]}
-    text = server.get("/metrics").text
+    text = server.get("/metrics").text  # the run is still training: its members are series
     families = {f.name: f for f in text_string_to_metric_families(text)}
-    members = {s.labels["member"] for s in families["swarm_league_member_weight"].samples}
+    members = {
+        s.labels["member"]
+        for s in families["swarm_league_member_weight"].samples
+        if s.labels["run"] == rid
+    }
     assert "anchor:greedy" in members
-    done = server.wait_for(rid, lambda r: r["state"] in ("succeeded", "failed"), 300)
-    assert done["state"] == "succeeded", done
+    assert server.post(f"/runs/{rid}/stop").status_code == 202
+    done = server.wait_for(rid, lambda r: r["state"] in ("stopped", "failed"), 300)
+    assert done["state"] == "stopped", done
 
     pool = server.get(f"/runs/{rid}/league").json()
     games = sum(m["games"] for m in pool["members"]) + sum(
         d["wins"] + d["draws"] + d["losses"] for d in pool["departed"]
     )
-    assert games == 400
+    assert games == pool["episode"] == done["progress"]["episodes"]
     assert all(m["wins"] + m["draws"] + m["losses"] == m["games"] for m in pool["members"])
     joins = [e for e in pool["events"] if e["event"] == "join"]
     assert len(joins) >= 3 and any(e["event"] == "leave" for e in pool["events"])
