@@ -439,7 +439,9 @@ class SnapshotStack:
         with_live = live is not None and LATEST in obs
         if not present and not with_live:
             return {}
-        sel = torch.as_tensor([self.ids.index(m) for m in present], device=self.device)
+        sel = torch.as_tensor(
+            [self.ids.index(m) for m in present], dtype=torch.long, device=self.device
+        )
         params = {k: v[sel] for k, v in self.params.items()}
         buffers = {k: v[sel] for k, v in self.buffers.items()}
         if with_live:
