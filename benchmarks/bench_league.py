@@ -36,7 +36,7 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
     from agents.league import League
     from agents.rollout import BattleRunner
     from agents.run_config import LeagueTeam, ScriptedTeam, preset
-    from agents.teams import build_controller, league_controller, snapshot_builder, team_seed
+    from agents.teams import build_controller, league_controller, team_seed
 
     torch.set_num_threads(1)
     run = preset("league-mappo").model_copy(update={"n_battles": n_battles})
@@ -52,7 +52,6 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
         assert isinstance(league_cfg, LeagueTeam)
         league_cfg = league_cfg.model_copy(update={"max_members": size})
         league = League(league_cfg)
-        build = snapshot_builder(red.learner.config, red.learner.spec)
         base = red.learner.get_weights()
         for k in range(size - 1 - len(league_cfg.anchors)):  # distinct weights per snapshot
             weights = {n: w + rng.normal(0, 0.05, w.shape).astype(w.dtype) for n, w in base.items()}
@@ -63,7 +62,6 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
             first = league.by_kind("snapshot")[0].id
             probs = {m: float(m == first) for m in probs}
         blue.league.sync(probs, league.playable)
-        del build
     return BattleRunner(
         cfg,
         {"red": red, "blue": blue},
