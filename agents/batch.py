@@ -37,6 +37,12 @@ class TeamSpec:
     slot_order: str = "index"  # ScenarioConfig.slot_order: what the observation slots mean
     action_mode: str = "roll_rate"  # ScenarioConfig.action_mode: what the turn action means
     obs_k: int | None = None  # ScenarioConfig.obs_k: the nearest k UAVs have slots
+    type_names: tuple[str, ...] = ("default",)  # ScenarioConfig.type_names: the type columns
+    uav_types: tuple[str, ...] = ()  # the type of each of the team's UAVs (empty: all default)
+
+    def __post_init__(self) -> None:  # a spec read back from JSON holds lists
+        object.__setattr__(self, "type_names", tuple(self.type_names))
+        object.__setattr__(self, "uav_types", tuple(self.uav_types))
 
     @property
     def own(self) -> slice:

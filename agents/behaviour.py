@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from envs import core
+from envs.aircraft import rows
 from envs.config import ScenarioConfig
 from envs.policy import Policy, joint_actions
 from envs.state import DEATH_CAUSES, BattleState
@@ -33,7 +34,8 @@ def in_own_attack_zone(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
     tb = core.tables(cfg)
     pw = core.pairwise(state.pos, state.heading)
     live = tb.enemy[None] & state.alive[:, :, None] & state.alive[:, None, :]
-    zone = (pw.dist <= cfg.attack_range) & (pw.cos_ac >= tb.cos_attack) & live
+    ac = tb.ac
+    zone = (pw.dist <= rows(ac.attack_range)) & (pw.cos_ac >= rows(ac.cos_attack)) & live
     return zone.any(axis=-1)
 
 

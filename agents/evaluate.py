@@ -45,11 +45,17 @@ class LearnerPolicy:
             raise ValueError(
                 f"this policy controls {self.learner.spec.n_agents} UAVs; the {team} team has {n}"
             )
+        flies = self.learner.spec.uav_types or ("default",) * n
+        if cfg.team_types(team) != flies:
+            raise ValueError(
+                f"this policy flies UAVs of types {flies}; the {team} team's are "
+                f"{cfg.team_types(team)}"
+            )
         obs = core.observations(state, cfg)
         own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, cfg.n_agents)
         if not (self.mirror and team != self.learner.spec.team):
             return self.learner.act(obs[:, own], self.explore, rng)
-        signs = mirror_signs(cfg.max_team, cfg.obs_k)
+        signs = mirror_signs(cfg.max_team, cfg.obs_k, cfg.type_features)
         return self.learner.act(obs[:, own] * signs, self.explore, rng) * ACTION_MIRROR
 
 

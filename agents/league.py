@@ -478,7 +478,7 @@ class LeaguePlayer:
     ) -> None:
         self.cfg, self.spec, self.main = cfg, spec, main
         self.build, self.frozen = build, frozen
-        self.signs = mirror_signs(cfg.max_team, cfg.obs_k)
+        self.signs = mirror_signs(cfg.max_team, cfg.obs_k, cfg.type_features)
         self.acts: dict[str, _Act] = {}
         self.ids: list[str] = []
         self.probs = np.zeros(0)

@@ -20,7 +20,7 @@ from agents.config import (
     ReplayConfig,
 )
 from agents.ppo_config import IPPOConfig, MAPPOConfig
-from envs.config import ScenarioConfig
+from envs.config import ScenarioConfig, mixed_5v5
 from envs.validation import FrozenModel
 
 
@@ -327,6 +327,13 @@ class RunConfig(FrozenModel):
                     "a league needs equal teams (its snapshots of red play blue), got "
                     f"n_red={self.scenario.n_red}, n_blue={self.scenario.n_blue}"
                 )
+            red_types, blue_types = (self.scenario.team_types(t) for t in ("red", "blue"))
+            if red_types != blue_types:
+                raise ValueError(
+                    "a league needs the same UAV types on both sides, in the same order (its "
+                    f"snapshots of red fly blue's UAVs): scenario.red_team gives {red_types}, "
+                    f"scenario.blue_team {blue_types}"
+                )
         return self
 
     @property
@@ -469,6 +476,13 @@ def _league_mappo() -> RunConfig:
     return run.model_copy(update={"blue": league})
 
 
+def _mixed_5v5() -> RunConfig:
+    # issue 19's heterogeneous swarm: 3 fighters, an electronic-warfare aircraft and a scout
+    # a side (envs.config.MIXED_TYPES), MAPPO against the tactical rung flying the same mix.
+    run = _mappo(ScriptedTeam(name="tactical"), "mixed-5v5", MAPPO_BUDGETS["tactical"])
+    return run.model_copy(update={"scenario": mixed_5v5(**MAPPO_SCENARIO)})
+
+
 PRESETS = {
     "mappo-vs-greedy": lambda: _mappo(
         ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"]
@@ -478,6 +492,7 @@ PRESETS = {
     ),
     "mappo-selfplay": _mappo_selfplay,
     "league-mappo": _league_mappo,
+    "mixed-5v5": _mixed_5v5,
     "paper-maddpg": lambda: _paper(
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),
         MADDPGTeam(config=MADDPGConfig(**PAPER_TABLE_1)),

@@ -43,6 +43,8 @@ def team_spec(cfg: ScenarioConfig, team: str) -> TeamSpec:
         slot_order=cfg.slot_order,
         action_mode=cfg.action_mode,
         obs_k=cfg.obs_k,
+        type_names=cfg.type_names,
+        uav_types=() if cfg.type_names == ("default",) else cfg.team_types(team),
     )
 
 
@@ -139,6 +141,8 @@ MEANINGS = {
     "slot_order": "the observation slots would mean other UAVs",
     "action_mode": "its turn actions would mean another command",
     "obs_k": "its observation slots would hold other UAVs",
+    "type_names": "its observations' type columns would name other UAV types",
+    "uav_types": "its UAVs would be other aircraft",
 }
 
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.aircraft import PerUav
+
 
 def out_of_arena(pos: np.ndarray, alive: np.ndarray, half_size: float) -> np.ndarray:
     """Live UAVs (B, A) outside the square arena."""
@@ -46,14 +48,14 @@ def collided(min_dist: np.ndarray, alive: np.ndarray, radius: float) -> np.ndarr
 
 
 def in_attack_zone(
-    range_meas: np.ndarray, cos_ac: np.ndarray, attack_range: float, cos_half_angle: float
+    range_meas: np.ndarray, cos_ac: np.ndarray, attack_range: PerUav, cos_half_angle: PerUav
 ) -> np.ndarray:
     """(B, A, A): j inside i's attack cone as i's fire control sees it."""
     return (range_meas <= attack_range) & (cos_ac >= cos_half_angle)
 
 
 def in_vulnerable_zone(
-    dist: np.ndarray, cos_de: np.ndarray, vulnerable_range: float, cos_half_angle: float
+    dist: np.ndarray, cos_de: np.ndarray, vulnerable_range: PerUav, cos_half_angle: PerUav
 ) -> np.ndarray:
     """(B, A, A): i inside j's vulnerable tail cone (true geometry)."""
     return (dist <= vulnerable_range) & (cos_de >= cos_half_angle)

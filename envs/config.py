@@ -7,13 +7,41 @@ cites the paper's equations.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import Field, model_validator
+import annotated_types as at
+from pydantic import Field, create_model, field_validator, model_validator
 
 from envs.validation import FrozenModel
 
 MAX_TEAM_SIZE = 64
+
+# The scenario fields a UAV type may set for its own aircraft (``UavType``): airframe and
+# speeds, turn limits, sensors and comms, jammer, weapons.  The rest of the rules (time,
+# arena, jamming's error and detection, locking, collisions, rewards) hold for every UAV.
+TYPE_FIELDS = (
+    "mass",
+    "max_thrust",
+    "drag_coef",
+    "v_min",
+    "v_max",
+    "v_init",
+    "max_roll",
+    "max_roll_rate",
+    "radar_range",
+    "comm_range",
+    "jammer",
+    "jam_range",
+    "missiles",
+    "attack_range",
+    "attack_half_angle",
+    "vulnerable_range",
+    "vulnerable_half_angle",
+    "p_hit",
+    "p_hit_tail",
+)
+DEFAULT_TYPE = "default"  # the type of the UAVs of a team listed by count alone
+TYPE_NAME = r"^[a-z][a-z0-9_-]{0,31}$"
 
 
 class RewardConfig(FrozenModel):
@@ -53,12 +81,33 @@ class RewardConfig(FrozenModel):
     )
 
 
+class Squad(FrozenModel):
+    """``count`` UAVs of the type named ``type`` in a team (``ScenarioConfig.red_team``)."""
+
+    type: str = Field(
+        description="Name of a type in ScenarioConfig.uav_types, or 'default' (the scenario's "
+        "own rules)"
+    )
+    count: int = Field(ge=1, le=MAX_TEAM_SIZE, description="UAVs of this type in the team")
+
+
 class ScenarioConfig(FrozenModel):
     """A battle scenario: team sizes, arena, kinematics, sensors, weapons and rewards."""
 
     # Teams
     n_red: int = Field(5, ge=1, le=MAX_TEAM_SIZE, description="Number of red UAVs")
     n_blue: int = Field(5, ge=1, le=MAX_TEAM_SIZE, description="Number of blue UAVs")
+    uav_types: tuple[UavType, ...] = Field(
+        (),
+        description="Named UAV types, each setting some of the per-aircraft rules (speeds, turn "
+        "limits, radar, comm, jammer, weapons); the fields it leaves out are the scenario's",
+    )
+    red_team: tuple[Squad, ...] = Field(
+        (),
+        description="Red as types and counts, in agent order (empty: n_red UAVs of the "
+        "scenario's own rules, the type 'default'); n_red follows from the counts",
+    )
+    blue_team: tuple[Squad, ...] = Field((), description="Blue as types and counts, as red_team")
 
     # Time
     dt: float = Field(0.5, gt=0.0, le=5.0, description="Simulation step in seconds")
@@ -104,6 +153,7 @@ class ScenarioConfig(FrozenModel):
     )
 
     # Jamming
+    jammer: bool = Field(True, description="The UAV carries a jammer it can switch on")
     jam_range: float = Field(
         400.0, ge=0.0, le=1e6, description="Interference radius d_in of an active jammer (m)"
     )
@@ -170,20 +220,54 @@ class ScenarioConfig(FrozenModel):
         None, description="Blue's own reward weights; None: the same as rewards"
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _sizes_from_counts(cls, data: Any) -> Any:
+        """A team given as types and counts has the counts' sum as its size."""
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        for team, size in (("red_team", "n_red"), ("blue_team", "n_blue")):
+            squads = data.get(team) or ()
+            if not squads or size in data:
+                continue
+            counts = [s.count if isinstance(s, Squad) else s.get("count") for s in squads]
+            if all(isinstance(c, int) and c >= 1 for c in counts):  # else count's own error
+                data[size] = sum(counts)
+        return data
+
+    @field_validator("uav_types")
+    @classmethod
+    def _unique_types(cls, types: tuple[UavType, ...]) -> tuple[UavType, ...]:
+        names = [t.name for t in types]
+        for k, name in enumerate(names):
+            if name == DEFAULT_TYPE:
+                raise ValueError(
+                    f"uav_types[{k}].name must not be {DEFAULT_TYPE!r}: that is the type of a "
+                    "team given by count alone"
+                )
+            if names.index(name) != k:
+                raise ValueError(f"uav_types[{k}].name {name!r} is already the name of a type")
+        return types
+
     @model_validator(mode="after")
     def _check_consistency(self) -> ScenarioConfig:
-        if self.v_min > self.v_max:
-            raise ValueError(f"v_min must be at most v_max ({self.v_max}), got {self.v_min}")
-        if not self.v_min <= self.v_init <= self.v_max:
-            raise ValueError(
-                f"v_init must be between v_min ({self.v_min}) and v_max ({self.v_max}), "
-                f"got {self.v_init}"
-            )
-        if self.attack_range > self.radar_range:
-            raise ValueError(
-                f"attack_range must be at most radar_range ({self.radar_range}): a lock needs "
-                f"the UAV's own radar, got {self.attack_range}"
-            )
+        for where, rules in self._resolved_types():
+            _check_rules(rules, where)
+        known = [DEFAULT_TYPE] + [t.name for t in self.uav_types]
+        for team, size in (("red_team", "n_red"), ("blue_team", "n_blue")):
+            squads = getattr(self, team)
+            for k, squad in enumerate(squads):
+                if squad.type not in known:
+                    raise ValueError(
+                        f"{team}[{k}].type must be one of the uav_types {known}, got {squad.type!r}"
+                    )
+            total = sum(s.count for s in squads)
+            if squads and total != getattr(self, size):
+                raise ValueError(
+                    f"{size} must equal the sum of {team}'s counts ({total}), got "
+                    f"{getattr(self, size)}"
+                )
         if self.spawn_margin + self.spawn_depth > self.arena_size / 2:
             raise ValueError(
                 f"spawn_margin + spawn_depth must be at most arena_size / 2 "
@@ -208,6 +292,55 @@ class ScenarioConfig(FrozenModel):
                 )
         return self
 
+    def _resolved_types(self) -> list[tuple[str, dict[str, Any]]]:
+        """(where, the rules of every aircraft field) of the scenario and of each type."""
+        own = {f: getattr(self, f) for f in TYPE_FIELDS}
+        out = [("", own)]
+        for k, t in enumerate(self.uav_types):
+            out.append((f"uav_types[{k}] ({t.name}): ", {**own, **t.overrides()}))
+        return out
+
+    def type_rules(self, name: str) -> dict[str, Any]:
+        """Every aircraft field (``TYPE_FIELDS``) of the type ``name`` (or ``"default"``)."""
+        own = {f: getattr(self, f) for f in TYPE_FIELDS}
+        if name == DEFAULT_TYPE:
+            return own
+        for t in self.uav_types:
+            if t.name == name:
+                return {**own, **t.overrides()}
+        raise ValueError(
+            f"type must be {DEFAULT_TYPE!r} or one of the uav_types "
+            f"{[t.name for t in self.uav_types]}, got {name!r}"
+        )
+
+    def team_types(self, team: str) -> tuple[str, ...]:
+        """The type name of each UAV of ``team``, in agent order."""
+        squads = self.red_team if team == "red" else self.blue_team
+        size = self.n_red if team == "red" else self.n_blue
+        if not squads:
+            return (DEFAULT_TYPE,) * size
+        return tuple(s.type for s in squads for _ in range(s.count))
+
+    @property
+    def agent_types(self) -> tuple[str, ...]:
+        """The type name of every UAV, red then blue (A,)."""
+        return self.team_types("red") + self.team_types("blue")
+
+    @property
+    def type_names(self) -> tuple[str, ...]:
+        """The types flying in this scenario: ``"default"`` first if a team has UAVs of the
+        scenario's own rules, then the ``uav_types`` some team uses, in declaration order."""
+        used = set(self.agent_types)
+        names = [DEFAULT_TYPE] + [t.name for t in self.uav_types]
+        return tuple(n for n in names if n in used)
+
+    @property
+    def type_features(self) -> int:
+        """One-hot type columns per UAV in observations and the global state: one per type
+        flying, none when a single type does (every default scenario)."""
+        n = len(self.type_names)
+        return n if n > 1 else 0
+
     def team_rewards(self, team: str) -> RewardConfig:
         """The reward weights of ``team`` ("red" or "blue")."""
         if team not in ("red", "blue"):
@@ -220,9 +353,14 @@ class ScenarioConfig(FrozenModel):
         return self.arena_size - 2.0 * self.spawn_margin
 
     @property
+    def top_speed(self) -> float:
+        """The largest v_max of any UAV flying."""
+        return max(self.type_rules(n)["v_max"] for n in self.type_names)
+
+    @property
     def spawn_gap(self) -> float:
         """Least distance between two UAVs of a team at spawn: no first step can collide them."""
-        return self.collision_radius + 2.0 * self.v_max * self.dt
+        return self.collision_radius + 2.0 * self.top_speed * self.dt
 
     @property
     def max_spawn_count(self) -> int:
@@ -244,3 +382,92 @@ class ScenarioConfig(FrozenModel):
     @property
     def max_team(self) -> int:
         return max(self.n_red, self.n_blue)
+
+
+def _check_rules(rules: dict[str, Any], where: str) -> None:
+    """The cross-field rules of one aircraft (the scenario's own, or a type's resolved)."""
+    v_min, v_max, v_init = rules["v_min"], rules["v_max"], rules["v_init"]
+    if v_min > v_max:
+        raise ValueError(f"{where}v_min must be at most v_max ({v_max}), got {v_min}")
+    if not v_min <= v_init <= v_max:
+        raise ValueError(
+            f"{where}v_init must be between v_min ({v_min}) and v_max ({v_max}), got {v_init}"
+        )
+    if rules["attack_range"] > rules["radar_range"]:
+        raise ValueError(
+            f"{where}attack_range must be at most radar_range ({rules['radar_range']}): a lock "
+            f"needs the UAV's own radar, got {rules['attack_range']}"
+        )
+
+
+_BOUNDS = {at.Ge: "ge", at.Gt: "gt", at.Le: "le", at.Lt: "lt"}
+
+
+def _type_field(name: str) -> Any:
+    """A ``UavType`` field: the scenario field's type and range, default None (unset)."""
+    info = ScenarioConfig.model_fields[name]
+    bounds = {}
+    for item in info.metadata:
+        for kind, key in _BOUNDS.items():
+            if isinstance(item, kind):
+                bounds[key] = getattr(item, key)
+    annotation: Any = info.annotation
+    return (annotation | None, Field(None, description=info.description, **bounds))
+
+
+class _TypeBase(FrozenModel):
+    name: str = Field(pattern=TYPE_NAME, description="The type's name, e.g. 'fighter'")
+
+    def overrides(self) -> dict[str, Any]:
+        """The aircraft fields this type sets (the others are the scenario's)."""
+        return {f: getattr(self, f) for f in TYPE_FIELDS if getattr(self, f) is not None}
+
+
+# Each aircraft field of the scenario, with its range, optional (None: the scenario's value):
+# built from ScenarioConfig's own fields so that a type's ranges cannot drift from them.
+if TYPE_CHECKING:
+    UavType = _TypeBase
+else:
+    UavType = create_model(
+        "UavType",
+        __base__=_TypeBase,
+        __doc__="A named kind of UAV: the aircraft rules it sets, the scenario's for the rest.",
+        **{f: _type_field(f) for f in TYPE_FIELDS},
+    )
+ScenarioConfig.model_rebuild()
+
+
+# The mixed swarm of the preset ``mixed-5v5`` (docs/environment.md, "UAV types"): fighters of
+# the default rules, an electronic-warfare aircraft with a wider jamming bubble and one
+# missile, slower; a scout with a long radar and comm range, no weapons and no jammer,
+# faster and more agile.
+MIXED_TYPES = tuple(
+    UavType.model_validate(t)
+    for t in (
+        {"name": "fighter"},
+        {"name": "ew", "jam_range": 700.0, "missiles": 1, "v_max": 35.0},
+        {
+            "name": "scout",
+            "radar_range": 1400.0,
+            "comm_range": 1200.0,
+            "missiles": 0,
+            "jammer": False,
+            "v_max": 50.0,
+            "max_thrust": 94.0,
+            "max_roll": 40.0,
+        },
+    )
+)
+MIXED_TEAM = (
+    Squad(type="fighter", count=3),
+    Squad(type="ew", count=1),
+    Squad(type="scout", count=1),
+)
+
+
+def mixed_5v5(**fields: Any) -> ScenarioConfig:
+    """Both teams 3 fighters, 1 electronic-warfare aircraft and 1 scout (``MIXED_TYPES``);
+    ``fields`` set any other scenario field."""
+    return ScenarioConfig(
+        uav_types=MIXED_TYPES, red_team=MIXED_TEAM, blue_team=MIXED_TEAM, **fields
+    )

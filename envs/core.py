@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs import combat, prng, sensing
+from envs.aircraft import Aircraft, aircraft, pair_min, rows
 from envs.config import ScenarioConfig
 from envs.dynamics import integrate, roll_rate_for_error
 from envs.geometry import Pairwise, pairwise
@@ -50,10 +51,9 @@ class Tables:
     enemies_flat: np.ndarray  # (A, K)
     names: tuple[str, ...]
     half: float
-    max_roll: float
-    max_roll_rate: float
-    cos_attack: float
-    cos_vulnerable: float
+    ac: Aircraft  # every UAV's aircraft rules (its type's), floats where all share them
+    comm_range: float | np.ndarray  # (A, A) min of the two ends' comm ranges where types differ
+    kind_onehot: np.ndarray | None  # (A, T) float type columns of observations (None: one type)
     obs_dim: int
     state_dim: int
     weights: Weights  # reward weights per UAV (red's and blue's)
@@ -65,6 +65,8 @@ def tables(cfg: ScenarioConfig) -> Tables:
     red = np.arange(n + m) < n
     same = red[:, None] == red[None, :]
     allies_flat, enemies_flat = slot_tables(n, m)
+    ac = aircraft(cfg)
+    n_types = cfg.type_features
     return Tables(
         cfg=cfg,
         red=red,
@@ -76,12 +78,11 @@ def tables(cfg: ScenarioConfig) -> Tables:
         enemies_flat=enemies_flat,
         names=tuple([f"red_{i}" for i in range(n)] + [f"blue_{j}" for j in range(m)]),
         half=cfg.arena_size / 2.0,
-        max_roll=math.radians(cfg.max_roll),
-        max_roll_rate=math.radians(cfg.max_roll_rate),
-        cos_attack=math.cos(math.radians(cfg.attack_half_angle)),
-        cos_vulnerable=math.cos(math.radians(cfg.vulnerable_half_angle)),
-        obs_dim=obs_dim(cfg.max_team, cfg.obs_k),
-        state_dim=state_dim(n + m),
+        ac=ac,
+        comm_range=pair_min(ac.comm_range),
+        kind_onehot=np.eye(n_types)[ac.kind] if n_types else None,
+        obs_dim=obs_dim(cfg.max_team, cfg.obs_k, n_types),
+        state_dim=state_dim(n + m, n_types),
         weights=Weights.of(cfg.rewards, cfg.team_rewards("blue"), red),
     )
 
@@ -175,7 +176,8 @@ def build_state(
     """A state at t = 0 from given kinematics (B, A, ...), with sensing filled in.
 
     Used by ``reset`` and for hand-built situations (tests, scenario editors).  Speeds
-    default to ``v_init``, roll to 0, everyone alive with full missiles and jammers off.
+    default to each UAV's ``v_init``, roll to 0, everyone alive with its type's missiles and
+    jammers off.
     """
     b, a = heading.shape
     tb = tables(cfg)
@@ -183,22 +185,24 @@ def build_state(
         raise ValueError(f"expected {len(tb.names)} UAVs (n_red + n_blue), got {a}")
     alive = np.ones((b, a), dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
     jam_on = np.zeros((b, a), dtype=bool) if jam_on is None else np.asarray(jam_on, dtype=bool)
-    jam_on = jam_on & alive
+    jam_on = jam_on & alive & (np.asarray(tb.ac.jammer) > 0)
     pos = np.asarray(pos, dtype=np.float64)
     heading = np.asarray(heading, dtype=np.float64)
     pw = pairwise(pos, heading)
-    jammed = sensing.jammed_by(pw.dist, tb.enemy, alive, jam_on, cfg.jam_range)
+    jammed = sensing.jammed_by(pw.dist, tb.enemy, alive, jam_on, rows(tb.ac.jam_range))
     det = sensing.detections(
-        pw.dist, tb.enemy, alive, jam_on, cfg.radar_range, cfg.jam_detect_range
+        pw.dist, tb.enemy, alive, jam_on, rows(tb.ac.radar_range), cfg.jam_detect_range
     )
     adjacency, reach, picture = _picture(pw, alive, tb, det)
     return BattleState(
         pos=pos,
         heading=heading,
         roll=np.zeros((b, a)) if roll is None else np.asarray(roll, dtype=np.float64),
-        speed=np.full((b, a), cfg.v_init) if speed is None else np.asarray(speed, np.float64),
+        speed=np.broadcast_to(tb.ac.v_init, (b, a)).astype(np.float64)
+        if speed is None
+        else np.asarray(speed, np.float64),
         alive=alive,
-        missiles=np.full((b, a), cfg.missiles, dtype=np.int32)
+        missiles=np.broadcast_to(tb.ac.missiles, (b, a)).astype(np.int32)
         if missiles is None
         else np.asarray(missiles, dtype=np.int32),
         jam_on=jam_on,
@@ -220,7 +224,7 @@ def _picture(
     pw: Pairwise, alive: np.ndarray, tb: Tables, detected: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Comm links, their transitive reach and the team picture built from ``detected``."""
-    adjacency = sensing.links(pw.dist, tb.ally, alive, tb.cfg.comm_range)
+    adjacency = sensing.links(pw.dist, tb.ally, alive, tb.comm_range)
     reach = sensing.reach(adjacency, alive)
     return adjacency, reach, sensing.team_picture(detected, reach)
 
@@ -256,7 +260,10 @@ def step(
     if cfg.action_mode == "heading":  # the autopilot: roll onto the commanded heading
         # The command is the offset off the nose, u * 180 deg, and its sign the way to turn:
         # it is not wrapped (a wrapped -180 deg would read +180 and turn the other way).
-        u_roll = roll_rate_for_error(u_roll * math.pi, state.roll, state.speed, cfg)
+        u_roll = roll_rate_for_error(
+            u_roll * math.pi, state.roll, state.speed, cfg, tb.ac.max_roll, tb.ac.max_roll_rate
+        )
+    ac = tb.ac
     pos, heading, roll, speed = integrate(
         state.pos,
         state.heading,
@@ -266,22 +273,24 @@ def step(
         act[..., 1],
         active,
         dt=cfg.dt,
-        max_roll=tb.max_roll,
-        max_roll_rate=tb.max_roll_rate,
-        mass=cfg.mass,
-        max_thrust=cfg.max_thrust,
-        drag_coef=cfg.drag_coef,
-        v_min=cfg.v_min,
-        v_max=cfg.v_max,
+        max_roll=ac.max_roll,
+        max_roll_rate=ac.max_roll_rate,
+        mass=ac.mass,
+        max_thrust=ac.max_thrust,
+        drag_coef=ac.drag_coef,
+        v_min=ac.v_min,
+        v_max=ac.v_max,
         gravity=cfg.gravity,
     )
     jam_on = active & (act[..., 2] > 0.0)
+    if not ac.every_jammer:  # a type without a jammer ignores the switch
+        jam_on &= ac.jammer > 0
     pw = pairwise(pos, heading)
 
     # Crashes first: leaving the arena or colliding takes a UAV out before it can fire.
     boundary = combat.out_of_arena(pos, active, tb.half)
     # Swept collision check, only where some pair ended the step close enough to have met.
-    reach_in_step = cfg.collision_radius + 2.0 * cfg.v_max * cfg.dt
+    reach_in_step = cfg.spawn_gap  # collision_radius + 2 v_max dt: the fastest pair's closing
     if (pw.dist + tb.far_diagonal < reach_in_step).any():
         x0, y0 = state.pos[..., 0], state.pos[..., 1]
         min_dist = combat.closest_approach(
@@ -297,7 +306,7 @@ def step(
     # Radar on the post-move geometry: a fire control locks only on what its own radar
     # detects this step (a jammed range reading alone is not a track).
     detected = sensing.detections(
-        pw.dist, tb.enemy, flying, jam_on & flying, cfg.radar_range, cfg.jam_detect_range
+        pw.dist, tb.enemy, flying, jam_on & flying, rows(ac.radar_range), cfg.jam_detect_range
     )
     lock, fired, target, hit, shot_down, locking = _fight(
         state, t, pw, flying, jam_on, jammed, range_meas, detected, tb
@@ -315,8 +324,8 @@ def step(
     done, result, wiped = outcome(alive, tb.team_onehot, t, cfg.max_steps, cfg.timeout_rule)
     agent_result = np.where(tb.red[None], result[:, :1], result[:, 1:])
     valid = tb.enemy[None] & alive[:, :, None] & alive[:, None, :]
-    adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, cfg.radar_range)
-    closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, cfg.v_max)
+    adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, rows(ac.radar_range))
+    closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, cfg.top_speed)
     terms = reward_terms(
         tb.weights,
         active=active,
@@ -397,7 +406,7 @@ def _jamming(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Who is jammed this step and the ranges everyone measures (true where not jammed)."""
     cfg = tb.cfg
-    jammed = sensing.jammed_by(pw.dist, tb.enemy, flying, jam_on, cfg.jam_range)
+    jammed = sensing.jammed_by(pw.dist, tb.enemy, flying, jam_on, rows(tb.ac.jam_range))
     if not jammed.any():  # nothing to corrupt: skip the draws (they are counter-based)
         return jammed, pw.dist
     noise = prng.uniform(key, t, prng.JAM_NOISE, pw.dist.shape[1:])
@@ -425,10 +434,10 @@ def _fight(
     shot (to at most ``lock_steps``, where it fires): the lock reward term's event, computed
     only when that term has a weight (None otherwise).
     """
-    cfg = tb.cfg
+    cfg, ac = tb.cfg, tb.ac
     # A jamming UAV cannot hold a lock.
     tracking = detected & ~jam_on[:, :, None]  # detections are of live enemies only
-    zone = combat.in_attack_zone(range_meas, pw.cos_ac, cfg.attack_range, tb.cos_attack)
+    zone = combat.in_attack_zone(range_meas, pw.cos_ac, rows(ac.attack_range), rows(ac.cos_attack))
     lock = combat.update_locks(state.lock, zone & tracking)
     armed = flying & (state.missiles > 0)
     locking = (
@@ -441,11 +450,12 @@ def _fight(
         none = np.zeros_like(fired)
         return lock, fired, target, none, none, locking
     pick = (np.arange(len(t))[:, None], np.arange(fired.shape[1]), target)
-    tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, cfg.vulnerable_range, tb.cos_vulnerable)
+    # The target's tail zone: its own vulnerable range and cone (the j axis).
+    tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, ac.vulnerable_range, ac.cos_vulnerable)
     # A jammed fire control may fire beyond the missile's reach: such a shot always misses.
-    reachable = pw.dist[pick] <= cfg.attack_range
+    reachable = pw.dist[pick] <= ac.attack_range
     p = (
-        np.where(tail[pick], cfg.p_hit_tail, cfg.p_hit)
+        np.where(tail[pick], ac.p_hit_tail, ac.p_hit)
         * np.where(jammed, cfg.jam_hit_factor, 1.0)
         * reachable
     )
@@ -478,15 +488,16 @@ def _observe(s: BattleState, pw: Pairwise, tb: Tables) -> np.ndarray:
         allies_flat=tb.allies_flat,
         enemies_flat=tb.enemies_flat,
         half=tb.half,
-        max_roll=tb.max_roll,
-        v_min=cfg.v_min,
-        v_max=cfg.v_max,
-        missiles=cfg.missiles,
+        max_roll=tb.ac.max_roll,
+        v_min=tb.ac.v_min,
+        v_max=tb.ac.v_max,
+        missiles=tb.ac.missiles,
         max_steps=cfg.max_steps,
         lock_steps=cfg.lock_steps,
-        radar_range=cfg.radar_range,
+        radar_range=rows(tb.ac.radar_range),
         nearest_first=cfg.slot_order == "nearest",
         k=cfg.obs_k,
+        kinds=tb.kind_onehot,
     )
 
 
@@ -496,14 +507,15 @@ def observations(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
 
 
 def global_states(state: BattleState, cfg: ScenarioConfig) -> np.ndarray:
-    """Global states (B, A * 10 + 1) for centralized critics."""
+    """Global states (B, A * (10 + T) + 1) for centralized critics (T type columns)."""
     tb = tables(cfg)
     return global_state(
         state,
         half=tb.half,
-        max_roll=tb.max_roll,
-        v_min=cfg.v_min,
-        v_max=cfg.v_max,
-        missiles=cfg.missiles,
+        max_roll=tb.ac.max_roll,
+        v_min=tb.ac.v_min,
+        v_max=tb.ac.v_max,
+        missiles=tb.ac.missiles,
         max_steps=cfg.max_steps,
+        kinds=tb.kind_onehot,
     )

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from envs.aircraft import PerUav
 from envs.geometry import wrap_angle
 
 if TYPE_CHECKING:
@@ -32,13 +33,13 @@ def integrate(
     moving: np.ndarray,
     *,
     dt: float,
-    max_roll: float,
-    max_roll_rate: float,
-    mass: float,
-    max_thrust: float,
-    drag_coef: float,
-    v_min: float,
-    v_max: float,
+    max_roll: PerUav,
+    max_roll_rate: PerUav,
+    mass: PerUav,
+    max_thrust: PerUav,
+    drag_coef: PerUav,
+    v_min: PerUav,
+    v_max: PerUav,
     gravity: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One step of eq. 2 for every UAV; rows where ``moving`` is False stay as they are.
@@ -70,10 +71,13 @@ def roll_rate_command(
     roll: np.ndarray,
     speed: np.ndarray,
     cfg: ScenarioConfig,
+    max_roll: PerUav | np.ndarray | None = None,
+    max_roll_rate: PerUav | np.ndarray | None = None,
     tau: float = 1.0,
 ) -> np.ndarray:
     """Roll-rate command in [-1, 1] that turns onto ``desired_heading`` (the shorter way)."""
-    return roll_rate_for_error(wrap_angle(desired_heading - heading), roll, speed, cfg, tau)
+    err = wrap_angle(desired_heading - heading)
+    return roll_rate_for_error(err, roll, speed, cfg, max_roll, max_roll_rate, tau)
 
 
 def roll_rate_for_error(
@@ -81,6 +85,8 @@ def roll_rate_for_error(
     roll: np.ndarray,
     speed: np.ndarray,
     cfg: ScenarioConfig,
+    max_roll: PerUav | np.ndarray | None = None,
+    max_roll_rate: PerUav | np.ndarray | None = None,
     tau: float = 1.0,
 ) -> np.ndarray:
     """Roll-rate command in [-1, 1] that closes a heading error ``err`` (radians, positive
@@ -89,9 +95,14 @@ def roll_rate_for_error(
     Outer loop: close the heading error in about ``tau`` seconds, i.e. a turn rate of
     error / tau, which a coordinated turn gets from roll atan(rate * v / g), capped at the
     roll limit.  Inner loop: reach that roll in one step if the roll-rate limit allows.
+    ``max_roll`` and ``max_roll_rate`` (radians, per UAV of ``err``'s last axis where UAV
+    types differ) default to the scenario's own.
     """
-    max_roll = math.radians(cfg.max_roll)
+    if max_roll is None:
+        max_roll = math.radians(cfg.max_roll)
+    if max_roll_rate is None:
+        max_roll_rate = math.radians(cfg.max_roll_rate)
     want = np.arctan(err / tau * speed / cfg.gravity)
     want = np.clip(want, -max_roll, max_roll)
-    per_step = math.radians(cfg.max_roll_rate) * cfg.dt
+    per_step = max_roll_rate * cfg.dt
     return np.clip((want - roll) / per_step, -1.0, 1.0)

@@ -16,11 +16,20 @@ stay true).  Slots are in UAV-index order, or with ``ScenarioConfig.slot_order =
 ordered by range, nearest first and empty slots last: slot 0 is then always the nearest
 enemy, which a network need not learn to find among K interchangeable slots.
 Empty slots and down UAVs are all zeros.  Every entry lies in [-1, 1].
+
+With UAV types (``ScenarioConfig.type_features`` T > 0: more than one type flies) each UAV's
+own block ends with its type as T one-hot columns, and every ally and enemy slot carries the
+other UAV's type the same way (zeros where the slot is empty), after its first seven
+features: ally slots are then 7 + T wide and enemy slots 9 + T.  Speeds, roll, missiles and
+the fine range are scaled by the observed UAV's own type (its v_min..v_max, roll limit,
+missiles at spawn, and the observer's radar range), so every entry stays in [-1, 1].
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from envs.aircraft import PerUav
 
 OWN_FEATURES = (
     "x",
@@ -68,6 +77,21 @@ STATE_FEATURES = (
 )
 
 
+def type_columns(n_types: int) -> tuple[str, ...]:
+    """Names of the type one-hot columns (none for a single type)."""
+    return tuple(f"type_{t}" for t in range(n_types))
+
+
+def features(n_types: int = 0) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """The own, ally-slot and enemy-slot feature names with ``n_types`` type columns."""
+    kinds = type_columns(n_types)
+    return (
+        OWN_FEATURES + kinds,
+        ALLY_FEATURES + kinds,
+        ENEMY_FEATURES[:7] + kinds + ENEMY_FEATURES[7:],
+    )
+
+
 def slot_counts(max_team: int, k: int | None = None) -> tuple[int, int]:
     """Ally and enemy slots per UAV: K - 1 and K (K the larger team), or with ``k`` (the
     nearest k, ``ScenarioConfig.obs_k``) at most k of each."""
@@ -75,9 +99,10 @@ def slot_counts(max_team: int, k: int | None = None) -> tuple[int, int]:
     return (allies, enemies) if k is None else (min(k, allies), min(k, enemies))
 
 
-def obs_dim(max_team: int, k: int | None = None) -> int:
+def obs_dim(max_team: int, k: int | None = None, n_types: int = 0) -> int:
     allies, enemies = slot_counts(max_team, k)
-    return len(OWN_FEATURES) + allies * len(ALLY_FEATURES) + enemies * len(ENEMY_FEATURES)
+    own, ally, enemy = features(n_types)
+    return len(own) + allies * len(ally) + enemies * len(enemy)
 
 
 # Features that change sign under the mirror x -> -x (headings psi -> -psi, roll -> -roll):
@@ -85,7 +110,7 @@ def obs_dim(max_team: int, k: int | None = None) -> int:
 _MIRRORED = {"x", "sin_heading", "roll", "bearing_sin", "sin_rel_heading"}
 
 
-def mirror_signs(max_team: int, k: int | None = None) -> np.ndarray:
+def mirror_signs(max_team: int, k: int | None = None, n_types: int = 0) -> np.ndarray:
     """(obs_dim,) of +/-1: multiplying an observation by it mirrors the battle east-west.
 
     A team trained on the west side sees a battle from the east side, mirrored, as the one it
@@ -96,16 +121,16 @@ def mirror_signs(max_team: int, k: int | None = None) -> np.ndarray:
         return [-1.0 if n in _MIRRORED else 1.0 for n in names]
 
     allies, enemies = slot_counts(max_team, k)
-    signs = block(OWN_FEATURES) + block(ALLY_FEATURES) * allies
-    signs += block(ENEMY_FEATURES) * enemies
+    own, ally, enemy = features(n_types)
+    signs = block(own) + block(ally) * allies + block(enemy) * enemies
     return np.asarray(signs, dtype=np.float32)
 
 
 ACTION_MIRROR = np.array([-1.0, 1.0, 1.0], dtype=np.float32)  # roll rate, thrust, jammer
 
 
-def state_dim(n_agents: int) -> int:
-    return n_agents * len(STATE_FEATURES) + 1
+def state_dim(n_agents: int, n_types: int = 0) -> int:
+    return n_agents * (len(STATE_FEATURES) + n_types) + 1
 
 
 def slot_tables(n_red: int, n_blue: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,8 +157,8 @@ def _clip1(x: np.ndarray) -> np.ndarray:
     return np.maximum(np.minimum(x, 1.0, out=x), -1.0, out=x)
 
 
-def _own_speed(speed: np.ndarray, v_min: float, v_max: float) -> np.ndarray:
-    return (speed - v_min) * (2.0 / max(v_max - v_min, 1e-9)) - 1.0
+def _own_speed(speed: np.ndarray, v_min: PerUav, v_max: PerUav) -> np.ndarray:
+    return (speed - v_min) * (2.0 / np.maximum(v_max - v_min, 1e-9)) - 1.0
 
 
 def observe(
@@ -144,15 +169,16 @@ def observe(
     allies_flat: np.ndarray,
     enemies_flat: np.ndarray,
     half: float,
-    max_roll: float,
-    v_min: float,
-    v_max: float,
-    missiles: int,
+    max_roll: PerUav,
+    v_min: PerUav,
+    v_max: PerUav,
+    missiles: PerUav,
     max_steps: int,
     lock_steps: int,
-    radar_range: float,
+    radar_range: PerUav,
     nearest_first: bool = False,
     k: int | None = None,
+    kinds: np.ndarray | None = None,
 ) -> np.ndarray:
     """Observations (B, A, obs_dim) float32 of every UAV; zeros for UAVs that are down.
 
@@ -166,7 +192,8 @@ def observe(
     axes, ``A * A`` for padding), written in one copy.
     """
     b, a = s.alive.shape
-    n_own, n_pair = len(OWN_FEATURES), len(ENEMY_FEATURES)
+    n_types = 0 if kinds is None else kinds.shape[1]
+    n_own, n_pair = len(OWN_FEATURES) + n_types, len(ENEMY_FEATURES) + n_types
     n_ally_slots, n_enemy_slots = allies_flat.shape[1], enemies_flat.shape[1]
     inv_diag = 1.0 / (2.0 * np.sqrt(2.0) * half)
     alive = s.alive
@@ -187,6 +214,7 @@ def observe(
     flat_pairs = np.empty((b, a * a + 1, n_pair), dtype=np.float32)
     flat_pairs[:, -1] = 0.0
     pair = flat_pairs[:, :-1].reshape(b, a, a, n_pair)
+    k_def = 7 + n_types  # the enemy slot's cos_defend column, lock after it
     pair[..., 0] = mask
     pair[..., 1] = pw.cos_ac * mask  # bearing off the nose: cos (= cos of the attack angle)
     pair[..., 2] = (ci * pw.dx - si * pw.dy) * inv_dist  # and sin, positive to the right
@@ -195,12 +223,14 @@ def observe(
     pair[..., 5] = (cj * ci + sj * si) * mask  # cos(psi_j - psi_i)
     near = np.minimum(s.range_meas * (1.0 / radar_range), 1.0)  # fine range where it matters
     pair[..., 6] = np.where(ally[None], speed_n[:, None, :], near) * mask
+    if kinds is not None:  # the other UAV's type, where it is known
+        pair[..., 7:k_def] = kinds[None, None] * mask[..., None]
     # picture and lock are only ever set on enemy pairs, so these stay 0 for allies.  A lock
     # needs the shooter's own radar, so it lies in the picture; the mask states it here.
-    pair[..., 7] = pw.cos_de * s.picture
-    pair[..., 8] = np.minimum(s.lock * (1.0 / lock_steps), 1.0) * s.picture
+    pair[..., k_def] = pw.cos_de * s.picture
+    pair[..., k_def + 1] = np.minimum(s.lock * (1.0 / lock_steps), 1.0) * s.picture
 
-    obs = np.empty((b, a, obs_dim(n_enemy_slots)), dtype=np.float32)  # every slot, then k
+    obs = np.empty((b, a, obs_dim(n_enemy_slots, None, n_types)), dtype=np.float32)
     own = obs[..., :n_own]
     own[..., 0] = s.pos[..., 0] * (1.0 / half)
     own[..., 1] = s.pos[..., 1] * (1.0 / half)
@@ -210,11 +240,13 @@ def observe(
     own[..., 5] = speed_n
     own[..., 6] = s.jam_on
     own[..., 7] = s.jammed
-    own[..., 8] = s.missiles * (1.0 / max(missiles, 1))
+    own[..., 8] = s.missiles * (1.0 / np.maximum(missiles, 1))
     own[..., 9] = (1.0 - s.t * (1.0 / max_steps))[:, None]
+    if kinds is not None:
+        own[..., 10:] = kinds[None]
     own *= alive[..., None].astype(np.float32)
 
-    n_ally = len(ALLY_FEATURES)
+    n_ally = len(ALLY_FEATURES) + n_types
     ally_block = obs[..., n_own : n_own + n_ally_slots * n_ally].reshape(b, a, n_ally_slots, n_ally)
     enemy_block = obs[..., n_own + n_ally_slots * n_ally :].reshape(b, a, n_enemy_slots, n_pair)
     for block, flat, width in (
@@ -255,10 +287,20 @@ def sort_slots(block: np.ndarray) -> None:
 
 
 def global_state(
-    s, *, half: float, max_roll: float, v_min: float, v_max: float, missiles: int, max_steps: int
+    s,
+    *,
+    half: float,
+    max_roll: PerUav,
+    v_min: PerUav,
+    v_max: PerUav,
+    missiles: PerUav,
+    max_steps: int,
+    kinds: np.ndarray | None = None,
 ) -> np.ndarray:
-    """True state (B, A * 10 + 1) float32 for centralized critics; down UAVs are zeros."""
+    """True state (B, A * (10 + T) + 1) float32 for centralized critics (T type columns per
+    UAV after its ten, none for one type); down UAVs are zeros."""
     b, a = s.alive.shape
+    kind_cols = [] if kinds is None else [np.broadcast_to(col, (b, a)) for col in kinds.T]
     per = (
         np.stack(
             [
@@ -271,7 +313,8 @@ def global_state(
                 _own_speed(s.speed, v_min, v_max),
                 s.jam_on,
                 s.jammed,
-                s.missiles / max(missiles, 1),
+                s.missiles / np.maximum(missiles, 1),
+                *kind_cols,
             ],
             axis=-1,
         )

@@ -1,6 +1,9 @@
 """Top-down frames of a battle drawn with Pillow: the arena, each UAV as a coloured arrowhead,
 jammer bubbles, missile shots and the wrecks of downed UAVs.
 
+With UAV types (more than one flying) each UAV carries its type's initial beside it, a type
+without missiles is drawn as an outline, and each jammer bubble has its own type's radius.
+
 Screen y grows downward, so world (x, y) maps to pixel (x, -y); north is up.
 """
 
@@ -12,6 +15,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from envs.config import ScenarioConfig
+from envs.core import tables
 from envs.state import BattleState
 
 TEAM_COLOURS = ((220, 60, 60), (60, 120, 230))  # red, blue
@@ -48,7 +52,10 @@ def draw_frame(
     heading, alive = state.heading[battle], state.alive[battle]
     jam_on = state.jam_on[battle]
     n_red = cfg.n_red
-    r_jam = cfg.jam_range * scale
+    ac = tables(cfg).ac
+    r_jam = np.broadcast_to(ac.jam_range, alive.shape) * scale
+    unarmed = np.broadcast_to(ac.missiles, alive.shape) == 0
+    labels = [t[0].upper() for t in cfg.agent_types] if cfg.type_features else None
     r_uav = max(4.0, size / 90)
     for i in range(pos.shape[0]):  # drawing, not simulation: a loop per UAV is fine here
         colour = TEAM_COLOURS[0 if i < n_red else 1]
@@ -59,8 +66,9 @@ def draw_frame(
             draw.line([(x - d, y + d), (x + d, y - d)], fill=(150, 150, 150), width=2)
             continue
         if jam_on[i]:
+            r = r_jam[i]
             draw.ellipse(
-                [x - r_jam, y - r_jam, x + r_jam, y + r_jam],
+                [x - r, y - r, x + r, y + r],
                 outline=(*colour, 120),
                 fill=(*colour, 25),
             )
@@ -70,7 +78,12 @@ def draw_frame(
         tip = (x + fx * r_uav * 1.6, y + fy * r_uav * 1.6)
         left = (x - fx * r_uav + rx * r_uav, y - fy * r_uav + ry * r_uav)
         right = (x - fx * r_uav - rx * r_uav, y - fy * r_uav - ry * r_uav)
-        draw.polygon([tip, left, right], fill=colour)
+        if unarmed[i]:
+            draw.polygon([tip, left, right], outline=colour, width=2)
+        else:
+            draw.polygon([tip, left, right], fill=colour)
+        if labels is not None:
+            draw.text((x + r_uav * 1.4, y - r_uav * 2.2), labels[i], fill=colour)
     for shooter, target, hit in shots or []:
         colour = (255, 230, 80) if hit else (200, 200, 200)
         draw.line([tuple(pos[shooter]), tuple(pos[target])], fill=colour, width=2 if hit else 1)

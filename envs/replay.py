@@ -35,7 +35,9 @@ Tacview ACMI 2.2 (text)
   property, shown in Tacview's raw telemetry) is ``1`` while the jammer is on.
 * Object ids are hexadecimal without prefix: UAV ``i`` is ``100 + i`` (hex), missiles count up
   from ``10000`` (hex).  A UAV's first line also sets ``Type=Air+FixedWing``, ``Name`` (e.g.
-  ``red_0``), ``Coalition=Red|Blue`` and ``Color=Red|Blue``.
+  ``red_0``), ``Coalition=Red|Blue`` and ``Color=Red|Blue``; with UAV types
+  (``ScenarioConfig.uav_types``, more than one flying) also ``ShortName`` = its type (e.g.
+  ``scout``), which Tacview shows as the object's label.
 * A missile fired in step ``k`` (the core resolves it within the step) is a short-lived
   ``Type=Weapon+Missile`` object with ``Parent`` = the shooter: created in frame ``k - 1`` at
   the shooter, moved in frame ``k`` onto the target, then removed, so Tacview shows it fly
@@ -333,6 +335,7 @@ def acmi_text(
     alt = _fmt(altitude, 2)
     ids = [f"{UAV_ID_BASE + i:x}" for i in range(a)]
     coalition = ["Red" if i < cfg.n_red else "Blue" for i in range(a)]
+    kinds = cfg.agent_types if cfg.type_features else None
     if title is None:
         title = f"UAV swarm battle, seed {replay.seed}: {cfg.n_red} red vs {cfg.n_blue} blue"
 
@@ -387,6 +390,8 @@ def acmi_text(
                     f"Coalition={coalition[i]}",
                     f"Color={coalition[i]}",
                 ]
+                if kinds is not None:
+                    props.append(f"ShortName={_escape(kinds[i])}")
             lines.append(f"{ids[i]}," + ",".join(props))
         # Missiles arriving this frame (fired during step k): onto the target, then gone.
         for (shooter, target, hit), mid in zip(replay.shots[k], missile_ids[k], strict=True):

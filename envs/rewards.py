@@ -30,6 +30,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from envs.aircraft import PerUav
 from envs.config import RewardConfig
 
 WIN, DRAW, LOSS = 1, 0, -1
@@ -90,7 +91,7 @@ def outcome(
 
 
 def advantage_scores(
-    cos_ac: np.ndarray, cos_de: np.ndarray, dist: np.ndarray, valid: np.ndarray, radar: float
+    cos_ac: np.ndarray, cos_de: np.ndarray, dist: np.ndarray, valid: np.ndarray, radar: PerUav
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best positional advantage of each UAV over an enemy, and the worst threat against it."""
     score = (1.0 + cos_ac) * (1.0 + cos_de) * (0.25 * (valid & (dist <= radar)))

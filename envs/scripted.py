@@ -32,6 +32,13 @@ Rungs (``LADDER``, in increasing strength):
     boundary, and once out of missiles jams near the enemy to shield its allies and keeps
     out of enemy noses (survivors decide a battle at the time limit).
 
+With UAV types (``ScenarioConfig.uav_types``) every rung flies each UAV by its own type's
+rules: its turn limits, radar, attack zone and jammer range.  A type that carries no
+missiles (a scout) is never sent to pursue: under ``greedy`` and ``tactical`` it stands off
+the enemy it would have chased, at three quarters of its radar range (out of enemy attack
+zones, still feeding the team picture), and jams enemies inside its jamming range if it
+carries a jammer.  A type without a jammer never switches one on.
+
 ``make_policy(name, strength)`` blends a rung with random play: each UAV each step follows the
 rung with probability ``strength`` and otherwise acts uniformly at random, so strength 0 is
 ``random`` and 1 the pure rung.  Everything is vectorised over (battles, team UAVs).
@@ -46,7 +53,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from envs.aircraft import Aircraft, rows
 from envs.config import ScenarioConfig
+from envs.core import tables
 from envs.dynamics import roll_rate_command
 from envs.geometry import unit_heading, wrap_angle
 from envs.policy import joint_actions
@@ -92,12 +101,14 @@ class TeamView:
     enemy_dir: np.ndarray  # (B, n, m, 2) unit heading of each seen enemy (0 where not seen)
     ally_rel: np.ndarray  # (B, n, n, 2) ally position relative to the UAV
     ally_live: np.ndarray  # (B, n, n) live ally in the UAV's comm component, not itself
+    ac: Aircraft  # the own UAVs' rules (float, or (n,) where their types differ)
+    enemy_ac: Aircraft  # the enemies' rules (their types are visible), (m,) or float
 
 
 def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
     """Slice the batched state into what ``team`` knows."""
     n_red = cfg.n_red
-    own, other = (slice(0, n_red), slice(n_red, None))
+    own, other = (slice(0, n_red), slice(n_red, cfg.n_agents))
     if team == "blue":
         own, other = other, own
     pos, epos = state.pos[:, own], state.pos[:, other]
@@ -127,6 +138,8 @@ def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
         enemy_dir=enemy_dir,
         ally_rel=pos[:, None, :, :] - pos[:, :, None, :],
         ally_live=ally_live,
+        ac=tables(cfg).ac.take(own),
+        enemy_ac=tables(cfg).ac.take(other),
     )
 
 
@@ -143,12 +156,24 @@ def steer(desired_heading: np.ndarray, view: TeamView, cfg: ScenarioConfig) -> n
     command, or for the heading autopilot the offset off the nose (wrapped, over 180 deg)."""
     if cfg.action_mode == "heading":
         return wrap_angle(desired_heading - view.heading) / math.pi
-    return roll_rate_command(desired_heading, view.heading, view.roll, view.speed, cfg)
+    return roll_rate_command(
+        desired_heading,
+        view.heading,
+        view.roll,
+        view.speed,
+        cfg,
+        view.ac.max_roll,
+        view.ac.max_roll_rate,
+    )
 
 
-def turn_radius(speed: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
-    """Radius of the tightest turn at ``speed`` (full roll)."""
-    return speed**2 / (cfg.gravity * math.tan(math.radians(cfg.max_roll)))
+def turn_radius(
+    speed: np.ndarray, cfg: ScenarioConfig, max_roll: float | np.ndarray | None = None
+) -> np.ndarray:
+    """Radius of the tightest turn at ``speed`` (full roll; ``max_roll`` in radians, per
+    UAV where types differ, the scenario's by default)."""
+    roll = math.radians(cfg.max_roll) if max_roll is None else max_roll
+    return speed**2 / (cfg.gravity * np.tan(roll))
 
 
 def avoid_boundary(
@@ -158,6 +183,7 @@ def avoid_boundary(
     speed: np.ndarray,
     cfg: ScenarioConfig,
     margin: float = 100.0,
+    max_roll: float | np.ndarray | None = None,
 ) -> np.ndarray:
     """Override the desired heading with the bearing to the centre near the boundary.
 
@@ -165,7 +191,7 @@ def avoid_boundary(
     so look that far ahead, and also turn back whenever it already is inside the margin.
     """
     half = cfg.arena_size / 2.0
-    ahead = turn_radius(speed, cfg) + speed * 2.0 * cfg.dt + margin
+    ahead = turn_radius(speed, cfg, max_roll) + speed * 2.0 * cfg.dt + margin
     probe = pos + unit_heading(heading) * ahead[..., None]
     danger = (np.abs(probe) > half - margin).any(axis=-1)
     danger |= (np.abs(pos) > half - 2.0 * margin).any(axis=-1)
@@ -214,12 +240,43 @@ def _greedy(
     idx, any_seen = _nearest(view)
     rel = _gather(view.rel, idx)
     desired = np.where(any_seen, bearing(rel), _no_contact_heading(view, cfg))
-    desired = avoid_boundary(desired, view.pos, view.heading, view.speed, cfg)
+    desired, jam = _unarmed_types(desired, view, idx, any_seen)
+    desired = avoid_boundary(
+        desired, view.pos, view.heading, view.speed, cfg, 100.0, view.ac.max_roll
+    )
     act = np.empty((*view.alive.shape, 3))
     act[..., 0] = steer(desired, view, cfg)
     act[..., 1] = 1.0
-    act[..., 2] = -1.0
+    act[..., 2] = np.where(jam, 1.0, -1.0)
     return act
+
+
+def _standoff_heading(view: TeamView, idx: np.ndarray) -> np.ndarray:
+    """Hold the enemy ``idx`` at three quarters of the UAV's radar range: straight at it
+    beyond, turning through the beam to straight away as it comes to half that range (on
+    the side the UAV already faces)."""
+    standoff = 0.75 * np.asarray(view.ac.radar_range)
+    dist = _gather(view.dist, idx)
+    los = bearing(_gather(view.rel, idx))
+    off = np.pi * np.clip((standoff - dist) / (0.5 * standoff), 0.0, 1.0)
+    left, right = los - off, los + off
+    go_left = np.abs(wrap_angle(left - view.heading)) < np.abs(wrap_angle(right - view.heading))
+    return np.where(go_left, left, right)
+
+
+def _unarmed_types(
+    desired: np.ndarray, view: TeamView, idx: np.ndarray, has_target: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """UAVs of a type without missiles stand off the enemy ``idx`` instead of chasing it and
+    jam enemies inside their jamming range (if they carry a jammer): the heading (B, n) and
+    jammer switch (B, n).  Every UAV of the default scenarios carries missiles."""
+    unarmed = np.asarray(view.ac.missiles) == 0
+    if not unarmed.any():
+        return desired, np.zeros(view.alive.shape, dtype=bool)
+    scout = unarmed & has_target
+    desired = np.where(scout, _standoff_heading(view, idx), desired)
+    near = (view.dist <= rows(view.ac.jam_range)).any(axis=-1)
+    return desired, unarmed & near & (np.asarray(view.ac.jammer) > 0)
 
 
 @dataclass(frozen=True)
@@ -266,21 +323,24 @@ def _assess(view: TeamView, cfg: ScenarioConfig, tac: Tactics) -> Assessment:
     """Who has a shot, who is exposed to one, and so who jams and who turns away."""
     cos_ac, cos_de = _pair_cosines(view)
     armed = view.missiles > 0
-    in_zone = view.seen & (cos_ac >= math.cos(math.radians(cfg.attack_half_angle)))
-    in_zone &= (view.dist <= cfg.attack_range) & armed[..., None]
+    jam_range = rows(view.ac.jam_range)
+    in_zone = view.seen & (cos_ac >= rows(view.ac.cos_attack))
+    in_zone &= (view.dist <= rows(view.ac.attack_range)) & armed[..., None]
     nose = view.seen & (view.dist <= tac.threat_range)
     exposed = nose & (-cos_de >= math.cos(math.radians(tac.jam_angle)))
     threat = nose & (-cos_de >= math.cos(math.radians(tac.evade_angle)))
     # A clean shot: in our zone and not in the target's nose, or our lock about to mature
     # (a head-on trade at equal odds is a bad deal while jamming cuts its odds to a third).
     clean = in_zone & (~exposed | (view.lock >= cfg.lock_steps - 1))
-    unarmed_jam = ~armed & (view.dist <= 1.5 * cfg.jam_range).any(axis=-1)
+    unarmed_jam = ~armed & (view.dist <= 1.5 * jam_range).any(axis=-1)
     # Allies with no shot at all surely jam: a head-on target inside one of their
     # bubbles shoots back at a third of the odds, so that shot is worth taking.
     covers = (exposed.any(axis=-1) & ~in_zone.any(axis=-1)) | unarmed_jam
     clean |= in_zone & _covered(view, covers, cfg)
     no_shot = ~clean.any(axis=-1)
     jam = (exposed.any(axis=-1) & no_shot) | unarmed_jam
+    if not isinstance(view.ac.jammer, float):  # a type without a jammer cannot jam
+        jam &= view.ac.jammer > 0
     # Out of missiles there is nothing left to fight for but survival: any nose is a threat.
     threat |= ~armed[..., None] & exposed
     evade = threat.any(axis=-1) & (no_shot | ~armed)
@@ -289,7 +349,8 @@ def _assess(view: TeamView, cfg: ScenarioConfig, tac: Tactics) -> Assessment:
 
 def _covered(view: TeamView, covers: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
     """(B, n, m): enemy j sits inside the jamming bubble of a covering ally of i."""
-    bubble = covers[..., None] & (view.dist <= cfg.jam_range)  # (B, k, m)
+    covers = covers & (np.asarray(view.ac.jammer) > 0)
+    bubble = covers[..., None] & (view.dist <= rows(view.ac.jam_range))  # (B, k, m)
     mates = view.ally_live.astype(np.float64)  # (B, i, k)
     return np.einsum("bik,bkm->bim", mates, bubble.astype(np.float64)) > 0
 
@@ -301,7 +362,7 @@ def _choose_target(
     score = (
         ev.cos_ac
         + tac.w_tail * ev.cos_de
-        - tac.w_range * view.dist / cfg.radar_range
+        - tac.w_range * view.dist / rows(view.ac.radar_range)
         + tac.w_lock * (view.lock > 0)  # stick with a lock in progress
     )
     score = np.where(view.seen, score, -np.inf)
@@ -315,7 +376,7 @@ def _attack_heading(
     a turning target and ends in a head-on pass), straight at it inside attack range."""
     rel = _gather(view.rel, idx)
     dist = _gather(view.dist, idx)
-    lag = np.where(dist > cfg.attack_range, tac.lag, 0.0)
+    lag = np.where(dist > view.ac.attack_range, tac.lag, 0.0)
     return bearing(rel - _gather(view.enemy_dir, idx) * lag[..., None])
 
 
@@ -343,7 +404,11 @@ def _avoid_collisions(
     vel = unit_heading(view.heading) * view.speed[..., None]  # (B, n, 2)
     rel = np.concatenate([view.ally_rel, view.rel], axis=2)  # (B, n, n + m, 2)
     v_other = np.concatenate(
-        [np.broadcast_to(vel[:, None], view.ally_rel.shape), view.enemy_dir * cfg.v_max], axis=2
+        [
+            np.broadcast_to(vel[:, None], view.ally_rel.shape),
+            view.enemy_dir * rows(view.enemy_ac.v_max),
+        ],
+        axis=2,
     )
     rv = v_other - vel[:, :, None, :]
     t = -np.sum(rel * rv, axis=-1) / np.maximum(np.sum(rv * rv, axis=-1), 1e-9)
@@ -375,14 +440,17 @@ def _tactical(
     desired = np.where(
         has_target, _attack_heading(view, idx, cfg, tac), _no_contact_heading(view, cfg)
     )
+    desired, scout_jam = _unarmed_types(desired, view, *_nearest(view))
     desired = np.where(ev.evade, _evade_heading(view, ev, tac), desired)
     # Safety last, so that it overrides the fight: first collisions, then the boundary.
     desired = _avoid_collisions(desired, view, cfg, tac)
-    desired = avoid_boundary(desired, view.pos, view.heading, view.speed, cfg)
+    desired = avoid_boundary(
+        desired, view.pos, view.heading, view.speed, cfg, 100.0, view.ac.max_roll
+    )
     act = np.empty((*view.alive.shape, 3))
     act[..., 0] = steer(desired, view, cfg)
     act[..., 1] = _thrust(view, desired, idx, ev, tac)
-    act[..., 2] = np.where(ev.jam, 1.0, -1.0)
+    act[..., 2] = np.where(ev.jam | scout_jam, 1.0, -1.0)
     return act
 
 

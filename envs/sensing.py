@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.aircraft import PerUav
 
-def links(dist: np.ndarray, ally: np.ndarray, alive: np.ndarray, comm_range: float) -> np.ndarray:
+
+def links(dist: np.ndarray, ally: np.ndarray, alive: np.ndarray, comm_range: PerUav) -> np.ndarray:
     """Direct communication links (B, A, A) between distinct live allies within d_s."""
     both = alive[:, :, None] & alive[:, None, :]
     return (dist <= comm_range) & ally[None] & both
@@ -42,7 +44,7 @@ def detections(
     enemy: np.ndarray,
     alive: np.ndarray,
     jam_on: np.ndarray,
-    radar_range: float,
+    radar_range: PerUav,
     jam_detect_range: float,
 ) -> np.ndarray:
     """Radar detections (B, A, A): i's own radar sees live enemy j."""
@@ -56,7 +58,7 @@ def team_picture(det: np.ndarray, reach_: np.ndarray) -> np.ndarray:
 
 
 def jammed_by(
-    dist: np.ndarray, enemy: np.ndarray, alive: np.ndarray, jam_on: np.ndarray, jam_range: float
+    dist: np.ndarray, enemy: np.ndarray, alive: np.ndarray, jam_on: np.ndarray, jam_range: PerUav
 ) -> np.ndarray:
     """UAVs (B, A) within d_in of a live enemy whose jammer is on."""
     jammer = (alive & jam_on)[:, :, None]  # indexed [b, jammer, victim]

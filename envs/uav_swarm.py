@@ -5,12 +5,12 @@
 | Import | ``from envs.uav_swarm import parallel_env, env`` |
 | Agents | ``red_0 .. red_{N-1}``, ``blue_0 .. blue_{M-1}``; N, M in [1, 64], 5 vs 5 by default |
 | Actions | ``Box(-1, 1, (3,), float32)``: roll-rate command, thrust command, jammer (on if > 0) |
-| Observations | ``Box(-1, 1, (obs_dim,), float32)``, obs_dim = 10 + 7 (K-1) + 9 K, K = max(N, M): own state, allies in the comm component, enemies in the team picture (range corrupted when jammed), missiles and time left |
-| State | ``Box(-1, 1, (10 (N + M) + 1,), float32)``: every UAV's true state and the time left |
+| Observations | ``Box(-1, 1, (obs_dim,), float32)``, obs_dim = 10 + 7 (K-1) + 9 K, K = max(N, M): own state, allies in the comm component, enemies in the team picture (range corrupted when jammed), missiles and time left; with T > 1 UAV types, T one-hot type columns more for itself and each slot |
+| State | ``Box(-1, 1, ((10 + T) (N + M) + 1,), float32)``: every UAV's true state (and type) and the time left |
 | Rewards | kill, death, win/loss/draw, positional advantage, closing speed (weights in ``RewardConfig``, each term in ``infos[agent]["reward_terms"]``); optionally zero-sum between teams |
 | Termination | a UAV is terminated when destroyed (missile, collision, leaving the arena) and every UAV when one team is wiped out; live UAVs are truncated at ``max_steps`` (100) |
 | Outcome | ``infos[agent]["outcome"]``: ``"win"``, ``"loss"``, ``"draw"`` on the final step, ``None`` before; at the step limit the team with more survivors wins (``timeout_rule``) |
-| Infos | also ``kills``, ``death_cause``, ``jammed`` and ``adjacency`` (the (N+M) x (N+M) comm link matrix, shared by all agents) |
+| Infos | also ``type`` (the UAV's type name, ``"default"`` without ``uav_types``), ``kills``, ``death_cause``, ``jammed`` and ``adjacency`` (the (N+M) x (N+M) comm link matrix, shared by all agents) |
 | Arguments | any field of ``envs.config.ScenarioConfig`` as a keyword, plus ``render_mode`` |
 | Render modes | ``"rgb_array"`` (an RGB frame) and ``"human"`` (a pygame window) |
 
@@ -155,10 +155,11 @@ class UAVSwarmParallelEnv(ParallelEnv):
         """Every agent's info fields that do not depend on the step's rewards."""
         s = self.battle_state
         causes, jammed, adjacency = s.death_cause[0].tolist(), s.jammed[0].tolist(), s.adjacency[0]
-        n_red = self.config.n_red
+        n_red, types = self.config.n_red, self.config.agent_types
         return [
             {
                 "team": "red" if i < n_red else "blue",
+                "type": types[i],
                 "outcome": None,
                 "death_cause": DEATH_CAUSES[causes[i]],
                 "jammed": jammed[i],

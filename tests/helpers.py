@@ -42,6 +42,13 @@ def straight(cfg: ScenarioConfig, state: BattleState, thrust: float = 0.0) -> np
     return a
 
 
+def many(state: BattleState, n: int) -> BattleState:
+    """n copies of a one-battle state, each with its own random key."""
+    s = BattleState.concat([state] * n)
+    keys = np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    return s.put(np.arange(n), BattleState(**{**s.__dict__, "key": keys}))
+
+
 def far_apart(n: int, x0: float, spacing: float = 60.0) -> list[tuple[float, float]]:
     return [(x0, -spacing * (n - 1) / 2 + k * spacing) for k in range(n)]
 

@@ -6,7 +6,7 @@ import pytest
 from envs import core
 from envs.config import ScenarioConfig
 from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
-from tests.helpers import one_battle, straight
+from tests.helpers import many, one_battle, straight
 
 CFG = ScenarioConfig(n_red=1, n_blue=1)
 
@@ -18,13 +18,6 @@ def tail_chase(cfg: ScenarioConfig = CFG, gap: float = 150.0) -> BattleState:
         [(0, -gap), (0, 0)] + [(1000.0 * k, 1200.0) for k in range(cfg.n_agents - 2)],
         [0.0] * cfg.n_agents,
     )
-
-
-def many(state: BattleState, n: int) -> BattleState:
-    """n copies of a one-battle state, each with its own random key."""
-    s = BattleState.concat([state] * n)
-    keys = np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-    return s.put(np.arange(n), BattleState(**{**s.__dict__, "key": keys}))
 
 
 def test_target_held_for_lock_steps_is_fired_on_then():
