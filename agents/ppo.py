@@ -33,33 +33,52 @@ import torch
 from torch import Tensor, nn
 
 from agents import distributions as dist
+from agents.batch import TeamSpec
 from agents.learner import DataPath, TeamLearner
 from agents.losses import explained_variance, ppo_policy_loss, ppo_value_loss
 from agents.networks import SharedMLP
 from agents.normalize import RunningNorm
 from agents.ppo_config import IPPOConfig, MAPPOConfig, PPOConfig, ValueInput
 from agents.segments import ActStep, Segment, gae, team_rewards
+from agents.slots import ObsLayout, SlotNet, StateSlotNet, TeamSlotNet
 
 POLICY_HEAD_SCALE = 0.01  # the initial policy is near uniform: means ~0, jammer p ~ 1/2
 
 
+Body = SharedMLP | SlotNet | TeamSlotNet | StateSlotNet
+
+
 class PolicyNet(nn.Module):
     """Observation statistics, the shared actor and the Gaussians' log-stds: (n, B, O) in,
-    the distribution's head (n, B, 3) out (``agents.distributions``)."""
+    the distribution's head (n, B, 3) out (``agents.distributions``).  With
+    ``network="slots"`` the body is a set encoder (``agents.slots``) that keeps its own
+    statistics per slot kind, and nothing in the module depends on the team sizes."""
 
     def __init__(
-        self,
-        n: int,
-        obs_dim: int,
-        config: PPOConfig,
-        device: torch.device | None = None,
+        self, spec: TeamSpec, config: PPOConfig, device: torch.device | None = None
     ) -> None:
         super().__init__()
-        self.norm = RunningNorm(obs_dim, enabled=config.obs_norm, device=device)
-        self.body = SharedMLP(
-            n, obs_dim, 3, config.hidden, config.activation, device=device, dtype=torch.float32
-        )
-        last = self.body.net[-1]
+        self.norm: nn.Module
+        self.body: Body
+        self.obs_norm = config.obs_norm
+        if config.network == "slots":
+            self.norm = nn.Identity()
+            self.body = SlotNet(
+                ObsLayout.of(spec), 3, config.hidden, config.slot_width, config.activation, device
+            )
+            last = self.body.head[-1]
+        else:
+            self.norm = RunningNorm(spec.obs_dim, enabled=config.obs_norm, device=device)
+            self.body = SharedMLP(
+                spec.n_agents,
+                spec.obs_dim,
+                3,
+                config.hidden,
+                config.activation,
+                device=device,
+                dtype=torch.float32,
+            )
+            last = self.body.net[-1]
         assert isinstance(last, nn.Linear)
         with torch.no_grad():
             last.weight.mul_(POLICY_HEAD_SCALE)
@@ -75,19 +94,55 @@ class PolicyNet(nn.Module):
         """Flat samples: observations (M, O) of agents ``ids`` (M,) -> heads (M, 3)."""
         return self.body.forward_ids(self.norm(obs), ids)
 
+    def update_inputs(self, x: Tensor) -> None:
+        """Merge the observations (..., O) into the input statistics."""
+        _update_inputs(self, x)
+
+
+def _update_inputs(net: PolicyNet | ValueNet, x: Tensor) -> None:
+    if isinstance(net.body, SharedMLP):
+        assert isinstance(net.norm, RunningNorm)
+        net.norm.update(x)
+    elif net.obs_norm:  # off, the slot statistics stay at mean 0, variance 1: the identity
+        net.body.update(x)
+
 
 class ValueNet(nn.Module):
     """Input statistics, the shared value network and the return statistics; ``forward``
     gives the normalised value (n, B), ``value`` the value in reward units."""
 
     def __init__(
-        self, n: int, in_dim: int, config: PPOConfig, device: torch.device | None = None
+        self,
+        spec: TeamSpec,
+        mode: ValueInput,
+        config: PPOConfig,
+        device: torch.device | None = None,
     ) -> None:
         super().__init__()
-        self.norm = RunningNorm(in_dim, enabled=config.obs_norm, device=device)
-        self.body = SharedMLP(
-            n, in_dim, 1, config.hidden, config.activation, device=device, dtype=torch.float32
-        )
+        in_dim = value_input_dim(mode, spec.n_agents, spec.obs_dim, spec.state_dim)
+        self.norm: nn.Module
+        self.body: Body
+        self.obs_norm = config.obs_norm
+        if config.network == "slots":
+            layout, args = ObsLayout.of(spec), (config.slot_width, config.activation, device)
+            self.norm = nn.Identity()
+            if mode == "own_obs":
+                self.body = SlotNet(layout, 1, config.hidden, *args)
+            elif mode == "team_obs":
+                self.body = TeamSlotNet(layout, 1, config.hidden, *args)
+            else:
+                self.body = StateSlotNet(layout, spec, 1, config.hidden, *args)
+        else:
+            self.norm = RunningNorm(in_dim, enabled=config.obs_norm, device=device)
+            self.body = SharedMLP(
+                spec.n_agents,
+                in_dim,
+                1,
+                config.hidden,
+                config.activation,
+                device=device,
+                dtype=torch.float32,
+            )
         self.returns = RunningNorm(1, enabled=config.value_norm, clip=float("inf"), device=device)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -98,6 +153,10 @@ class ValueNet(nn.Module):
 
     def value(self, x: Tensor) -> Tensor:
         return self.returns.denormalize(self.forward(x).unsqueeze(-1)).squeeze(-1)
+
+    def update_inputs(self, x: Tensor) -> None:
+        """Merge the value inputs (..., D) into the input statistics."""
+        _update_inputs(self, x)
 
 
 class GreedyPolicy(nn.Module):
@@ -134,7 +193,14 @@ class PPOLearner(TeamLearner):
     actor: PolicyNet
     critic: ValueNet
     learns_from: ClassVar[DataPath] = "segments"
-    structural: ClassVar[tuple[str, ...]] = ("hidden", "activation", "obs_norm", "value_norm")
+    structural: ClassVar[tuple[str, ...]] = (
+        "hidden",
+        "activation",
+        "obs_norm",
+        "value_norm",
+        "network",
+        "slot_width",
+    )
 
     @property
     def value_input(self) -> ValueInput:
@@ -142,9 +208,8 @@ class PPOLearner(TeamLearner):
 
     def _build(self) -> None:
         spec, c = self.spec, self.config
-        self.actor = PolicyNet(spec.n_agents, spec.obs_dim, c, self.device)
-        in_dim = value_input_dim(self.value_input, spec.n_agents, spec.obs_dim, spec.state_dim)
-        self.critic = ValueNet(spec.n_agents, in_dim, c, self.device)
+        self.actor = PolicyNet(spec, c, self.device)
+        self.critic = ValueNet(spec, self.value_input, c, self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, eps=1e-5)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, eps=1e-5)
 
@@ -271,8 +336,8 @@ class PPOLearner(TeamLearner):
                     stats.setdefault(key, []).append(value)
         with torch.no_grad():
             value_now = self.critic.forward_ids(data["value_in"], data["ids"])
-        self.actor.norm.update(data["obs"])
-        self.critic.norm.update(data["value_in"])
+        self.actor.update_inputs(data["obs"])
+        self.critic.update_inputs(data["value_in"])
         self.updates += 1
         metrics = {k: float(np.mean(v)) for k, v in stats.items()}
         std = self.actor.log_std.detach().exp().cpu().numpy()

@@ -106,6 +106,17 @@ class PPOConfig(FrozenModel):
             "acted (0: per-UAV rewards, 1: one team reward)"
         ),
     )
+    network: Literal["mlp", "slots"] = Field(
+        "mlp",
+        description=(
+            "The networks' input: 'mlp' on the flat observation (its first layer grows with the "
+            "teams), or 'slots', a set encoder pooling each kind of observation slot, whose "
+            "size does not depend on the team sizes (agents.slots)"
+        ),
+    )
+    slot_width: int = Field(
+        64, ge=1, le=4096, description="Width of each slot's embedding with network='slots'"
+    )
     init_log_std: float = Field(
         -0.5, ge=-5.0, le=2.0, description="Initial log std of the turn and thrust Gaussians"
     )

@@ -4,6 +4,10 @@ Each row runs for a fixed wall-clock budget after a warm-up, one after the other
 
 * ``core_b{B}``: the batched core (``envs.core.step``, autoreset, every rule and observation)
   over B battles, 5v5; B * A agent-steps per call.
+* ``core_mixed_b1024``: the same over the mixed swarm of ``envs.config.mixed_5v5`` (3
+  fighters, 1 EW aircraft, 1 scout a side): what UAV types cost where they are used (per-UAV
+  rules broadcast, type columns in observations).  Without types the core keeps every rule a
+  float (``envs.aircraft``), the single-type arithmetic, so the default rows pay nothing.
 * ``adapter``: our PettingZoo ParallelEnv (one battle); one agent-step per acting agent.
 * ``mpe``: PettingZoo MPE ``simple_tag`` (mpe2), 5 good + 5 adversaries, continuous actions.
 * ``vmas``: VMAS ``simple_tag``, 5 good + 5 adversaries, 1024 envs on the CPU.
@@ -33,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from envs import core
-from envs.config import ScenarioConfig
+from envs.config import ScenarioConfig, mixed_5v5
 
 POOL = 8  # pre-drawn random action sets the timed loop cycles through
 HORIZON = 100  # episode length given to peers, as our default max_steps
@@ -61,6 +65,7 @@ RATIOS = (
     Ratio("core(B=1024) / MPE simple_tag", "core_b1024", "mpe", 100.0),
     Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 4.0),
     Ratio("adapter / MPE ParallelEnv", "adapter", "mpe", 5.0),
+    Ratio("core mixed 5v5 / core default 5v5 (B=1024)", "core_mixed_b1024", "core_b1024", 0.9),
 )
 
 
@@ -99,8 +104,8 @@ def peer(name: str) -> Any:
         raise MissingPeer(f"{name} is not installed: {MISSING_HINT}") from err
 
 
-def core_stepper(batch: int, seed: int = 0) -> Stepper:
-    cfg = ScenarioConfig()
+def core_stepper(batch: int, seed: int = 0, cfg: ScenarioConfig | None = None) -> Stepper:
+    cfg = ScenarioConfig() if cfg is None else cfg
     rng = np.random.default_rng(seed)
     a = cfg.n_red + cfg.n_blue
     pool = rng.uniform(-1.0, 1.0, size=(POOL, batch, a, core.ACTION_DIM))
@@ -148,6 +153,15 @@ def parallel_stepper(env: Any, seed: int = 0) -> Stepper:
 
 def core_row(batch: int) -> tuple[Stepper, dict[str, Any]]:
     return core_stepper(batch), {"scenario": "ScenarioConfig() 5v5", "autoreset": True}
+
+
+def core_mixed_row(batch: int) -> tuple[Stepper, dict[str, Any]]:
+    cfg = mixed_5v5()
+    return core_stepper(batch, cfg=cfg), {
+        "scenario": "mixed_5v5(): 3 fighter, 1 ew, 1 scout a side",
+        "types": list(cfg.type_names),
+        "autoreset": True,
+    }
 
 
 def adapter_stepper() -> tuple[Stepper, dict[str, Any]]:
@@ -211,6 +225,9 @@ def specs(
     rows = [
         Spec(f"core_b{b}", f"core B={b}", b, functools.partial(core_row, b)) for b in core_batches
     ]
+    if 1024 in core_batches:
+        mixed = functools.partial(core_mixed_row, 1024)
+        rows.append(Spec("core_mixed_b1024", "core mixed 5v5 B=1024", 1024, mixed))
     return rows + [
         Spec("adapter", "adapter ParallelEnv", 1, adapter_stepper),
         Spec("mpe", "MPE simple_tag ParallelEnv", 1, mpe_stepper, peer=True),

@@ -20,17 +20,19 @@ def check_rows(report: dict, ids: list[str]) -> None:
         assert set(row) == ROW_KEYS
         assert row["calls"] >= 1 and row["agent_steps"] >= 1 and row["seconds"] > 0
         assert row["agent_steps"] <= row["calls"] * row["batch"] * row["agents"]
-        if row["id"].startswith("core_b"):
+        if row["id"].startswith("core_"):
             assert row["agent_steps"] == row["calls"] * row["batch"] * row["agents"]
 
 
 def test_core_and_adapter_report() -> None:
     report = bench_env.run(seconds=0.2, warmup=0.05, peers=False)
-    check_rows(report, ["core_b1", "core_b64", "core_b1024", "adapter"])
+    check_rows(report, ["core_b1", "core_b64", "core_b1024", "core_mixed_b1024", "adapter"])
     assert {"nproc", "cpu_model", "python", "numpy", "torch"} <= set(report["machine"])
     assert isinstance(report["tune_allocator"]["used"], bool)
     assert [q["name"] for q in report["ratios"]] == [q.name for q in bench_env.RATIOS]
-    assert all(q["value"] is None and q["verdict"] == "n/a" for q in report["ratios"])
+    for q in report["ratios"]:  # without peers only the ratio between two core rows is there
+        own = q["denominator"].startswith("core")
+        assert (q["value"] is not None) == own and (q["verdict"] == "n/a") != own
     assert report["missing"] == []
     json.dumps(report)  # JSON-ready as it is
     text = bench_env.format_report(report)
@@ -41,7 +43,7 @@ def test_peer_ratios() -> None:
     pytest.importorskip("mpe2")
     pytest.importorskip("vmas")
     report = bench_env.run(seconds=0.2, warmup=0.05, core_batches=(1024,))
-    check_rows(report, ["core_b1024", "adapter", "mpe", "vmas"])
+    check_rows(report, ["core_b1024", "core_mixed_b1024", "adapter", "mpe", "vmas"])
     for q in report["ratios"]:
         assert q["value"] > 0 and q["verdict"] in ("PASS", "FAIL")
 

@@ -289,9 +289,14 @@ def test_a_league_needs_a_learning_red_team_and_equal_sides():
         RunConfig(scenario={"n_red": 3, "n_blue": 2}, red=MAPPO, blue={"kind": "league"})
 
 
-@pytest.mark.parametrize("kind", ["maddpg", "masac", "ippo"])
-def test_every_learning_algorithm_trains_against_a_league_of_its_snapshots(kind, tmp_path):
-    config = {"hidden": [16, 16]}
+@pytest.mark.parametrize(
+    ("kind", "network"),
+    [("maddpg", None), ("masac", None), ("ippo", None), ("mappo", "slots")],
+)
+def test_every_learning_algorithm_trains_against_a_league_of_its_snapshots(kind, network, tmp_path):
+    config: dict = {"hidden": [16, 16]}
+    if network is not None:  # the set encoder's snapshots act stacked too
+        config["network"] = network
     if kind in ("maddpg", "masac"):
         config.update(batch_size=64, update_every=8, warmup_steps=64)
     else:
