@@ -178,14 +178,15 @@ def mpe_stepper() -> tuple[Stepper, dict[str, Any]]:
 
 
 def vmas_stepper(
-    num_envs: int = VMAS_ENVS, torch_threads: int | None = None, seed: int = 0
+    num_envs: int = VMAS_ENVS, torch_threads: int | None = None, seed: int = 0, team: int = TEAM
 ) -> tuple[Stepper, dict[str, Any]]:
-    """VMAS on the CPU with torch's own thread count unless ``torch_threads`` is given."""
+    """VMAS on the CPU with torch's own thread count unless ``torch_threads`` is given;
+    ``team`` good agents against ``team`` adversaries."""
     vmas = peer("vmas")
     torch = peer("torch")
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)  # the last row, so nothing else sees it
-    conf = {"num_good_agents": TEAM, "num_adversaries": TEAM, "max_steps": HORIZON}
+    conf = {"num_good_agents": team, "num_adversaries": team, "max_steps": HORIZON}
     env = vmas.make_env(
         "simple_tag", num_envs=num_envs, device="cpu", continuous_actions=True, seed=seed, **conf
     )
@@ -216,6 +217,7 @@ class Spec:
     batch: int
     make: Callable[[], tuple[Stepper, dict[str, Any]]]
     peer: bool = False
+    agents: int = 2 * TEAM  # agents per battle or env
 
 
 def specs(
@@ -243,7 +245,7 @@ def measure(spec: Spec, seconds: float, warmup: float) -> Row:
         id=spec.id,
         label=spec.label,
         batch=spec.batch,
-        agents=2 * TEAM,
+        agents=spec.agents,
         calls=calls,
         agent_steps=agent_steps,
         seconds=elapsed,
@@ -289,10 +291,10 @@ def machine() -> dict[str, Any]:
     }
 
 
-def ratios(rows: Sequence[Row]) -> list[dict[str, Any]]:
+def ratios(rows: Sequence[Row], wanted: Sequence[Ratio] = RATIOS) -> list[dict[str, Any]]:
     rate = {r.id: r.agent_steps_per_s for r in rows}
     out = []
-    for q in RATIOS:
+    for q in wanted:
         value = None
         if q.numerator in rate and q.denominator in rate:
             value = rate[q.numerator] / rate[q.denominator]

@@ -18,6 +18,7 @@ from benchmarks.bench_env import MISSING_HINT, add_torch_threads, write_json
 # name -> module with run(seconds, warmup, progress=, torch_threads=) and format_report()
 BENCHMARKS = {
     "env": "benchmarks.bench_env",
+    "scale": "benchmarks.bench_scale",
     "networks": "benchmarks.bench_networks",
     "learner": "benchmarks.bench_learner",
     "ray": "benchmarks.bench_ray",

@@ -230,7 +230,12 @@ def observe(
     pair[..., k_def] = pw.cos_de * s.picture
     pair[..., k_def + 1] = np.minimum(s.lock * (1.0 / lock_steps), 1.0) * s.picture
 
-    obs = np.empty((b, a, obs_dim(n_enemy_slots, None, n_types)), dtype=np.float32)
+    n_ally = len(ALLY_FEATURES) + n_types
+    sort = nearest_first or k is not None
+    keep_a, keep_e = (
+        slot_counts(n_enemy_slots, k) if k is not None else (n_ally_slots, n_enemy_slots)
+    )
+    obs = np.empty((b, a, n_own + keep_a * n_ally + keep_e * n_pair), dtype=np.float32)
     own = obs[..., :n_own]
     own[..., 0] = s.pos[..., 0] * (1.0 / half)
     own[..., 1] = s.pos[..., 1] * (1.0 / half)
@@ -246,29 +251,25 @@ def observe(
         own[..., 10:] = kinds[None]
     own *= alive[..., None].astype(np.float32)
 
-    n_ally = len(ALLY_FEATURES) + n_types
-    ally_block = obs[..., n_own : n_own + n_ally_slots * n_ally].reshape(b, a, n_ally_slots, n_ally)
-    enemy_block = obs[..., n_own + n_ally_slots * n_ally :].reshape(b, a, n_enemy_slots, n_pair)
-    for block, flat, width in (
-        (ally_block, allies_flat, n_ally),
-        (enemy_block, enemies_flat, n_pair),
+    ally_block = obs[..., n_own : n_own + keep_a * n_ally].reshape(b, a, keep_a, n_ally)
+    enemy_block = obs[..., n_own + keep_a * n_ally :].reshape(b, a, keep_e, n_pair)
+    # Sorted slots: the order comes from the range keys alone (``slot_order``), and only the
+    # kept slots are gathered, never the whole block (the nearest 8 of 64 at 64 vs 64).
+    key_flat = np.where(flat_pairs[..., 0] > 0, flat_pairs[..., 3], 2.0) if sort else None
+    for block, flat, width, keep in (
+        (ally_block, allies_flat, n_ally, keep_a),
+        (enemy_block, enemies_flat, n_pair, keep_e),
     ):
-        if flat.shape[1]:
+        if not keep:
+            continue
+        if key_flat is None:
             block[...] = np.take(flat_pairs, flat, axis=1)[..., :width]
-    if nearest_first or k is not None:
-        sort_slots(ally_block)
-        sort_slots(enemy_block)
-    if k is None or k >= n_enemy_slots:
-        return obs
-    keep_a, keep_e = slot_counts(n_enemy_slots, k)
-    return np.concatenate(
-        [
-            obs[..., :n_own],
-            ally_block[:, :, :keep_a].reshape(b, a, -1),
-            enemy_block[:, :, :keep_e].reshape(b, a, -1),
-        ],
-        axis=-1,
-    )
+            continue
+        order = np.argsort(np.take(key_flat, flat, axis=1), axis=2, kind="stable")[..., :keep]
+        chosen = np.take_along_axis(np.broadcast_to(flat, (b, *flat.shape)), order, axis=2)
+        rows = np.take_along_axis(flat_pairs, chosen.reshape(b, -1, 1), axis=1)
+        block[...] = rows.reshape(b, a, keep, -1)[..., :width]
+    return obs
 
 
 def sort_slots(block: np.ndarray) -> None:

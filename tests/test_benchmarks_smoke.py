@@ -133,3 +133,17 @@ def test_league_rollout_report_beside_one_fixed_opponent() -> None:
     assert league["shares"]["scripted"] > 0  # the anchors and snapshots acted
     assert set(report["costs"]) == {"league16 vs fixed-greedy", "league16 vs fixed-snapshot"}
     assert "15% bar" in bench_league.format_report(report)
+
+
+def test_scale_report() -> None:
+    from benchmarks import bench_scale
+
+    report = bench_scale.run(seconds=0.1, warmup=0.0)
+    ids = [r["id"] for r in report["rows"]]
+    assert ids[:3] == ["core_20v20", "core_64v64_k8", "core_64v64"]
+    for row in report["rows"]:
+        assert row["agent_steps"] == row["calls"] * row["batch"] * row["agents"]
+    assert {r["id"]: r["agents"] for r in report["rows"]}["core_64v64_k8"] == 128
+    (ratio,) = report["ratios"]
+    assert (ratio["value"] is None) == ("vmas_64v64" not in ids)
+    assert "core 64v64 k=8" in bench_scale.format_report(report)
