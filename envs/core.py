@@ -54,6 +54,10 @@ class Tables:
     ac: Aircraft  # every UAV's aircraft rules (its type's), floats where all share them
     comm_range: float | np.ndarray  # (A, A) min of the two ends' comm ranges where types differ
     kind_onehot: np.ndarray | None  # (A, T) float type columns of observations (None: one type)
+    top_speed: float  # the fastest UAV's v_max (ScenarioConfig.top_speed)
+    jammers: np.ndarray | None  # (A,) bool, carries a jammer; None where every UAV does
+    spawn_rows: np.ndarray  # (A,) int, rows of the UAV's team's spawn grid (spawn_layers)
+    reach_in_step: float  # collision_radius + 2 top_speed dt: the fastest pair's closing
     obs_dim: int
     state_dim: int
     weights: Weights  # reward weights per UAV (red's and blue's)
@@ -81,6 +85,10 @@ def tables(cfg: ScenarioConfig) -> Tables:
         ac=ac,
         comm_range=pair_min(ac.comm_range),
         kind_onehot=np.eye(n_types)[ac.kind] if n_types else None,
+        top_speed=cfg.top_speed,
+        jammers=None if ac.every_jammer else np.asarray(ac.jammer) > 0,
+        spawn_rows=np.where(red, cfg.spawn_layers(n), cfg.spawn_layers(m)),
+        reach_in_step=cfg.spawn_gap,
         obs_dim=obs_dim(cfg.max_team, cfg.obs_k, n_types),
         state_dim=state_dim(n + m, n_types),
         weights=Weights.of(cfg.rewards, cfg.team_rewards("blue"), red),
@@ -137,16 +145,16 @@ def reset_from_keys(
     order = np.empty((b, a), dtype=np.int64)
     order[:, :n] = np.argsort(u[:, 0, :n], axis=1)
     order[:, n:] = np.argsort(u[:, 0, n:], axis=1)
-    rows = np.where(tb.red, cfg.spawn_layers(n), cfg.spawn_layers(m))
+    rows, gap = tb.spawn_rows, tb.reach_in_step  # the spawn gap: no first step can collide
     band = cfg.spawn_width / -(-np.where(tb.red, n, m) // rows)
-    jitter = np.minimum(0.7, 1.0 - cfg.spawn_gap / band)
+    jitter = np.minimum(0.7, 1.0 - gap / band)
     y = -inner + (order // rows + 0.5 + jitter * (u[:, 1] - 0.5)) * band
     # One row: anywhere in the strip's depth; several: each row's cell, jittered as the bands.
     cell = cfg.spawn_depth / rows
     depth = np.where(
         rows == 1,
         u[:, 2] * cfg.spawn_depth,
-        (order % rows + 0.5 + np.minimum(0.7, 1.0 - cfg.spawn_gap / cell) * (u[:, 2] - 0.5)) * cell,
+        (order % rows + 0.5 + np.minimum(0.7, 1.0 - gap / cell) * (u[:, 2] - 0.5)) * cell,
     )
     x = np.where(tb.red, -inner + depth, inner - depth)
     spread = math.radians(cfg.spawn_heading_spread)
@@ -185,7 +193,7 @@ def build_state(
         raise ValueError(f"expected {len(tb.names)} UAVs (n_red + n_blue), got {a}")
     alive = np.ones((b, a), dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
     jam_on = np.zeros((b, a), dtype=bool) if jam_on is None else np.asarray(jam_on, dtype=bool)
-    jam_on = jam_on & alive & (np.asarray(tb.ac.jammer) > 0)
+    jam_on = jam_on & alive if tb.jammers is None else jam_on & alive & tb.jammers
     pos = np.asarray(pos, dtype=np.float64)
     heading = np.asarray(heading, dtype=np.float64)
     pw = pairwise(pos, heading)
@@ -283,15 +291,14 @@ def step(
         gravity=cfg.gravity,
     )
     jam_on = active & (act[..., 2] > 0.0)
-    if not ac.every_jammer:  # a type without a jammer ignores the switch
-        jam_on &= ac.jammer > 0
+    if tb.jammers is not None:  # a type without a jammer ignores the switch
+        jam_on &= tb.jammers
     pw = pairwise(pos, heading)
 
     # Crashes first: leaving the arena or colliding takes a UAV out before it can fire.
     boundary = combat.out_of_arena(pos, active, tb.half)
     # Swept collision check, only where some pair ended the step close enough to have met.
-    reach_in_step = cfg.spawn_gap  # collision_radius + 2 v_max dt: the fastest pair's closing
-    if (pw.dist + tb.far_diagonal < reach_in_step).any():
+    if (pw.dist + tb.far_diagonal < tb.reach_in_step).any():
         x0, y0 = state.pos[..., 0], state.pos[..., 1]
         min_dist = combat.closest_approach(
             x0[:, None, :] - x0[:, :, None], y0[:, None, :] - y0[:, :, None], pw.dx, pw.dy
@@ -325,7 +332,7 @@ def step(
     agent_result = np.where(tb.red[None], result[:, :1], result[:, 1:])
     valid = tb.enemy[None] & alive[:, :, None] & alive[:, None, :]
     adv, threat = advantage_scores(pw.cos_ac, pw.cos_de, pw.dist, valid, rows(ac.radar_range))
-    closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, cfg.top_speed)
+    closing = closing_rate(pw.cos_ac, pw.cos_de, pw.dist, speed, valid, tb.top_speed)
     terms = reward_terms(
         tb.weights,
         active=active,

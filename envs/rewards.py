@@ -66,9 +66,17 @@ class Weights:
         names = [f.name for f in fields(cls) if f.name != "zero_sum"]
         return cls(**{n: per_uav(n) for n in names}, zero_sum=red_w.zero_sum)
 
+    def __post_init__(self) -> None:  # which terms are on: asked every step, known once
+        used = {f.name for f in fields(self) if f.name != "zero_sum" and _positive(self, f.name)}
+        object.__setattr__(self, "_used", frozenset(used))
+
     def uses(self, name: str) -> bool:
         """Whether some UAV's weight for the term ``name`` is above 0."""
-        return bool(np.any(np.asarray(getattr(self, name)) > 0))
+        return name in self._used  # type: ignore[attr-defined]
+
+
+def _positive(w: Weights, name: str) -> bool:
+    return bool(np.any(np.asarray(getattr(w, name)) > 0))
 
 
 def outcome(

@@ -57,6 +57,7 @@ class UAVSwarmParallelEnv(ParallelEnv):
         self.config = ScenarioConfig(**config)
         self.render_mode = render_mode
         self._tables = core.tables(self.config)
+        self._types = self.config.agent_types
         self.possible_agents = list(self._tables.names)
         self.agents: list[str] = []
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
@@ -155,7 +156,7 @@ class UAVSwarmParallelEnv(ParallelEnv):
         """Every agent's info fields that do not depend on the step's rewards."""
         s = self.battle_state
         causes, jammed, adjacency = s.death_cause[0].tolist(), s.jammed[0].tolist(), s.adjacency[0]
-        n_red, types = self.config.n_red, self.config.agent_types
+        n_red, types = self.config.n_red, self._types
         return [
             {
                 "team": "red" if i < n_red else "blue",
