@@ -255,7 +255,7 @@ def observe(
     enemy_block = obs[..., n_own + keep_a * n_ally :].reshape(b, a, keep_e, n_pair)
     # Sorted slots: the order comes from the range keys alone (``slot_order``), and only the
     # kept slots are gathered, never the whole block (the nearest 8 of 64 at 64 vs 64).
-    key_flat = np.where(flat_pairs[..., 0] > 0, flat_pairs[..., 3], 2.0) if sort else None
+    key_flat = nearest_key(flat_pairs) if sort else None
     for block, flat, width, keep in (
         (ally_block, allies_flat, n_ally, keep_a),
         (enemy_block, enemies_flat, n_pair, keep_e),
@@ -272,6 +272,13 @@ def observe(
     return obs
 
 
+def nearest_key(slots: np.ndarray) -> np.ndarray:
+    """The sort key of slots (..., F): the range (feature 3) where the slot is filled (its
+    mask, feature 0), 2 (after every range, which is at most 1) where it is empty.  The one
+    rule of ``slot_order="nearest"`` and ``obs_k``, for ``observe`` and ``sort_slots``."""
+    return np.where(slots[..., 0] > 0, slots[..., 3], 2.0)
+
+
 def sort_slots(block: np.ndarray) -> None:
     """Reorder a slot block (B, A, S, F) in place by range (feature 3), nearest first.
 
@@ -282,8 +289,7 @@ def sort_slots(block: np.ndarray) -> None:
     """
     if block.shape[2] < 2:
         return
-    key = np.where(block[..., 0] > 0, block[..., 3], 2.0)  # ranges are at most 1
-    order = np.argsort(key, axis=2, kind="stable")
+    order = np.argsort(nearest_key(block), axis=2, kind="stable")
     block[...] = np.take_along_axis(block, order[..., None], axis=2)
 
 
