@@ -254,6 +254,27 @@ def measure(spec: Spec, seconds: float, warmup: float) -> Row:
     )
 
 
+def measure_all(
+    wanted: Sequence[Spec],
+    seconds: float,
+    warmup: float,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[Row], list[str]]:
+    """Every row one after the other; a peer that is not installed is skipped and named."""
+    rows: list[Row] = []
+    missing: list[str] = []
+    for spec in wanted:
+        try:
+            row = measure(spec, seconds, warmup)
+        except MissingPeer as err:
+            missing.append(str(err))
+            continue
+        rows.append(row)
+        if progress is not None:
+            progress(f"{row.label}: {row.agent_steps_per_s:,.0f} agent-steps/s")
+    return rows, missing
+
+
 def tune_allocator() -> dict[str, Any]:
     """Call ``envs.perf.tune_allocator()`` if that function exists; say whether it ran."""
     try:
@@ -314,19 +335,8 @@ def run(
 ) -> dict[str, Any]:
     """Measure every row one after the other; the report is plain JSON-ready data."""
     allocator = tune_allocator()
-    rows: list[Row] = []
-    missing: list[str] = []
-    for spec in specs(core_batches, torch_threads):
-        if spec.peer and not peers:
-            continue
-        try:
-            row = measure(spec, seconds, warmup)
-        except MissingPeer as err:
-            missing.append(str(err))
-            continue
-        rows.append(row)
-        if progress is not None:
-            progress(f"{row.label}: {row.agent_steps_per_s:,.0f} agent-steps/s")
+    wanted = [s for s in specs(core_batches, torch_threads) if peers or not s.peer]
+    rows, missing = measure_all(wanted, seconds, warmup, progress)
     return {
         "benchmark": "env",
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),

@@ -26,15 +26,13 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.bench_env import (
-    MissingPeer,
     Ratio,
-    Row,
     Spec,
     Stepper,
     add_torch_threads,
     core_stepper,
     machine,
-    measure,
+    measure_all,
     ratios,
     vmas_stepper,
     write_json,
@@ -92,17 +90,7 @@ def run(
     torch_threads: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    rows: list[Row] = []
-    missing: list[str] = []
-    for spec in specs(torch_threads):
-        try:
-            row = measure(spec, seconds, warmup)
-        except MissingPeer as err:
-            missing.append(str(err))
-            continue
-        rows.append(row)
-        if progress is not None:
-            progress(f"{row.label}: {row.agent_steps_per_s:,.0f} agent-steps/s")
+    rows, missing = measure_all(specs(torch_threads), seconds, warmup, progress)
     return {
         "benchmark": "scale",
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
