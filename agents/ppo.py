@@ -202,6 +202,10 @@ class PPOLearner(TeamLearner):
         "slot_width",
     )
 
+    @classmethod
+    def any_size(cls, config: Any) -> bool:
+        return bool(config.network == "slots")  # agents.slots: nothing sized by the teams
+
     @property
     def value_input(self) -> ValueInput:
         return self.config.value_input  # type: ignore[attr-defined, no-any-return]
@@ -326,16 +330,18 @@ class PPOLearner(TeamLearner):
         m = data["obs"].shape[0]
         size = max(1, m // c.minibatches)
         stats: dict[str, list[float]] = {}
+        # The last epoch's values, each sample's as its minibatch saw it: the explained
+        # variance, without another pass of the value over every sample.
+        value_seen = torch.zeros_like(target)
         for _ in range(c.epochs):
             perm = torch.randperm(m, generator=self.generator, device=self.device)
             for k in range(c.minibatches):
                 idx = perm[k * size : (k + 1) * size] if k < c.minibatches - 1 else perm[k * size :]
                 if idx.numel() == 0:
                     continue
-                for key, value in self._minibatch_step(data, target, old_value, idx).items():
+                step = self._minibatch_step(data, target, old_value, idx, value_seen)
+                for key, value in step.items():
                     stats.setdefault(key, []).append(value)
-        with torch.no_grad():
-            value_now = self.critic.forward_ids(data["value_in"], data["ids"])
         self.actor.update_inputs(data["obs"])
         self.critic.update_inputs(data["value_in"])
         self.updates += 1
@@ -344,7 +350,7 @@ class PPOLearner(TeamLearner):
         metrics.update(
             actor_loss=metrics["policy_loss"],
             critic_loss=metrics["value_loss"],
-            explained_variance=explained_variance(value_now, target),
+            explained_variance=explained_variance(value_seen, target),
             actor_lr=actor_lr,
             turn_std=float(std[0]),
             thrust_std=float(std[1]),
@@ -355,8 +361,15 @@ class PPOLearner(TeamLearner):
         return metrics
 
     def _minibatch_step(
-        self, data: dict[str, Tensor], target: Tensor, old_value: Tensor, idx: Tensor
+        self,
+        data: dict[str, Tensor],
+        target: Tensor,
+        old_value: Tensor,
+        idx: Tensor,
+        value_seen: Tensor,
     ) -> dict[str, float]:
+        """One actor and one value step on the samples ``idx``; their values before the
+        step are written into ``value_seen``."""
         c = self.config
         ids = data["ids"][idx]
         with self._autocast():  # the distribution and the losses stay float32
@@ -373,6 +386,7 @@ class PPOLearner(TeamLearner):
         )
         with self._autocast():
             v = self.critic.forward_ids(data["value_in"][idx], ids).float()
+        value_seen[idx] = v.detach()
         value_loss, value_metrics = ppo_value_loss(v, old_value[idx], target[idx], c.value_clip)
         metrics.update(value_metrics)
         metrics["critic_grad_norm"] = self._step(value_loss, self.critic_opt, self.critic, "value")

@@ -90,9 +90,9 @@ class SetPool(nn.Module):
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
         h = self.act(self.phi(self.norm(x)))  # (..., S, width), >= 0
         m = mask.unsqueeze(-1).to(h.dtype)
-        count = m.sum(dim=-2)
-        mean = (h * m).sum(dim=-2) / count.clamp(min=1.0)
-        top = (h * m).amax(dim=-2) if x.shape[-2] > 0 else mean  # h >= 0: empties give 0
+        hm = h * m
+        mean = hm.sum(dim=-2) / m.sum(dim=-2).clamp(min=1.0)
+        top = hm.amax(dim=-2) if x.shape[-2] > 0 else mean  # h >= 0: empties give 0
         return torch.cat([mean, top], dim=-1)
 
     @torch.no_grad()
@@ -237,7 +237,10 @@ class StateSlotNet(_Headed):
         self.row = len(STATE_FEATURES) + (len(spec.type_names) if len(spec.type_names) > 1 else 0)
         super().__init__(encoder.dim + 4 * width + 1, out_dim, hidden, activation, device)
         self.encoder = encoder
-        self.own_rows = slice(spec.first, spec.first + spec.n_agents)
+        # The team's rows and the enemies' are each one contiguous run of the state's rows.
+        first, n = spec.first, spec.n_agents
+        self.own_rows = slice(first, first + n)
+        self.foe_rows = slice(first + n, None) if first == 0 else slice(0, first)
         self.n_uavs = spec.n_agents + spec.n_opponents
         self.team = SetPool(self.row, width, activation, device)
         self.foes = SetPool(self.row, width, activation, device)
@@ -246,9 +249,7 @@ class StateSlotNet(_Headed):
     def _parts(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         state, obs = x[..., : self.state_dim], x[..., self.state_dim :]
         rows = state[..., :-1].reshape(*x.shape[:-1], self.n_uavs, self.row)
-        own = torch.zeros(self.n_uavs, dtype=torch.bool, device=x.device)
-        own[self.own_rows] = True
-        return rows[..., own, :], rows[..., ~own, :], state[..., -1:], obs
+        return rows[..., self.own_rows, :], rows[..., self.foe_rows, :], state[..., -1:], obs
 
     def encode(self, x: Tensor) -> Tensor:
         team, foes, time_left, obs = self._parts(x)
