@@ -209,14 +209,45 @@ class TeamLearner:
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         pass
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a checkpoint; refuses one made for another algorithm, scenario size or
-        network shape (``structural`` fields)."""
+    @classmethod
+    def any_size(cls, config: Any) -> bool:
+        """Whether no parameter of this config's networks depends on the team sizes, so one
+        set of weights runs any team size (``load_weights``)."""
+        return False
+
+    def _check_networks(self, state: dict[str, Any]) -> None:
+        """Refuse a checkpoint of another algorithm or network shape (``structural``)."""
         mine = self.config.algorithm
         if state.get("algorithm") != mine:
             raise ValueError(
                 f"checkpoint is for algorithm {state.get('algorithm')!r}, this learner is {mine!r}"
             )
+        saved = state.get("config", {})
+        current = self.config.model_dump(mode="json")
+        for key in self.structural:
+            if key in saved and saved[key] != current[key]:
+                raise ValueError(
+                    f"checkpoint has {key}={saved[key]!r}, this learner has {current[key]!r}"
+                )
+
+    def load_weights(self, state: dict[str, Any]) -> None:
+        """Only the networks of a checkpoint made for other team sizes: for a learner whose
+        weights fit any size (``any_size``), e.g. a 5 vs 5 team acting at 20 vs 20.  The
+        optimisers, counters and random stream stay this learner's own."""
+        if not self.any_size(self.config):
+            raise ValueError(
+                f"{self.config.algorithm} networks with these settings depend on the team "
+                "sizes; only a size-independent network (MAPPO or IPPO with network='slots') "
+                "loads into another team size"
+            )
+        self._check_networks(state)
+        for k, m in self.modules().items():
+            m.load_state_dict(state["modules"][k])
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a checkpoint; refuses one made for another algorithm, scenario size or
+        network shape (``structural`` fields)."""
+        self._check_networks(state)
         saved_spec: Any = state.get("spec")
         try:  # fields added since (slot_order) read with their default
             saved_spec = type(self.spec)(**saved_spec).__dict__
@@ -227,13 +258,6 @@ class TeamLearner:
                 f"checkpoint was made for team {state.get('spec')}, "
                 f"this learner is for {self.spec.__dict__}"
             )
-        saved = state.get("config", {})
-        current = self.config.model_dump(mode="json")
-        for key in self.structural:
-            if key in saved and saved[key] != current[key]:
-                raise ValueError(
-                    f"checkpoint has {key}={saved[key]!r}, this learner has {current[key]!r}"
-                )
         for k, m in self.modules().items():
             m.load_state_dict(state["modules"][k])
         for k, o in self.optimizers().items():

@@ -9,7 +9,7 @@ system dispatches on.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -147,7 +147,12 @@ MEANINGS = {
 
 
 def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> TeamLearner:
-    """The saved team's learner, checked to fit this team's size and observations."""
+    """The saved team's learner, checked to fit this team's size and observations.
+
+    A team whose networks fit any size (``TeamLearner.any_size``: MAPPO or IPPO with
+    ``network="slots"``) also plays a team of another size or another nearest-k, e.g.
+    trained at 5 vs 5 and flown at 20 vs 20 (``resized_spec``); any other team must match
+    the sizes it was trained at."""
     payload = checkpoint.load(team_cfg.checkpoint)
     saved = payload.get("teams", {}).get(team_cfg.team)
     if saved is None:
@@ -155,33 +160,53 @@ def load_frozen(team_cfg: FrozenTeam, spec: TeamSpec, device: Any = None) -> Tea
             f"checkpoint {team_cfg.checkpoint} has no trained {team_cfg.team} team "
             f"(teams with learners: {sorted(k for k, v in payload.get('teams', {}).items() if v)})"
         )
-    s = saved["spec"]
-    if (s["n_agents"], s["obs_dim"]) != (spec.n_agents, spec.obs_dim):
-        raise ValueError(
-            f"checkpoint {team_cfg.checkpoint} holds a {s['n_agents']}-UAV team with "
-            f"{s['obs_dim']} observations; this run's {spec.team} team has {spec.n_agents} "
-            f"UAVs with {spec.obs_dim}"
-        )
     if saved.get("algorithm") not in ALGORITHMS:
         raise ValueError(
             f"checkpoint {team_cfg.checkpoint} holds a team of algorithm "
             f"{saved.get('algorithm')!r}; known: {sorted(ALGORITHMS)}"
         )
-    config_cls, _ = ALGORITHMS[saved["algorithm"]]
+    config_cls, learner_cls = ALGORITHMS[saved["algorithm"]]
     algo_cfg = config_cls(**saved["config"])
-    saved_spec = TeamSpec(**s)  # fields newer than the checkpoint: their defaults
+    saved_spec = TeamSpec(**saved["spec"])  # fields newer than the checkpoint: their defaults
+    sizes = (saved_spec.n_agents, saved_spec.obs_dim)
+    resized = learner_cls.any_size(algo_cfg) and (
+        (*sizes, saved_spec.n_opponents) != (spec.n_agents, spec.obs_dim, spec.n_opponents)
+    )
+    if sizes != (spec.n_agents, spec.obs_dim) and not resized:
+        raise ValueError(
+            f"checkpoint {team_cfg.checkpoint} holds a {saved_spec.n_agents}-UAV team with "
+            f"{saved_spec.obs_dim} observations; this run's {spec.team} team has "
+            f"{spec.n_agents} UAVs with {spec.obs_dim} (only a team trained with "
+            "network='slots' plays another size)"
+        )
+    # Resized, the slots hold more or fewer UAVs and each UAV its own type: what they mean
+    # (the order, the turn command, the type columns) must still agree.
+    resizable = ("obs_k", "uav_types")
     for field, why in MEANINGS.items():
+        if resized and field in resizable:
+            continue
         if getattr(saved_spec, field) != getattr(spec, field):
             raise ValueError(
                 f"checkpoint {team_cfg.checkpoint} was trained with {field}="
                 f"{getattr(saved_spec, field)!r}; this run's scenario has {field}="
                 f"{getattr(spec, field)!r} ({why})"
             )
-    learner = make_learner(algo_cfg, saved_spec, seed=0, device=device)
-    learner.load_state_dict(saved)
+    if resized:
+        learner = make_learner(algo_cfg, resized_spec(spec, saved_spec.team), seed=0, device=device)
+        learner.load_weights(saved)
+    else:
+        learner = make_learner(algo_cfg, saved_spec, seed=0, device=device)
+        learner.load_state_dict(saved)
     for module in learner.modules().values():
         module.requires_grad_(False)
     return learner
+
+
+def resized_spec(spec: TeamSpec, trained_as: str) -> TeamSpec:
+    """``spec``'s sizes for a team trained as ``trained_as``: it still plays as that side
+    (``LearnerPolicy`` mirrors it onto the other), with this team's sizes and types."""
+    first = 0 if trained_as == "red" else spec.n_opponents
+    return replace(spec, team=trained_as, first=first)
 
 
 def check_league(league: LeagueTeam, main: TeamLearner, spec: TeamSpec) -> None:

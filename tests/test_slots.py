@@ -5,13 +5,18 @@ import numpy as np
 import pytest
 import torch
 
+from agents import checkpoint
+from agents.evaluate import LearnerPolicy, evaluate
 from agents.export import export_onnx
 from agents.ppo_config import IPPOConfig, MAPPOConfig
+from agents.run_config import FrozenTeam
 from agents.slots import ObsLayout
-from agents.teams import make_learner, team_spec
+from agents.teams import load_frozen, make_learner, team_spec
 from envs import core
 from envs.config import ScenarioConfig, mixed_5v5
 from envs.observations import features
+from envs.scripted import make_policy
+from services.policies import checkpoint_policy
 
 SIZES = [
     ScenarioConfig(),
@@ -125,3 +130,45 @@ def test_types_and_onnx(tmp_path):
     assert (layout.own, layout.ally, layout.enemy) == (13, 10, 12)
     path = export_onnx(lrn, tmp_path / "slots.onnx")
     assert path.stat().st_size > 0
+
+
+def saved_team(tmp_path, cfg: ScenarioConfig, config=None, seed: int = 7):
+    """A checkpoint holding a red team trained (here: statistics and weights moved off their
+    initial values) at ``cfg``'s sizes."""
+    lrn = learner(cfg, config, seed=seed)
+    s = core.reset(cfg, np.random.default_rng(seed), 16)
+    obs = torch.as_tensor(core.observations(s, cfg)[:, : cfg.n_red])
+    lrn.actor.update_inputs(obs)
+    path = checkpoint.save({"teams": {"red": lrn.state_dict()}}, tmp_path / "ckpt-00000001.pt")
+    return lrn, path
+
+
+BIG = ScenarioConfig(n_red=20, n_blue=20, obs_k=8, slot_order="nearest")
+
+
+def test_a_5v5_checkpoint_flies_a_20v20_team(tmp_path):
+    small = ScenarioConfig(slot_order="nearest")
+    trained, path = saved_team(tmp_path, small)
+    flown = load_frozen(FrozenTeam(checkpoint=str(path)), team_spec(BIG, "red"))
+    assert flown.spec.n_agents == 20 and flown.spec.obs_dim == core.tables(BIG).obs_dim
+    for name, module in trained.modules().items():
+        for key, value in module.state_dict().items():
+            assert torch.equal(flown.modules()[name].state_dict()[key], value), (name, key)
+    # The weights act: both sides of 20 vs 20 battles (as blue through the mirror).
+    result = evaluate(LearnerPolicy(flown), make_policy("random"), BIG, episodes=2, seeds=(0,))
+    assert result.total.episodes == 4 and result.as_blue is not None
+    # The control plane's evaluation path loads it the same way.
+    assert isinstance(checkpoint_policy(path, "red", BIG), LearnerPolicy)
+
+
+def test_a_team_sized_by_its_network_or_read_differently_is_refused(tmp_path):
+    small = ScenarioConfig(slot_order="nearest")
+    _, mlp = saved_team(tmp_path / "mlp", small, MAPPOConfig(hidden=(32, 32)))
+    with pytest.raises(ValueError, match="5-UAV team.*only a team trained with network='slots'"):
+        load_frozen(FrozenTeam(checkpoint=str(mlp)), team_spec(BIG, "red"))
+    _, slots = saved_team(tmp_path / "slots", ScenarioConfig())  # index-order slots
+    with pytest.raises(ValueError, match="slot_order='index'"):
+        load_frozen(FrozenTeam(checkpoint=str(slots)), team_spec(BIG, "red"))
+    lrn = learner(small, MAPPOConfig(hidden=(32, 32)))
+    with pytest.raises(ValueError, match="depend on the team sizes"):
+        lrn.load_weights(lrn.state_dict())
