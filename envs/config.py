@@ -268,10 +268,14 @@ class ScenarioConfig(FrozenModel):
                     f"{size} must equal the sum of {team}'s counts ({total}), got "
                     f"{getattr(self, size)}"
                 )
-        if self.spawn_margin + self.spawn_depth > self.arena_size / 2:
+        # The two strips face each other across the arena's middle: at least a spawn gap
+        # apart, so that no red and blue UAV can start close enough to collide on step 1.
+        most = (self.arena_size - self.spawn_gap) / 2
+        if self.spawn_margin + self.spawn_depth > most:
             raise ValueError(
-                f"spawn_margin + spawn_depth must be at most arena_size / 2 "
-                f"({self.arena_size / 2}), got {self.spawn_margin + self.spawn_depth}"
+                f"spawn_margin + spawn_depth must be at most (arena_size - spawn_gap) / 2 "
+                f"({most:g} m: the two teams' strips {self.spawn_gap:g} m apart), got "
+                f"{self.spawn_margin + self.spawn_depth:g}"
             )
         if self.obs_k is not None and self.obs_k > self.max_team:
             raise ValueError(

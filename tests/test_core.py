@@ -279,6 +279,19 @@ def test_a_team_the_spawn_strip_cannot_place_is_refused_with_the_field_named():
     assert d.min() >= 50.0
 
 
+def test_spawn_strips_that_leave_the_teams_no_gap_are_refused():
+    # 3000 m arena, 50 m spawn gap (10 m + 2 x 40 m/s x 0.5 s): the strips may reach 1475 m in.
+    ScenarioConfig(spawn_margin=1000.0, spawn_depth=475.0)
+    with pytest.raises(ValidationError, match=r"at most \(arena_size - spawn_gap\) / 2 \(1475 m"):
+        ScenarioConfig(spawn_margin=1000.0, spawn_depth=500.0)  # both strips end at x = 0
+    s = core.reset(
+        ScenarioConfig(spawn_margin=1000.0, spawn_depth=475.0), np.random.default_rng(1), 200
+    )
+    tb = core.tables(ScenarioConfig())
+    d = np.linalg.norm(s.pos[:, :, None] - s.pos[:, None, :], axis=-1)
+    assert d[:, tb.enemy].min() >= 50.0
+
+
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
