@@ -418,11 +418,17 @@ MAPPO_RECIPE = {
     "value_clip": 0.0,
 }
 MAPPO_SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}
+# mappo-vs-greedy's network: the set encoder over the observation slots (agents/slots.py).
+# Against greedy its three seeds met issue 17's bar where the MLP's did not (docs/agents.md);
+# it costs about three times the MLP's update, so the 150k-episode presets keep the MLP to
+# stay inside 30 minutes on two cores.
+MAPPO_SLOTS = {"network": "slots", "slot_width": 32}
 # Budgets in episodes, as for every run (about 98 steps each once the team fights), with the
 # learning rates annealed to a tenth over about the budget's steps. One rollout worker and
-# one learner on a 2-core machine train 60k episodes in about 10 minutes and 150k in about
-# 25 (benchmarks/RESULTS.md); against greedy the held-out win rate peaks by about 40k
-# episodes, against tactical it still rises at 150k (docs/agents.md).
+# one learner on a 2-core machine train 60k episodes in about 10 minutes with the MLP (21
+# with the set encoder) and 150k in about 25 with the MLP (benchmarks/RESULTS.md,
+# docs/agents.md); against greedy the set encoder's held-out win rate still rises at 60k
+# episodes, against tactical the MLP's still rises at 150k.
 MAPPO_BUDGETS = {
     "greedy": (60_000, 6_000_000),
     "tactical": (150_000, 15_000_000),
@@ -430,9 +436,12 @@ MAPPO_BUDGETS = {
 }
 
 
-def _mappo(blue: TeamConfig, name: str, budget: tuple[int, int]) -> RunConfig:
+def _mappo(
+    blue: TeamConfig, name: str, budget: tuple[int, int], network: dict[str, Any] | None = None
+) -> RunConfig:
     episodes, anneal = budget
-    config = MAPPOConfig(**MAPPO_RECIPE, lr_anneal_steps=anneal, lr_final_fraction=0.1)
+    recipe = {**MAPPO_RECIPE, **(network or {})}
+    config = MAPPOConfig(**recipe, lr_anneal_steps=anneal, lr_final_fraction=0.1)
     return RunConfig(
         name=name,
         scenario=ScenarioConfig(**MAPPO_SCENARIO),
@@ -485,7 +494,7 @@ def _mixed_5v5() -> RunConfig:
 
 PRESETS = {
     "mappo-vs-greedy": lambda: _mappo(
-        ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"]
+        ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"], MAPPO_SLOTS
     ),
     "mappo-vs-tactical": lambda: _mappo(
         ScriptedTeam(name="tactical"), "mappo-vs-tactical", MAPPO_BUDGETS["tactical"]

@@ -1,10 +1,11 @@
 """End-to-end throughput of the on-policy (MAPPO) pipeline beside the paper-maddpg pipeline.
 
-Both rows run the real presets through the real Ray pipeline in the same process, one after
+The rows run the real presets through the real Ray pipeline in the same process, one after
 the other, on the same machine (actor start-up is not timed): ``paper-maddpg`` (the paper's
-Table 1 MADDPG in self-play, 16 battles per rollout loop, learner-bound) and
-``mappo-vs-greedy`` (MAPPO red against the greedy rung, 256 battles per loop, one update per
-32-step segment).  Each is given an episode budget that takes about ``seconds`` of wall time.
+Table 1 MADDPG in self-play, 16 battles per rollout loop, learner-bound),
+``mappo-vs-greedy`` (MAPPO red with its set encoder against the greedy rung, 256 battles per
+loop, one update per 32-step segment) and the same preset with the MLP in place of the set
+encoder.  Each is given an episode budget that takes about ``seconds`` of wall time.
 
 For each pipeline the report gives environment steps per second, the ratio of MAPPO's to
 paper-maddpg's, and where the time goes, measured inside the actors:
@@ -37,8 +38,10 @@ from agents.run_config import RunConfig, preset
 # and steps/s, to size each row's episode budget to about ``seconds``.
 ROWS = {
     "paper-maddpg": {"steps_per_s": 1_200.0, "episode_steps": 95.0},
-    "mappo-vs-greedy": {"steps_per_s": 8_000.0, "episode_steps": 75.0},
+    "mappo-vs-greedy": {"steps_per_s": 4_500.0, "episode_steps": 75.0},  # the set encoder
+    "mappo-vs-greedy, network=mlp": {"steps_per_s": 12_000.0, "episode_steps": 75.0},
 }
+MLP = {"network": "mlp"}  # the preset's MAPPO with the MLP in place of its set encoder
 
 
 def _budget(name: str, seconds: float, battles: int) -> int:
@@ -48,11 +51,20 @@ def _budget(name: str, seconds: float, battles: int) -> int:
 
 
 def _run(
-    name: str, seconds: float, *, local: bool = False, battles: int | None = None
+    name: str,
+    seconds: float,
+    *,
+    local: bool = False,
+    battles: int | None = None,
+    red: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """One pipeline on preset ``name``; ``red`` overrides fields of its red team's config."""
     from services.coordinator import RunCoordinator
 
     values = preset(name).model_dump(mode="json")
+    if red:
+        values["red"]["config"].update(red)
+        name = f"{name}, " + ", ".join(f"{k}={v}" for k, v in red.items())
     if battles is not None:  # smaller loops, for the smoke test
         values["n_battles"] = battles
     values.update(episodes=_budget(name, seconds, values["n_battles"]), checkpoint_every=0)
@@ -117,18 +129,20 @@ def run(
 
     resources = ensure_ray()
     rows = []
-    for name, local in (
-        ("paper-maddpg", False),
-        ("mappo-vs-greedy", False),
-        ("mappo-vs-greedy", True),
+    for name, local, red in (
+        ("paper-maddpg", False, None),
+        ("mappo-vs-greedy", False, None),
+        ("mappo-vs-greedy", False, MLP),
+        ("mappo-vs-greedy", True, None),
     ):
-        rows.append(_run(name, seconds, local=local, battles=battles))
+        rows.append(_run(name, seconds, local=local, battles=battles, red=red))
         progress(f"{rows[-1]['pipeline']}: {rows[-1]['env_steps_per_s']:,.0f} env steps/s")
     base = rows[0]["env_steps_per_s"]
     return {
         "cpus": resources.get("CPU", 0.0),
         "rows": rows,
         "mappo_vs_paper_maddpg": rows[1]["env_steps_per_s"] / base,
+        "mappo_mlp_vs_paper_maddpg": rows[2]["env_steps_per_s"] / base,
     }
 
 
@@ -147,7 +161,8 @@ def _limit(row: dict[str, Any]) -> str:
 def format_report(r: dict[str, Any]) -> str:
     lines = [
         f"On {r['cpus']:g} CPUs; MAPPO pipeline / paper-maddpg pipeline: "
-        f"{r['mappo_vs_paper_maddpg']:.2f}x",
+        f"{r['mappo_vs_paper_maddpg']:.2f}x (the preset's set encoder), "
+        f"{r['mappo_mlp_vs_paper_maddpg']:.2f}x (the MLP)",
         "",
         "| pipeline | env steps/s | vs paper-maddpg | worker time: inference / scripted / "
         "simulation / transfer | learner update / wait | limited by |",

@@ -109,7 +109,12 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
 
     report = bench_onpolicy.run(seconds=1.0, battles=16)
     names = [r["pipeline"] for r in report["rows"]]
-    assert names == ["paper-maddpg", "mappo-vs-greedy", "mappo-vs-greedy, single process"]
+    assert names == [
+        "paper-maddpg",
+        "mappo-vs-greedy",
+        "mappo-vs-greedy, network=mlp",
+        "mappo-vs-greedy, single process",
+    ]
     for row in report["rows"]:
         assert row["env_steps"] > 0 and row["env_steps_per_s"] > 0
     ray_row = report["rows"][1]
@@ -118,6 +123,9 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     assert set(ray_row["learner_shares"]) == {"red"} and ray_row["segments"]["red"]["consumed"] > 0
     assert report["mappo_vs_paper_maddpg"] == pytest.approx(
         ray_row["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
+    )
+    assert report["mappo_mlp_vs_paper_maddpg"] == pytest.approx(
+        report["rows"][2]["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
     )
     json.dumps(report)
     assert "limited by" in bench_onpolicy.format_report(report)

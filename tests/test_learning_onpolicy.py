@@ -1,8 +1,10 @@
 """Learning test: MAPPO trained from scratch beats the greedy rung, 5 vs 5, in minutes.
 
 The default 5 vs 5 rules (arena, radar, jamming, weapons, rewards) with the MAPPO presets'
-recipe (the heading autopilot, nearest-first slots, the preset's hyperparameters) and half
-of ``mappo-vs-greedy``'s budget: 3M environment steps, about 5 minutes of one CPU core.  No
+recipe (the heading autopilot, nearest-first slots, the preset's hyperparameters) on the MLP
+(``mappo-vs-greedy`` itself flies the set encoder, which learns more per step but costs
+about three times the MLP's update, too slow for this suite) and half of the preset's
+budget: 3M environment steps, about 5 minutes of one CPU core.  No
 teacher, no imitation, no scripted action labels: only the simulator's rewards.  Then the
 trained red team plays greedy with greedy actions on 800 held-out battles, 400 on each side
 (the mirror for blue), beside greedy against itself on the same battles.

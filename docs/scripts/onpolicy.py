@@ -167,6 +167,7 @@ def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
         yield {
             "run": run.name,
             "algorithm": run.red.kind,
+            "network": getattr(run.red.config, "network", "mlp"),  # type: ignore[union-attr]
             "seed": run.seed,
             **meta,
             "battles": total.episodes,
@@ -182,15 +183,27 @@ def figure(points: list[dict], out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"mappo": "tab:red", "maddpg": "tab:blue", "masac": "tab:green", "ippo": "tab:orange"}
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    colours = {
+        "mappo": "tab:red",
+        "mappo (mlp)": "tab:pink",
+        "maddpg": "tab:blue",
+        "masac": "tab:green",
+        "ippo": "tab:orange",
+    }
+
+    def label(p: dict) -> str:  # MAPPO by its network: the set encoder, or the MLP before it
+        if p["algorithm"] == "mappo":
+            return "mappo" if p.get("network") == "slots" else "mappo (mlp)"
+        return str(p["algorithm"])
+
+    fig, ax = plt.subplots(figsize=(10, 4.5))
     runs: dict[str, list[dict]] = {}
     for p in points:  # one line per run and training seed
         runs.setdefault(f"{p['run']}-s{p['seed']}", []).append(p)
     labelled: set[str] = set()
     for _run, pts in sorted(runs.items()):
         pts.sort(key=lambda p: p["wall_s"])
-        algo = pts[0]["algorithm"]
+        algo = label(pts[0])
         ax.plot(
             [p["wall_s"] / 60 for p in pts],
             [100 * p["win_rate"] for p in pts],
@@ -213,7 +226,7 @@ def figure(points: list[dict], out: Path) -> Path:
         f"Time to strength: 5 vs 5 against greedy, greedy actions, {battles} battles both sides"
     )
     ax.set_ylim(0, 100)
-    ax.legend(loc="upper right")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: the curves fill the axes
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
