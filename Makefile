@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 BROWSER_STAMP := $(VENV)/.installed-browser
 PYTEST_ARGS ?=
+# Two lanes, one per core (tests/conftest.py); TEST_WORKERS=0 runs the suite in one process.
+TEST_WORKERS ?= 2
 
 .PHONY: install install-bench install-browser run serve test lint bench replay clean
 
@@ -55,7 +57,7 @@ replay: install
 	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 3 --out replays
 
 test: install $(BROWSER_STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 lint: install
 	$(VENV)/bin/ruff check .

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from agents import run_folder
 from envs.state import BattleState
 
 FORMAT = 1
@@ -69,14 +70,6 @@ def save(payload: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def episode_of(path: Path) -> int | None:
-    """The episode in a checkpoint file name ``ckpt-00001000.pt``; None for other files."""
-    stem = path.name.removesuffix(".pt")
-    if path.suffix != ".pt" or not stem.startswith("ckpt-") or not stem[5:].isdigit():
-        return None
-    return int(stem[5:])
-
-
 def prune(directory: Path, keep: int, keep_every: int = 0) -> list[Path]:
     """Delete all but the newest ``keep`` checkpoints in ``directory`` (``keep`` 0: delete
     none); the deleted paths.
@@ -88,7 +81,9 @@ def prune(directory: Path, keep: int, keep_every: int = 0) -> list[Path]:
     """
     if keep <= 0 or not directory.is_dir():
         return []
-    found = sorted((e, p) for p in directory.iterdir() if (e := episode_of(p)) is not None)
+    found = sorted(
+        (e, p) for p in directory.iterdir() if (e := run_folder.episode_of(p)) is not None
+    )
     stages: set[Path] = set()
     if keep_every > 0:
         firsts: dict[int, Path] = {}
@@ -108,7 +103,7 @@ def load(path: str | Path) -> dict[str, Any]:
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a foreign or corrupt file: say so, not a deep unpickling trace
+    except Exception as exc:  # noqa: BLE001 - a foreign or corrupt file: say so, no deep trace
         raise ValueError(f"{path} is not a readable checkpoint: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path} is not a checkpoint of format {FORMAT}")

@@ -10,6 +10,8 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from agents import run_folder
+
 if TYPE_CHECKING:
     from agents.rollout import EpisodeResult
 
@@ -62,7 +64,7 @@ class MetricsWriter:
     """Appends records to ``metrics.csv`` in a run folder (header written once)."""
 
     def __init__(self, out_dir: Path) -> None:
-        self.path = out_dir / "metrics.csv"
+        self.path = out_dir / run_folder.METRICS
 
     def write(self, record: EpisodeRecord) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents import run_folder
 from agents.metrics import read_metrics
 
 RED, BLUE, GREY = "#d43c3c", "#3c78e6", "#888888"
@@ -78,7 +79,7 @@ def win_rate_figure(rows: list[dict[str, float]], path: Path, *, title: str = ""
 
 def run_figures(run_dir: Path, *, title: str = "") -> list[Path]:
     """Both figures for a run folder, written next to its metrics."""
-    rows = read_metrics(run_dir / "metrics.csv")
+    rows = read_metrics(run_dir / run_folder.METRICS)
     return [
         reward_figure(rows, run_dir / "reward.png", title=title),
         win_rate_figure(rows, run_dir / "win_rate.png", title=title),

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents import checkpoint
+from agents import checkpoint, run_folder
 from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.plots import run_figures
 from agents.rollout import TEAMS, EpisodeResult
@@ -143,7 +143,7 @@ class RunBook:
         schedule the next one."""
         assert self.out_dir is not None
         payload = self.payload(teams, extra)
-        path = self.out_dir / "checkpoints" / f"ckpt-{payload['episodes']:08d}.pt"
+        path = run_folder.path_for(self.out_dir, payload["episodes"])
         checkpoint.save(payload, path)
         checkpoint.prune(path.parent, self.run.keep_checkpoints, self.run.keep_checkpoint_every)
         self.next_checkpoint = self._next_checkpoint_at()
@@ -191,7 +191,7 @@ class RunBook:
             run_figures(self.out_dir, title=self.run.name)
         summary = asdict(result)
         summary.pop("history")
-        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        (self.out_dir / run_folder.SUMMARY).write_text(json.dumps(summary, indent=2))
 
 
 def check_resumable(payload: dict[str, Any], run: RunConfig) -> None:
@@ -214,6 +214,6 @@ def check_resumable(payload: dict[str, Any], run: RunConfig) -> None:
 def write_config(out_dir: Path, run: RunConfig) -> Path:
     """The fully resolved run configuration, ``config.json`` in the run folder."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "config.json"
+    path = out_dir / run_folder.CONFIG
     path.write_text(json.dumps(run.model_dump(mode="json"), indent=2))
     return path

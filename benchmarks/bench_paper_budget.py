@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from agents import checkpoint
+from agents import checkpoint, run_folder
 from agents.evaluate import LearnerPolicy, evaluate
 from agents.run_config import PRESETS, RunConfig, preset
 from agents.teams import make_learner, team_spec
@@ -91,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = coordinator.run()
     wall = time.perf_counter() - t0 - startup
     torch.set_num_threads(2)
-    final = args.out / "checkpoints" / f"ckpt-{result.episodes:08d}.pt"
+    final = run_folder.path_for(args.out, result.episodes)
     report = {
         "preset": args.preset,
         "date": time.strftime("%Y-%m-%d"),

@@ -27,9 +27,15 @@ missiles at spawn, and the observer's radar range), so every entry stays in [-1,
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from envs.aircraft import PerUav
+
+if TYPE_CHECKING:  # for annotations only: at run time this module imports no simulator state
+    from envs.geometry import Pairwise
+    from envs.state import BattleState
 
 OWN_FEATURES = (
     "x",
@@ -162,8 +168,8 @@ def _own_speed(speed: np.ndarray, v_min: PerUav, v_max: PerUav) -> np.ndarray:
 
 
 def observe(
-    s,  # BattleState (untyped here: this module must not import the core)
-    pw,  # Pairwise geometry of s
+    s: BattleState,
+    pw: Pairwise,  # the pairwise geometry of s
     *,
     ally: np.ndarray,
     allies_flat: np.ndarray,
@@ -294,7 +300,7 @@ def sort_slots(block: np.ndarray) -> None:
 
 
 def global_state(
-    s,
+    s: BattleState,
     *,
     half: float,
     max_roll: PerUav,

@@ -309,7 +309,7 @@ def _result_text(replay: Replay) -> str:
     return f"{s['winner']} wins after {s['steps']} steps ({surv})"
 
 
-def acmi_text(
+def acmi_text(  # noqa: C901 - one branch per ACMI record kind, in the format's order
     replay: Replay,
     *,
     title: str | None = None,

@@ -68,7 +68,9 @@ def _manager(request: Request) -> RunManager:
 Manager = Annotated[RunManager, Depends(_manager)]
 
 
-def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> FastAPI:
+def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into routers
+    settings: ServiceSettings, manager: RunManager | None = None
+) -> FastAPI:
     """Build the app; the manager (store, Ray connection, poller) starts with the app."""
     settings.check_exposure()
 

@@ -131,7 +131,7 @@ def _scripted() -> ModuleType:
 def _ladder_text() -> str:
     try:
         return ", ".join(_scripted().LADDER)
-    except Exception:  # help must print even while envs.scripted is missing or broken
+    except Exception:  # noqa: BLE001 - help must print even while envs.scripted is broken
         return "a rung of envs.scripted.LADDER"
 
 
@@ -467,9 +467,9 @@ def battle(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import services.cli_client  # noqa: F401  (registers submit, runs, status, watch, ...)
-    import services.cli_serve  # noqa: F401  (registers ``serve``)
-    import services.cli_train  # noqa: F401  (registers ``train``)
+    # Importing the command modules registers their subcommands (submit, runs, status, watch,
+    # ..., serve, train).
+    from services import cli_client, cli_serve, cli_train  # noqa: F401
 
     parser = argparse.ArgumentParser(
         prog=PROG,

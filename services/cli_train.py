@@ -77,11 +77,6 @@ def _run_config(args: argparse.Namespace) -> Any:
         raise UsageError("--config" if args.config else "--preset", text) from None
 
 
-def _latest_checkpoint(out: Path) -> Path | None:
-    ckpts = sorted((out / "checkpoints").glob("ckpt-*.pt"))
-    return ckpts[-1] if ckpts else None
-
-
 @command(
     "train",
     help="train both teams (MADDPG, MASAC, scripted, frozen)",
@@ -93,11 +88,11 @@ def train(args: argparse.Namespace) -> int:
     The progress bar shows the moving win rates of red and blue, the draw rate and the
     learners' critic losses as the run goes.
     """
-    from agents import checkpoint
+    from agents import checkpoint, run_folder
 
     run = _run_config(args)
     out = args.out if args.out is not None else Path("runs") / run.name
-    latest = _latest_checkpoint(out)
+    latest = run_folder.latest(out)
     if args.resume and latest is None:
         raise UsageError("--resume", f"{out} holds no checkpoint to resume from")
     if not args.resume and out.exists() and any(out.iterdir()):

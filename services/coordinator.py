@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import run_folder
 from agents.league import League, event_text, take_snapshot
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
@@ -798,7 +799,7 @@ class RunCoordinator:
         dt = max(now - t_last, 1e-9)
         try:
             spi = self.samples_per_insert() if self.shards else {}
-        except Exception:  # a shard that is shutting down: report without the ratio
+        except Exception:  # noqa: BLE001 - a shard shutting down: report without the ratio
             spi = {}
         inserted = int(sum(v["inserted"] for v in spi.values()) / max(1, len(spi)))
         with self._lock:
@@ -820,7 +821,7 @@ class RunCoordinator:
             self.throughput.append(row)
             self._last_report = (now, self.env_steps, inserted, dict(self.updates))
         if self.out_dir is not None:
-            path = self.out_dir / "throughput.csv"
+            path = self.out_dir / run_folder.THROUGHPUT
             new = not path.exists()
             with path.open("a", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=THROUGHPUT_COLUMNS)
@@ -829,7 +830,7 @@ class RunCoordinator:
                 w.writerow(row)
 
     # -- the end -----------------------------------------------------------------------------
-    def _finish(self) -> None:
+    def _finish(self) -> None:  # noqa: C901 - the shutdown in order: shards, workers, learners
         import ray
 
         self._maybe_report(force=True)

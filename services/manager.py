@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import bisect
 import json
+import logging
 import math
 import re
 import secrets
@@ -35,23 +36,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents import run_folder
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from agents.run_config import LEARNING_KINDS, FrozenTeam, RunConfig
 from agents.teams import check_league_run
 from envs.config import ScenarioConfig
 from services.coordinator import THROUGHPUT_COLUMNS, cpus_needed, placeable_workers
 from services.crossplay import CrossplayCreate
-from services.policies import (
-    CHECKPOINT_PATTERN,
-    CheckpointPolicySpec,
-    EvaluationCreate,
-    checkpoint_episode,
-)
+from services.policies import CheckpointPolicySpec, EvaluationCreate
 from services.ray_runtime import NAMESPACE
 from services.run_host import TERMINAL as HOST_TERMINAL
-from services.run_host import latest_checkpoint
 from services.settings import ServiceSettings
 from services.store import JOBS, Store
+
+logger = logging.getLogger(__name__)
 
 STATES = ("pending", "running", "succeeded", "failed", "stopped")
 FINAL_STATES = ("succeeded", "failed", "stopped")
@@ -244,8 +242,7 @@ class RunManager:
 
     def _resume(self, row: dict[str, Any], run: RunConfig) -> None:
         out_dir = Path(row["out_dir"])
-        latest = latest_checkpoint(out_dir)
-        kept = checkpoint_episode(latest) if latest is not None else 0
+        kept = max(run_folder.by_episode(out_dir), default=0)
         dropped = self.store.drop_episodes_after(row["id"], kept)
         with self._lock:
             self.views.pop(row["id"], None)
@@ -300,19 +297,19 @@ class RunManager:
                 values["blue"]["frozen"][k]["checkpoint"] = str(path)
         return values
 
-    def _frozen_path(self, where: tuple[str | int, ...], checkpoint: str) -> Path:
-        path = (self.data_dir / checkpoint).resolve()
+    def _frozen_path(self, where: tuple[str | int, ...], given: str) -> Path:
+        path = (self.data_dir / given).resolve()
         if not path.is_relative_to(self.data_dir) or not re.fullmatch(
-            CHECKPOINT_PATTERN[1:-1], path.name
+            run_folder.NAME_PATTERN[1:-1], path.name
         ):
             raise InvalidInput(
                 ("body", "config", *where, "checkpoint"),
                 "checkpoint must name a checkpoint inside the server's runs folder, as "
-                f"RUN_ID/checkpoints/ckpt-NNNNNNNN.pt, got {checkpoint!r}",
+                f"RUN_ID/checkpoints/ckpt-NNNNNNNN.pt, got {given!r}",
             )
         if not path.is_file():
             raise InvalidInput(
-                ("body", "config", *where, "checkpoint"), f"no checkpoint at {checkpoint!r}"
+                ("body", "config", *where, "checkpoint"), f"no checkpoint at {given!r}"
             )
         return path
 
@@ -418,18 +415,29 @@ class RunManager:
     # -- the poller ---------------------------------------------------------------------------
     def _loop(self) -> None:
         while not self._stopping.is_set():
-            try:
-                self._admit()
-                with self._lock:
-                    running = list(self.hosts)
-                for run_id in running:
-                    self._poll_run(run_id)
-                self._poll_evaluations()
-                self._poll_crossplays()
-            except Exception as exc:  # noqa: BLE001 - never let the poller die
-                self.poll_errors["loop"] = f"{type(exc).__name__}: {exc}"
+            self._poll_once()
             self._wake.wait(self.settings.poll_interval_s)
             self._wake.clear()
+
+    def _poll_once(self) -> None:
+        """One round of the poller: admit, poll every host, the evaluations and cross-plays.
+        A failed round's error is what ``/healthz`` reports until a round succeeds."""
+        try:
+            self._admit()
+            with self._lock:
+                running = list(self.hosts)
+            for run_id in running:
+                self._poll_run(run_id)
+            self._poll_evaluations()
+            self._poll_crossplays()
+        except Exception as exc:  # never let the poller die (logged below)
+            text = f"{type(exc).__name__}: {exc}"
+            if self.poll_errors.get("loop") != text:  # once per new error, not every 0.2 s
+                logger.exception("a poll round of the control plane failed: %s", text)
+            self.poll_errors["loop"] = text
+        else:
+            if self.poll_errors.pop("loop", None) is not None:
+                logger.info("the control plane's poll rounds succeed again")
 
     def _admit(self) -> None:
         """Start pending runs, oldest first, while the cluster has room for them."""
@@ -492,6 +500,8 @@ class RunManager:
         try:
             out = ray.get(host.poll.remote(row["host_cursor"]), timeout=30)
         except ray.exceptions.GetTimeoutError:
+            if run_id not in self.poll_errors:
+                logger.warning("run %s: its host did not answer a poll within 30 s", run_id)
             self.poll_errors[run_id] = "its host did not answer within 30 s"
             return
         except ray.exceptions.RayError as exc:
@@ -535,6 +545,7 @@ class RunManager:
         with self._lock:
             host = self.hosts.pop(run_id, None)
             self.needs.pop(run_id, None)
+            self.poll_errors.pop(run_id, None)  # a run without a host has no poll to fail
         if kill and host is not None:
             try:
                 ray.kill(host)
@@ -644,23 +655,17 @@ class RunManager:
     # -- files ---------------------------------------------------------------------------------
     def checkpoints(self, run_id: str) -> list[dict[str, Any]]:
         row = self.get(run_id)
-        folder = Path(row["out_dir"]) / "checkpoints"
-        out = []
-        for path in sorted(folder.glob("ckpt-*.pt")):
-            out.append(
-                {
-                    "name": path.name,
-                    "episode": checkpoint_episode(path),
-                    "bytes": path.stat().st_size,
-                }
-            )
-        return out
+        found = run_folder.by_episode(Path(row["out_dir"]))
+        return [
+            {"name": path.name, "episode": episode, "bytes": path.stat().st_size}
+            for episode, path in found.items()
+        ]
 
     def checkpoint_path(self, run_id: str, name: str) -> Path:
         """The file of checkpoint ``name`` of the run: never a path outside its folder."""
         row = self.get(run_id)
-        folder = (Path(row["out_dir"]) / "checkpoints").resolve()
-        if not re.fullmatch(CHECKPOINT_PATTERN[1:-1], name):
+        folder = (Path(row["out_dir"]) / run_folder.CHECKPOINTS).resolve()
+        if not re.fullmatch(run_folder.NAME_PATTERN[1:-1], name):
             raise NotFound(f"checkpoint names look like ckpt-NNNNNNNN.pt, got {name!r}")
         path = (folder / name).resolve()
         if path.parent != folder or not path.is_file():
@@ -676,9 +681,9 @@ class RunManager:
             raise InvalidInput(
                 ("query", "format"), f"format must be one of {', '.join(REPLAY_FORMATS)}"
             )
-        ckpt = self.checkpoint_path(run_id, f"ckpt-{episode:08d}.pt")
+        ckpt = self.checkpoint_path(run_id, run_folder.file_name(episode))
         row = self.get(run_id)
-        folder = Path(row["out_dir"]) / "replays"
+        folder = Path(row["out_dir"]) / run_folder.REPLAYS
         path = folder / f"replay-{episode:08d}.{fmt}"
         if path.is_file():
             return path

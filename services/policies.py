@@ -15,11 +15,11 @@ from typing import Annotated, Any, Literal
 from pydantic import Discriminator, Field, Tag
 
 from agents.run_config import FrozenTeam, RunConfig, ScriptedTeam
+from agents.run_folder import NAME_PATTERN as CHECKPOINT_PATTERN
 from envs.config import ScenarioConfig
 from envs.validation import FrozenModel
 
 RUN_ID_PATTERN = r"^[a-z0-9]{1,32}$"
-CHECKPOINT_PATTERN = r"^ckpt-[0-9]{8}\.pt$"
 
 
 # A scripted rung as a policy is the same thing as a scripted team: one model for both.
@@ -66,10 +66,6 @@ class EvaluationCreate(FrozenModel):
         description="The battle; None: the checkpoints' run scenario (or the default scenario "
         "for two scripted policies)",
     )
-
-
-def checkpoint_episode(path: Path) -> int:
-    return int(path.stem.split("-")[1])
 
 
 def scripted_policy(spec: ScriptedPolicySpec) -> Any:

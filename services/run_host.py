@@ -35,11 +35,6 @@ from agents.run_config import RunConfig
 TERMINAL = ("succeeded", "stopped", "failed", "suspended")
 
 
-def latest_checkpoint(out_dir: Path) -> Path | None:
-    ckpts = sorted((out_dir / "checkpoints").glob("ckpt-*.pt"))
-    return ckpts[-1] if ckpts else None
-
-
 class RunHost:
     def __init__(self, run_json: str, out_dir: str, resume: bool = False) -> None:
         from services.coordinator import RunCoordinator
@@ -62,11 +57,11 @@ class RunHost:
 
     # -- the run ---------------------------------------------------------------------------
     def _main(self) -> None:
-        from agents import checkpoint
+        from agents import checkpoint, run_folder
 
         try:
             if self.resume:
-                latest = latest_checkpoint(self.out_dir)
+                latest = run_folder.latest(self.out_dir)
                 if latest is not None:
                     self.coordinator.restore(checkpoint.load(latest))
                     self.resumed_at = self.coordinator.log.episodes

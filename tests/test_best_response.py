@@ -15,6 +15,9 @@ from envs.config import RewardConfig, ScenarioConfig
 from tests.test_learning import COMMON as LEARNING_COMMON
 from tests.test_learning import SCENARIO as LEARNING_SCENARIO
 
+# One thread, nothing started beside it: the learning lane under xdist (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("learning")
+
 TINY = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
 SMALL_MASAC = MASACTeam(
     config=MASACConfig(hidden=(16, 16), batch_size=64, update_every=16, warmup_steps=256)

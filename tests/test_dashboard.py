@@ -8,6 +8,7 @@ JavaScript error meanwhile.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,7 +49,10 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 @pytest.fixture
 def browser(tmp_path: Path) -> Iterator[Any]:
     if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
-        pytest.skip("needs /usr/bin/chromium and /usr/bin/chromedriver: `make test` installs them")
+        why = "needs /usr/bin/chromium and /usr/bin/chromedriver: `make test` installs them"
+        if os.environ.get("CI", "").lower() in ("true", "1"):
+            pytest.fail(f"{why}; in CI a dashboard left untested is a failure, not a skip")
+        pytest.skip(why)
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -123,7 +127,6 @@ def test_dashboard_follows_scales_replays_and_stops_a_run(server: Server, browse
 
     # The win-rate plot grows while the run trains (history first, then the event stream).
     first = wait_until(lambda: points(browser, "plot-win"), 60, "win-rate points")
-    time.sleep(3)
     wait_until(lambda: points(browser, "plot-win") > first, 30, "the win-rate plot to grow")
     wait_until(lambda: points(browser, "plot-throughput"), 30, "throughput points")
 

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from agents import checkpoint
+from agents import checkpoint, run_folder
 from agents.config import MADDPGConfig, MASACConfig
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
 from envs.config import ScenarioConfig
@@ -166,7 +166,7 @@ def test_a_killed_learner_restarts_from_the_last_checkpoint(tmp_path):
     assert result.updates["red"] > saved_updates
     assert result.stopped_reason is None
     # Left: the final checkpoint and the first past each of 120 and 240 episodes.
-    episodes = sorted(checkpoint.episode_of(p) or 0 for p in ckpts.glob("ckpt-*.pt"))
+    episodes = sorted(run_folder.episode_of(p) or 0 for p in ckpts.glob("ckpt-*.pt"))
     assert episodes[-1] == result.episodes and len(episodes) <= 3
     assert [e // 120 for e in episodes[:-1]] == sorted({e // 120 for e in episodes[:-1]})
 
@@ -244,7 +244,7 @@ def test_a_worker_plays_the_scripted_curriculum_at_the_runs_steps():
     from services.rollout_worker import RolloutWorker
 
     class Shard:  # takes every chunk, as a replay shard with room does
-        class insert:  # noqa: N801 - the shape of a Ray actor method
+        class insert:  # lower case: the shape of a Ray actor method
             @staticmethod
             def remote(chunk):
                 return ray.put(True)

@@ -31,6 +31,9 @@ from envs.policy import joint_actions
 from envs.scripted import make_policy
 from envs.state import MISSILE
 
+# One thread, nothing started beside it: the learning lane under xdist (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("learning")
+
 SCENARIO = ScenarioConfig(
     n_red=2,
     n_blue=2,

@@ -103,3 +103,29 @@ def test_the_segment_queue_hands_over_everything_and_holds_workers_back():
     assert not q.full(workers=0)  # no active worker: a single queued segment would park one
     q.put("red", SegmentRef(worker=0, version=5, refs=["c"]))
     assert q.full(workers=0)
+
+
+def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkeypatch, caplog):
+    """A failed poll round makes /healthz "degraded" (logged once); the next good round
+    clears it."""
+    from services.manager import RunManager
+
+    settings = ServiceSettings(data_dir=tmp_path / "runs")
+    manager = RunManager(settings, Store(f"sqlite:///{tmp_path / 'swarm.db'}"))
+    calls = {"n": 0}
+
+    def admit() -> None:
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise OSError("disk I/O error")
+
+    monkeypatch.setattr(manager, "_admit", admit)
+    with caplog.at_level("INFO", logger="services.manager"):
+        manager._poll_once()
+        manager._poll_once()
+        assert manager.poll_errors == {"loop": "OSError: disk I/O error"}
+        failed = [r for r in caplog.records if r.levelname == "ERROR"]
+        assert len(failed) == 1 and "disk I/O error" in failed[0].getMessage()
+        manager._poll_once()
+    assert manager.poll_errors == {}
+    assert any("succeed again" in r.getMessage() for r in caplog.records)

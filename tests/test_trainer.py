@@ -1,12 +1,13 @@
 """The single-process trainer: runs, records, checkpoints and resumes exactly."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 import torch
 
-from agents import checkpoint
+from agents import checkpoint, run_folder
 from agents.config import MADDPGConfig, MASACConfig
 from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam, preset
 from agents.trainer import LocalTrainer
@@ -227,6 +228,23 @@ def test_prune_keeps_the_first_checkpoint_past_each_stage(tmp_path):
     gone = checkpoint.prune(tmp_path, keep=1, keep_every=120)
     assert sorted(p.name for p in gone) == ["ckpt-00000061.pt", "ckpt-00000183.pt"]
     assert checkpoint.prune(tmp_path, keep=0) == []  # 0 keeps everything
+
+
+def test_a_run_folders_checkpoints_are_found_by_their_episode(tmp_path):
+    """agents.checkpoint owns the run folder's checkpoint names: every reader uses it."""
+    assert run_folder.latest(tmp_path) is None and run_folder.by_episode(tmp_path) == {}
+    for e in (900, 12_000, 5):
+        run_folder.path_for(tmp_path, e).parent.mkdir(exist_ok=True)
+        run_folder.path_for(tmp_path, e).write_bytes(b"x")
+    for other in ("ckpt-latest.pt", "notes.txt", "ckpt-00000007.pt.tmp"):  # not checkpoints
+        (tmp_path / run_folder.CHECKPOINTS / other).write_bytes(b"x")
+    found = run_folder.by_episode(tmp_path)
+    assert list(found) == [5, 900, 12_000]
+    assert found[900].name == "ckpt-00000900.pt" == run_folder.file_name(900)
+    assert run_folder.latest(tmp_path) == tmp_path / "checkpoints" / "ckpt-00012000.pt"
+    assert all(run_folder.episode_of(p) == e for e, p in found.items())
+    assert re.fullmatch(run_folder.NAME_PATTERN, run_folder.file_name(12_000))
+    assert not re.fullmatch(run_folder.NAME_PATTERN, "ckpt-latest.pt")
 
 
 def test_a_checkpoint_from_before_a_field_existed_still_resumes(tmp_path):

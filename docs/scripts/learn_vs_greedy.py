@@ -22,6 +22,7 @@ from typing import Any, cast
 
 import torch
 
+from agents import run_folder
 from agents.config import PAPER_TABLE_1, MADDPGConfig, MASACConfig
 from agents.evaluate import EvalResult, LearnerPolicy, evaluate
 from agents.metrics import read_metrics
@@ -266,7 +267,7 @@ def main() -> None:
     assert red is not None
     ev = evaluate(LearnerPolicy(red), make_policy("greedy"), run.scenario, **EVALUATION)
     baseline = greedy_baseline(run.scenario)
-    rows = read_metrics(out / "metrics.csv")
+    rows = read_metrics(out / run_folder.METRICS)
     name = run.name
     title = f"{args.algorithm.upper()} red vs greedy blue, 5 vs 5"
     reward_figure(rows, args.figures / f"{name}-reward.png", title=title)

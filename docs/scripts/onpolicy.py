@@ -31,7 +31,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from agents import checkpoint  # noqa: E402
+from agents import checkpoint, run_folder  # noqa: E402
 from agents.evaluate import LearnerPolicy, evaluate  # noqa: E402
 from agents.run_config import RunConfig, preset  # noqa: E402
 from agents.teams import load_frozen, team_spec  # noqa: E402
@@ -109,7 +109,7 @@ def train(
 
 
 def checkpoints(run_dir: Path) -> list[Path]:
-    return sorted((run_dir / "checkpoints").glob("ckpt-*.pt"))
+    return list(run_folder.by_episode(run_dir).values())
 
 
 def team_policy(path: Path, team: str = "red") -> tuple[LearnerPolicy, RunConfig, dict[str, Any]]:
@@ -297,7 +297,9 @@ def league_table(run_dir: Path) -> str:
     members that left."""
     from agents.league import League
 
-    ckpt = sorted((run_dir / "checkpoints").glob("ckpt-*.pt"))[-1]
+    ckpt = run_folder.latest(run_dir)
+    if ckpt is None:
+        raise SystemExit(f"{run_dir} holds no checkpoint")
     payload = checkpoint.load(ckpt)
     run = RunConfig.model_validate_json(payload["run_config"])
     if run.league is None:

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from agents import run_folder
+
 ROOT = Path(__file__).resolve().parents[2]
 SWARM = Path(sys.executable).parent / "swarm"
 SETUPS = ("paper-maddpg", "paper-masac", "masac-vs-maddpg", "maddpg-vs-masac")
@@ -51,7 +53,7 @@ def setup_config(setup: str, episodes: int, seed: int) -> dict[str, Any]:
 
 def finished(folder: Path, episodes: int) -> bool:
     """The run in ``folder`` reached ``episodes`` (a crashed run may leave a short summary)."""
-    summary = folder / "summary.json"
+    summary = folder / run_folder.SUMMARY
     if not summary.is_file():
         return False
     s = json.loads(summary.read_text())
@@ -69,7 +71,7 @@ def train(args: argparse.Namespace) -> int:
             cfg = args.out / f"{setup}-s{seed}.json"
             cfg.write_text(json.dumps(setup_config(setup, args.episodes, seed), indent=2))
             cmd = [str(SWARM), "train", "--config", str(cfg), "--out", str(folder), "--quiet"]
-            if folder.is_dir() and any(folder.glob("checkpoints/ckpt-*.pt")):
+            if run_folder.latest(folder) is not None:
                 cmd.append("--resume")
             print(" ".join(cmd), flush=True)
             done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
@@ -86,7 +88,7 @@ def _curves(folders: list[Path], column: str, window: int) -> tuple[np.ndarray, 
 
     series = []
     for folder in folders:
-        rows = read_metrics(folder / "metrics.csv")
+        rows = read_metrics(folder / run_folder.METRICS)
         values = [r[column] for r in rows]
         series.append(smooth(values, window) if column.endswith("return") else np.asarray(values))
     n = min(len(s) for s in series)
@@ -107,10 +109,12 @@ def figures(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     written = []
     for setup in SETUPS:
-        folders = sorted(f for f in args.runs.glob(f"{setup}-s*") if (f / "metrics.csv").is_file())
+        folders = sorted(
+            f for f in args.runs.glob(f"{setup}-s*") if (f / run_folder.METRICS).is_file()
+        )
         if not folders:
             continue
-        cfg = json.loads((folders[0] / "config.json").read_text())
+        cfg = json.loads((folders[0] / run_folder.CONFIG).read_text())
         window = int(cfg.get("metrics_window", 100))
         red, blue = cfg["red"]["kind"].upper(), cfg["blue"]["kind"].upper()
         title = f"{setup}: red {red} vs blue {blue}"

@@ -43,15 +43,15 @@ from typing import Any
 
 import numpy as np
 
+from agents import run_folder
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTED = ("random", "greedy", "tactical")
 
 
 def checkpoints(folder: Path) -> dict[int, Path]:
     """The run's checkpoints by the episode they were saved at."""
-    from services.policies import checkpoint_episode
-
-    return {checkpoint_episode(p): p for p in sorted((folder / "checkpoints").glob("ckpt-*.pt"))}
+    return run_folder.by_episode(folder)
 
 
 def collect_policies(
@@ -66,11 +66,11 @@ def collect_policies(
     entries: list[dict[str, Any]] = []
     found = []
     for folder in sorted(runs.iterdir()):
-        summary = folder / "summary.json"
+        summary = folder / run_folder.SUMMARY
         ckpts = checkpoints(folder) if folder.is_dir() else {}
         if not summary.is_file() or not ckpts:
             continue
-        cfg = json.loads((folder / "config.json").read_text())
+        cfg = json.loads((folder / run_folder.CONFIG).read_text())
         s = json.loads(summary.read_text())
         found.append(
             {

@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                     (pid,) = coordinator.shard_pids()
                     size = ray.get(coordinator.shards[0].stats.remote())["size"]
                     readings.append({"t": time.monotonic(), "size": size, "rss": rss_bytes(pid)})
-                except Exception as exc:  # a reading lost while the run ends: say so, go on
+                except Exception as exc:  # noqa: BLE001 - a reading lost as the run ends
                     print(f"reading skipped: {exc!r}", file=sys.stderr)
             if time.monotonic() > deadline:
                 coordinator.stop(f"time limit of {args.minutes} min")
