@@ -154,6 +154,16 @@ class ValueNet(nn.Module):
     def value(self, x: Tensor) -> Tensor:
         return self.returns.denormalize(self.forward(x).unsqueeze(-1)).squeeze(-1)
 
+    def team_values(self, obs: Tensor, state: Tensor, mode: ValueInput) -> Tensor:
+        """Values (n, B) in reward units of the team's observations (n, B, O) and the global
+        state (B, S): ``value`` on ``value_inputs``, with the set encoder's state pooled once
+        per battle rather than once per UAV."""
+        if isinstance(self.body, StateSlotNet) and mode == "state":
+            y = self.body.forward_split(obs, state)  # self.norm is the identity: see __init__
+        else:
+            y = self.forward(value_inputs(obs, state, mode)).unsqueeze(-1)
+        return self.returns.denormalize(y).squeeze(-1)
+
     def update_inputs(self, x: Tensor) -> None:
         """Merge the value inputs (..., D) into the input statistics."""
         _update_inputs(self, x)
@@ -246,7 +256,7 @@ class PPOLearner(TeamLearner):
         with torch.no_grad():
             head = self.actor(x)
             raw, logp = dist.sample(head, self.actor.log_std, rng)
-            v = self.critic.value(value_inputs(x, self._tensor(state), self.value_input))
+            v = self.critic.team_values(x, self._tensor(state), self.value_input)
         return ActStep(
             actions=dist.env_actions(raw).transpose(0, 1).cpu().numpy(),
             raw=raw.transpose(0, 1).cpu().numpy(),
@@ -257,10 +267,9 @@ class PPOLearner(TeamLearner):
     def values(self, obs: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Value estimates (B, n) in reward units."""
         with torch.no_grad():
-            x = value_inputs(
-                self._tensor(obs.swapaxes(0, 1)), self._tensor(state), self.value_input
-            )
-            return self.critic.value(x).transpose(0, 1).cpu().numpy()
+            x = self._tensor(obs.swapaxes(0, 1))
+            v = self.critic.team_values(x, self._tensor(state), self.value_input)
+            return v.transpose(0, 1).cpu().numpy()
 
     # -- learning -------------------------------------------------------------------------
     def learning_rates(self) -> tuple[float, float]:

@@ -246,25 +246,34 @@ class StateSlotNet(_Headed):
         self.foes = SetPool(self.row, width, activation, device)
         self.state_dim = spec.state_dim
 
-    def _parts(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        state, obs = x[..., : self.state_dim], x[..., self.state_dim :]
-        rows = state[..., :-1].reshape(*x.shape[:-1], self.n_uavs, self.row)
-        return rows[..., self.own_rows, :], rows[..., self.foe_rows, :], state[..., -1:], obs
+    def _rows(self, state: Tensor) -> tuple[Tensor, Tensor]:
+        rows = state[..., :-1].reshape(*state.shape[:-1], self.n_uavs, self.row)
+        return rows[..., self.own_rows, :], rows[..., self.foe_rows, :]
 
-    def encode(self, x: Tensor) -> Tensor:
-        team, foes, time_left, obs = self._parts(x)
+    def pool_state(self, state: Tensor) -> Tensor:
+        """The state's part of the encoding (..., 4 width + 1): both sides' rows pooled, and
+        the time left."""
+        team, foes = self._rows(state)
         return torch.cat(
-            [
-                self.encoder(obs),
-                self.team(team, team[..., 0] > 0),
-                self.foes(foes, foes[..., 0] > 0),
-                time_left,
-            ],
+            [self.team(team, team[..., 0] > 0), self.foes(foes, foes[..., 0] > 0), state[..., -1:]],
             dim=-1,
         )
 
+    def encode(self, x: Tensor) -> Tensor:
+        state, obs = x[..., : self.state_dim], x[..., self.state_dim :]
+        return torch.cat([self.encoder(obs), self.pool_state(state)], dim=-1)
+
+    def forward_split(self, obs: Tensor, state: Tensor) -> Tensor:
+        """``forward`` on the team's observations (n, B, O) and one state per battle (B, S),
+        without repeating the state per UAV: the state's rows are pooled once per battle,
+        where ``forward`` on the concatenated inputs pools them once per UAV (the same
+        values: tested)."""
+        pooled = self.pool_state(state).unsqueeze(0).expand(obs.shape[0], -1, -1)
+        return self.head(torch.cat([self.encoder(obs), pooled], dim=-1))
+
     def update(self, x: Tensor) -> None:
-        team, foes, _, obs = self._parts(x.reshape(-1, x.shape[-1]))
-        self.encoder.update(obs)
+        x = x.reshape(-1, x.shape[-1])
+        team, foes = self._rows(x[:, : self.state_dim])
+        self.encoder.update(x[:, self.state_dim :])
         self.team.update(team, team[..., 0] > 0)
         self.foes.update(foes, foes[..., 0] > 0)

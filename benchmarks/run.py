@@ -26,6 +26,7 @@ BENCHMARKS = {
     "crossplay": "benchmarks.bench_crossplay",
     "rollout": "benchmarks.bench_rollout",
     "onpolicy": "benchmarks.bench_onpolicy",
+    "ppo": "benchmarks.bench_ppo",
     "league": "benchmarks.bench_league",
 }
 

@@ -155,3 +155,18 @@ def test_scale_report() -> None:
     (ratio,) = report["ratios"]
     assert (ratio["value"] is None) == ("vmas_64v64" not in ids)
     assert "core 64v64 k=8" in bench_scale.format_report(report)
+
+
+def test_ppo_update_report() -> None:
+    from benchmarks import bench_ppo
+
+    report = bench_ppo.run(seconds=0.0, battles=8)
+    assert [r["network"] for r in report["rows"]] == list(bench_ppo.NETWORKS)
+    for r in report["rows"]:
+        assert r["update_s"] > 0 and r["explore_ms"] > 0
+        assert r["learner_bound_steps_per_s"] == pytest.approx(8 * 32 / r["update_s"])
+    assert report["config"] == {"battles": 8, "segment_steps": 32, "seconds": 0.0}
+    assert report["value_per_uav_vs_per_battle"] > 0
+    json.dumps(report)
+    text = bench_ppo.format_report(report)
+    assert all(name in text for name in bench_ppo.NETWORKS) and "per UAV / per battle" in text

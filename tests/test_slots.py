@@ -69,6 +69,36 @@ def test_a_team_trained_at_5v5_acts_at_20v20_and_64v64_with_the_same_weights():
         assert step.actions.shape == (3, cfg.n_red, 3) and np.isfinite(step.value).all()
 
 
+@pytest.mark.parametrize("network", ["slots", "mlp"])
+@pytest.mark.parametrize("value_input", ["state", "team_obs", "own_obs"])  # own_obs: IPPO
+def test_values_pooled_once_per_battle_are_the_values_of_the_concatenated_inputs(
+    network, value_input
+):
+    """Acting pools the global state's rows once per battle (``ValueNet.team_values``); the
+    update reads each UAV's concatenated [state, observation]: the two must agree."""
+    from agents.ppo import value_inputs
+
+    cfg = ScenarioConfig()
+    args = dict(network=network, hidden=(32,), slot_width=8)
+    if value_input == "own_obs":
+        config = IPPOConfig(**args)
+    else:
+        config = MAPPOConfig(**args, value_input=value_input)
+    team = learner(cfg, config, seed=4)
+    s = core.reset(cfg, np.random.default_rng(1), 6)
+    for _ in range(20):  # a state where the UAVs have moved, some slots empty
+        s, _ = core.step(s, np.random.default_rng(2).uniform(-1, 1, (6, 10, 3)), cfg)
+    obs = torch.as_tensor(core.observations(s, cfg)[:, :5]).transpose(0, 1)
+    state = torch.as_tensor(core.global_states(s, cfg))
+    team.critic.update_inputs(value_inputs(obs, state, value_input))  # statistics not at 0/1
+    team.critic.returns.update(torch.randn(64, 1) * 3 + 1)
+    with torch.no_grad():
+        split = team.critic.team_values(obs, state, value_input)
+        whole = team.critic.value(value_inputs(obs, state, value_input))
+    assert split.shape == (5, 6)
+    torch.testing.assert_close(split, whole)
+
+
 def observation_pair():
     """A 5 vs 5 battle's observations with index-order slots, all enemies seen."""
     cfg = ScenarioConfig(radar_range=3000.0, attack_range=350.0, comm_range=3000.0)
