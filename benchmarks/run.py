@@ -27,6 +27,7 @@ BENCHMARKS = {
     "rollout": "benchmarks.bench_rollout",
     "onpolicy": "benchmarks.bench_onpolicy",
     "ppo": "benchmarks.bench_ppo",
+    "types": "benchmarks.bench_types_cost",
     "league": "benchmarks.bench_league",
 }
 

@@ -170,3 +170,20 @@ def test_ppo_update_report() -> None:
     json.dumps(report)
     text = bench_ppo.format_report(report)
     assert all(name in text for name in bench_ppo.NETWORKS) and "per UAV / per battle" in text
+
+
+def test_types_cost_report() -> None:
+    import subprocess
+
+    from benchmarks import bench_types_cost as bt
+
+    known = subprocess.run(["git", "-C", str(bt.ROOT), "cat-file", "-e", f"{bt.TYPES}^{{commit}}"])
+    if known.returncode != 0:
+        pytest.skip(f"a clone without commit {bt.TYPES} (shallow?): nothing to compare against")
+    report = bt.run(seconds=0.05, warmup=0.0, batch=8, repeats=1)
+    assert set(report["agent_steps_per_s"]) == {"before", "types", "now"}
+    assert all(v > 0 for v in report["agent_steps_per_s"].values())
+    rates = report["agent_steps_per_s"]
+    assert report["types_vs_before"] == pytest.approx(rates["types"] / rates["before"])
+    json.dumps(report)
+    assert "types / before" in bt.format_report(report)
