@@ -69,6 +69,10 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
         assert row["result"]["as_blue"] is not None  # both sides
         assert row["rung_against_itself"]["total"]["episodes"] == 40
         assert row["wall_s"] > 0 and row["env_steps"] > 0
+    # The preset's set encoder plays a battle of other sizes than it trained at.
+    (other,) = onpolicy.evaluate_run(folder, 4, 1, ("greedy",), {"n_red": 3, "n_blue": 3})
+    assert other["scenario"] == {"n_red": 3, "n_blue": 3} and "scenario" not in rows[0]
+    assert other["result"]["total"]["episodes"] == 8
     text = onpolicy.table(rows + rows[:1])  # a repeated evaluation is one row
     body = text.splitlines()[2:]
     assert len(body) == 2 and all(line.startswith("| mappo-vs-greedy-s3 | 3 |") for line in body)

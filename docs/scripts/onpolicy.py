@@ -112,11 +112,18 @@ def checkpoints(run_dir: Path) -> list[Path]:
     return list(run_folder.by_episode(run_dir).values())
 
 
-def team_policy(path: Path, team: str = "red") -> tuple[LearnerPolicy, RunConfig, dict[str, Any]]:
+def team_policy(
+    path: Path, team: str = "red", scenario: dict[str, Any] | None = None
+) -> tuple[LearnerPolicy, RunConfig, dict[str, Any]]:
+    """The checkpoint's ``team`` as a greedy policy, and its run; ``scenario`` overrides
+    fields of the run's scenario (another team size: a set-encoder team only, agents.teams)."""
     from agents.run_config import FrozenTeam
 
     payload = checkpoint.load(path)
     run = RunConfig.model_validate_json(payload["run_config"])
+    if scenario:
+        battle = run.scenario.model_validate({**run.scenario.model_dump(), **scenario})
+        run = run.model_copy(update={"scenario": battle})
     learner = load_frozen(
         FrozenTeam(checkpoint=str(path), team=team),  # type: ignore[arg-type]
         team_spec(run.scenario, team),
@@ -130,11 +137,18 @@ def team_policy(path: Path, team: str = "red") -> tuple[LearnerPolicy, RunConfig
     return LearnerPolicy(learner), run, meta
 
 
-def evaluate_run(run_dir: Path, battles: int, seeds: int, rungs: tuple[str, ...]) -> Iterator[dict]:
+def evaluate_run(
+    run_dir: Path,
+    battles: int,
+    seeds: int,
+    rungs: tuple[str, ...],
+    scenario: dict[str, Any] | None = None,
+) -> Iterator[dict]:
     """The run's final red team against each rung on held-out battles, both sides
-    (``run_dir`` may also name one checkpoint of a run)."""
+    (``run_dir`` may also name one checkpoint of a run), in the run's scenario with the
+    fields ``scenario`` overrides."""
     path = run_dir if run_dir.is_file() else checkpoints(run_dir)[-1]
-    policy, run, meta = team_policy(path)
+    policy, run, meta = team_policy(path, scenario=scenario)
     eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
     per_seed = max(1, battles // seeds)
     for rung in rungs:
@@ -147,6 +161,7 @@ def evaluate_run(run_dir: Path, battles: int, seeds: int, rungs: tuple[str, ...]
             "opponent": rung,
             "seed": run.seed,
             "eval_seeds": list(eval_seeds),
+            **({"scenario": scenario} if scenario else {}),
             **meta,
             "result": ev.as_dict(),
             "rung_against_itself": base.as_dict(),
@@ -364,6 +379,13 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
     e.add_argument("--rungs", nargs="+", default=list(RUNGS), choices=RUNGS)
     e.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
+    e.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="play another battle than the run's (e.g. n_red=20 n_blue=20 obs_k=8; JSON values)",
+    )
     c = sub.add_parser("curve", help="every checkpoint against greedy, with its wall time")
     c.add_argument("runs", type=Path, nargs="+")
     c.add_argument("--battles", type=int, default=200, help="battles per side")
@@ -394,8 +416,10 @@ def main(argv: list[str] | None = None) -> int:
                 fields=fields,
             )
     elif args.what == "evaluate":
+        battle = {k: _value(v) for k, v in (item.split("=", 1) for item in args.scenario)}
         for run_dir in args.runs:
-            _append(args.jsonl, evaluate_run(run_dir, args.battles, args.seeds, tuple(args.rungs)))
+            rows = evaluate_run(run_dir, args.battles, args.seeds, tuple(args.rungs), battle)
+            _append(args.jsonl, rows)
     elif args.what == "curve":
         for run_dir in args.runs:
             _append(args.jsonl, curve_points(run_dir, args.battles))
