@@ -7,8 +7,10 @@ STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 BROWSER_STAMP := $(VENV)/.installed-browser
 PYTEST_ARGS ?=
-# Two lanes, one per core (tests/conftest.py); TEST_WORKERS=0 runs the suite in one process.
-TEST_WORKERS ?= 2
+# One process by default. TEST_WORKERS=2 runs two lanes, one per core (tests/conftest.py):
+# 29-31 minutes instead of 45 on two cores, but the Ray tests then share one core and
+# test_an_on_policy_run_consumes_each_segment_once[2] once saw a stale segment.
+TEST_WORKERS ?= 0
 
 .PHONY: install install-bench install-browser run serve test lint bench replay clean
 
