@@ -132,6 +132,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
             name=row["name"],
             state=row["state"],
             reason=row["reason"],
+            detail=row.get("detail"),
             submission_id=row["submission_id"],
             config=row["config"],
             progress=Progress.model_validate(

@@ -476,6 +476,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="UAV swarm confrontation: scripted battles, replays and training.",
         epilog=f"Run '{PROG} <command> --help' for a command's options.",
     )
+    parser.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        help="what to log to stderr (default: SWARM_LOG_LEVEL, else info)",
+    )
+    parser.add_argument(
+        "--log-format",
+        choices=("text", "json"),
+        help="log lines as text or one JSON object each (default: SWARM_LOG_FORMAT, else text)",
+    )
     subs = parser.add_subparsers(dest="command", metavar="<command>", title="commands")
     for cmd in COMMANDS.values():
         sub = subs.add_parser(
@@ -487,6 +497,23 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_arguments(sub)
         sub.set_defaults(_run=cmd.run, _parser=sub)
     return parser
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    """Logging from the flags, else ``SWARM_LOG_*`` (a bad environment value: exit 2)."""
+    from pydantic import ValidationError
+
+    from services.logs import LogSettings, configure
+
+    given = {
+        k: v for k, v in (("level", args.log_level), ("format", args.log_format)) if v is not None
+    }
+    try:
+        settings = LogSettings(**given)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        raise UsageError(f"SWARM_LOG_{str(err['loc'][0]).upper()}", _error_text(err)) from None
+    configure(settings)
 
 
 def _exit_code(exc: SystemExit) -> int:
@@ -507,6 +534,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     sub: argparse.ArgumentParser = args._parser
     try:
+        _configure_logging(args)
         return int(args._run(args))
     except UsageError as exc:
         sub.print_usage(sys.stderr)

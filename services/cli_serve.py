@@ -69,8 +69,9 @@ def serve(args: argparse.Namespace) -> int:
         app = create_app(settings)
     except ValueError as exc:
         raise UsageError("--host", str(exc)) from None
+    # log_config=None: uvicorn's loggers go through the handler `swarm` installed (services.logs).
     config = uvicorn.Config(
-        app, host=settings.host, port=settings.port, log_level="warning", access_log=False
+        app, host=settings.host, port=settings.port, log_config=None, access_log=False
     )
     server = uvicorn.Server(config)
     if args.demo:

@@ -43,6 +43,7 @@ from agents.teams import check_league_run
 from envs.config import ScenarioConfig
 from services.coordinator import THROUGHPUT_COLUMNS, cpus_needed, placeable_workers
 from services.crossplay import CrossplayCreate
+from services.logs import run_extra
 from services.policies import CheckpointPolicySpec, EvaluationCreate
 from services.ray_runtime import NAMESPACE
 from services.run_host import TERMINAL as HOST_TERMINAL
@@ -211,8 +212,12 @@ class RunManager:
             try:
                 ray.get([h.suspend.remote() for h in hosts.values()], timeout=30)
                 ray.get([h.wait.remote(timeout) for h in hosts.values()], timeout=timeout + 30)
-            except ray.exceptions.RayError:
-                pass
+            except ray.exceptions.RayError as exc:  # what it left is resumed from its checkpoint
+                logger.warning(
+                    "shutdown: not every run confirmed its final checkpoint (%s: %s)",
+                    type(exc).__name__,
+                    exc,
+                )
             for run_id in hosts:
                 self._poll_run(run_id, final=True)
         self.started = False
@@ -481,6 +486,15 @@ class RunManager:
         with self._lock:
             self.hosts[run_id] = host
             self.needs[run_id] = cpus_needed(run)
+        logger.info(
+            "run %s (%s) %s: host %s, %g Ray CPUs",
+            run_id,
+            run.name,
+            "resumed" if resume else "admitted",
+            self._host_name(run_id, generation),
+            cpus_needed(run),
+            extra=run_extra(run_id),
+        )
         row = self.get(run_id)
         fields: dict[str, Any] = {"state": "running", "reason": None}
         if row["started_at"] is None:
@@ -501,7 +515,11 @@ class RunManager:
             out = ray.get(host.poll.remote(row["host_cursor"]), timeout=30)
         except ray.exceptions.GetTimeoutError:
             if run_id not in self.poll_errors:
-                logger.warning("run %s: its host did not answer a poll within 30 s", run_id)
+                logger.warning(
+                    "run %s: its host did not answer a poll within 30 s",
+                    run_id,
+                    extra=run_extra(run_id),
+                )
             self.poll_errors[run_id] = "its host did not answer within 30 s"
             return
         except ray.exceptions.RayError as exc:
@@ -537,7 +555,7 @@ class RunManager:
                 self._resume(self.get(run_id), RunConfig.model_validate(row["config"]))
                 return
             self._drop_host(run_id, kill=True)
-            self._finish(run_id, state, out["reason"])
+            self._finish(run_id, state, out["reason"], out.get("detail"))
 
     def _drop_host(self, run_id: str, kill: bool = False) -> None:
         import ray
@@ -552,9 +570,22 @@ class RunManager:
             except Exception:  # noqa: BLE001 - already gone
                 pass
 
-    def _finish(self, run_id: str, state: str, reason: str | None) -> None:
-        self.store.update_run(run_id, state=state, reason=reason, ended_at=time.time())
-        self._add_item(run_id, "state", {"state": state, "reason": reason})
+    def _finish(
+        self, run_id: str, state: str, reason: str | None, detail: str | None = None
+    ) -> None:
+        """Record the run's end; a failure's traceback (``detail``) goes to the store, the
+        run's events and the log."""
+        if state == "failed":
+            tail = f"\n{detail}" if detail else ""
+            logger.error("run %s failed: %s%s", run_id, reason, tail, extra=run_extra(run_id))
+        else:
+            tail = f": {reason}" if reason else ""
+            logger.info("run %s %s%s", run_id, state, tail, extra=run_extra(run_id))
+        self.store.update_run(
+            run_id, state=state, reason=reason, detail=detail, ended_at=time.time()
+        )
+        event = {"state": state, "reason": reason, **({"detail": detail} if detail else {})}
+        self._add_item(run_id, "state", event)
 
     # -- items and views ----------------------------------------------------------------------
     def _add_item(self, run_id: str, kind: str, payload: dict[str, Any]) -> None:
@@ -566,6 +597,8 @@ class RunManager:
             view.add(seq, kind, data)
 
     def _add_log(self, run_id: str, text: str) -> None:
+        """A line in the run's events (restarts, scaling, stops), and in the server's log."""
+        logger.info("run %s: %s", run_id, text, extra=run_extra(run_id))
         self._add_item(run_id, "log", {"text": text})
 
     def _view(self, run_id: str) -> RunView:

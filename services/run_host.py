@@ -16,13 +16,15 @@ plane pulls with :meth:`RunHost.poll`::
 dropped here, so a host's memory does not grow with a long run.  Host states:
 ``starting``, ``running``, then ``succeeded`` (episode budget reached), ``stopped`` (asked
 to), ``suspended`` (the control plane shut down and asked for a final checkpoint: resumed
-when it comes back) or ``failed`` (with the reason).
+when it comes back) or ``failed`` (with the reason, and the traceback as ``detail`` when an
+exception ended it).
 
 Like the other actors this is a plain class; ``services.manager`` wraps it with ``ray.remote``.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 import traceback
@@ -31,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from agents.run_config import RunConfig
+
+logger = logging.getLogger(__name__)
 
 TERMINAL = ("succeeded", "stopped", "failed", "suspended")
 
@@ -45,6 +49,7 @@ class RunHost:
         self.resume = resume
         self.state = "starting"
         self.reason: str | None = None
+        self.detail: str | None = None  # the traceback of an exception that ended the run
         self.resumed_at = 0  # episodes restored from a checkpoint
         self._feed: list[tuple[int, str, dict[str, Any]]] = []
         self._seq = 0
@@ -86,11 +91,12 @@ class RunHost:
                     self.state, self.reason = "failed", result.stopped_reason
                 else:
                     self.state = "succeeded"
-        except Exception as exc:  # noqa: BLE001 - whatever ends the run is its reason
+        except Exception as exc:
             with self._lock:
                 self.state = "failed"
                 self.reason = f"{type(exc).__name__}: {exc}"
-                self._detail = traceback.format_exc()
+                self.detail = traceback.format_exc()
+            logger.exception("run %s failed", self.run.name)
         finally:
             self._collect()
 
@@ -105,6 +111,7 @@ class RunHost:
             return {
                 "state": self.state,
                 "reason": self.reason,
+                "detail": self.detail,
                 "items": items,
                 "done": done,  # terminal and nothing left to send
                 "status": self._status(),

@@ -74,6 +74,9 @@ class RunPublic(BaseModel):
     name: str
     state: RunState
     reason: str | None = None
+    detail: str | None = Field(
+        None, description="The traceback of a run that failed with an exception"
+    )
     submission_id: str | None = None
     config: RunConfig
     progress: Progress

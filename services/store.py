@@ -5,28 +5,33 @@
 
 Tables (``SCHEMA``):
 
-* ``runs``: one row per submitted run: its config (the RunConfig JSON), state and reason,
-  progress (the latest status the run's host reported), timestamps, the host's feed cursor
-  (the last host item stored, so a reattached host resends nothing twice) and the host's
-  generation (how many hosts the run has had: a resume after the control plane restarts
-  starts a new one).
+* ``runs``: one row per submitted run: its config (the RunConfig JSON), state and reason
+  (with ``detail``, the traceback of a run that failed with an exception), progress (the
+  latest status the run's host reported), timestamps, the host's feed cursor (the last host
+  item stored, so a reattached host resends nothing twice) and the host's generation (how
+  many hosts the run has had: a resume after the control plane restarts starts a new one).
 * ``items``: the run's metric history, one row per item in arrival order (``seq`` numbers
   them per run; Server-Sent Event ids are these numbers): episodes, throughput rows, logs.
 * ``evaluations`` and ``crossplays``: requests (head-to-head evaluations, cross-play tables)
   and their results, in tables of the same shape (``JOBS``).
 
-Every write is one transaction, so a crash never leaves a run half-updated; WAL lets the
-HTTP handlers read while the poller writes.  Only ``sqlite:///`` URLs are understood.
+A database written before a column existed gains it when it is opened (``MIGRATIONS``: only
+columns are ever added, so no stored run is lost).  Every write is one transaction, so a
+crash never leaves a run half-updated; WAL lets the HTTP handlers read while the poller
+writes.  Only ``sqlite:///`` URLs are understood.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import threading
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
+
+logger = logging.getLogger(__name__)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -35,6 +40,7 @@ CREATE TABLE IF NOT EXISTS runs (
     name TEXT NOT NULL,
     state TEXT NOT NULL,
     reason TEXT,
+    detail TEXT,
     config TEXT NOT NULL,
     out_dir TEXT NOT NULL,
     progress TEXT NOT NULL DEFAULT '{}',
@@ -68,12 +74,16 @@ CREATE TABLE IF NOT EXISTS {table} (
 );
 """
 
+# Columns added after the first release: (table, column, its SQL type), added where missing.
+MIGRATIONS = (("runs", "detail", "TEXT"),)
+
 RUN_COLUMNS = (
     "id",
     "submission_id",
     "name",
     "state",
     "reason",
+    "detail",
     "config",
     "out_dir",
     "progress",
@@ -110,6 +120,15 @@ class Store:
             self._db.executescript(SCHEMA)
             for table in JOBS:
                 self._db.executescript(JOB_SCHEMA.format(table=table))
+            self._migrate()
+
+    def _migrate(self) -> None:
+        """Add the ``MIGRATIONS`` columns an older database lacks (the caller holds the lock)."""
+        for table, column, sql_type in MIGRATIONS:
+            have = {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
+            if column not in have:
+                self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {sql_type}")
+                logger.info("database %s: added column %s.%s", self.path, table, column)
 
     @property
     def journal_mode(self) -> str:

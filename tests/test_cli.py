@@ -277,3 +277,40 @@ def test_real_ladder(tmp_path, capsys) -> None:
     assert "result: " in capsys.readouterr().out
     out = _battle(capsys, "--episodes", "4", "--seed", "1", *SMALL)
     assert out["red"]["wins"] + out["red"]["draws"] + out["red"]["losses"] == 4
+
+
+def test_logging_is_configured_once_from_flags_or_the_environment(monkeypatch, capsys) -> None:
+    import logging
+
+    from services import logs
+
+    battle = ["battle", "--red", "greedy", "--blue", "greedy", "--episodes", "1"]
+    try:
+        assert cli.main(["--log-format", "json", "--log-level", "debug", *battle]) == 0
+        capsys.readouterr()
+        root = logging.getLogger()
+        mine = [h for h in root.handlers if getattr(h, "_swarm", False)]
+        assert len(mine) == 1 and root.level == logging.DEBUG
+        logging.getLogger("services.manager").info("run %s: hi", "r1", extra=logs.run_extra("r1"))
+        line = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
+        assert line["run_id"] == "r1" and line["message"] == "run r1: hi"
+        assert line["level"] == "info" and line["logger"] == "services.manager"
+
+        monkeypatch.setenv("SWARM_LOG_FORMAT", "text")
+        monkeypatch.setenv("SWARM_LOG_LEVEL", "warning")
+        assert cli.main(battle) == 0  # configured again: still one handler, now text
+        capsys.readouterr()
+        assert len([h for h in root.handlers if getattr(h, "_swarm", False)]) == 1
+        logging.getLogger("services.x").info("hidden")
+        logging.getLogger("services.x").warning("shown")
+        err = capsys.readouterr().err
+        assert "hidden" not in err and "WARNING services.x: shown" in err
+
+        monkeypatch.setenv("SWARM_LOG_LEVEL", "loud")
+        assert cli.main(battle) == 2
+        err = capsys.readouterr().err
+        assert "SWARM_LOG_LEVEL" in err and "debug" in err and "error" in err
+        assert cli.main(["--log-level", "loud", *battle]) == 2
+        assert "--log-level" in capsys.readouterr().err
+    finally:
+        logs.configure(logs.LogSettings(level="warning"))

@@ -7,6 +7,7 @@ the path checks; evaluations; Prometheus; the CLI client; and a restart that los
 from __future__ import annotations
 
 import json
+import shutil
 import sqlite3
 import time
 
@@ -23,7 +24,9 @@ TOKEN = "test-token-123"
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("cp") / "runs", token=TOKEN).start()
+    # The server logs JSON lines (SWARM_LOG_FORMAT), read back by the failed-run test.
+    data_dir = tmp_path_factory.mktemp("cp") / "runs"
+    srv = Server(data_dir, token=TOKEN, env={"SWARM_LOG_FORMAT": "json"}).start()
     try:
         yield srv
     finally:
@@ -401,6 +404,30 @@ def test_restart_loses_nothing(server, trained, tmp_path):
     logs = log_texts(server, across["id"])
     assert any("resumed from the checkpoint" in t for t in logs), logs
     assert swarm(["watch", across["id"], "--server", server.url]) == 0
+
+
+def test_a_failed_run_shows_its_traceback_over_http_and_events(server):
+    # The run folder becomes a file while the run trains: its files cannot be written.
+    run = server.submit(small_run(name="breaks", episodes=100_000, checkpoint_every=40))
+    server.wait_for(run["id"], lambda r: r["progress"]["episodes"] >= 5)
+    out_dir = server.data_dir / run["id"]
+    shutil.rmtree(out_dir)
+    out_dir.write_text("not a folder")
+    failed = server.wait_for(run["id"], lambda r: r["state"] != "running", timeout=300)
+    assert failed["state"] == "failed", failed
+    assert failed["reason"] and failed["reason"].split(":")[0].endswith("Error"), failed
+    detail = failed["detail"]
+    assert detail.startswith("Traceback (most recent call last)") and str(out_dir) in detail
+    events = sse_events(f"{server.url}/runs/{run['id']}/events")
+    ends = [d for _, kind, d in events if kind == "state" and d["state"] == "failed"]
+    assert len(ends) == 1 and ends[0]["detail"] == detail and ends[0]["reason"] == failed["reason"]
+    listed = {r["id"]: r for r in server.get("/runs").json()["data"]}
+    assert listed[run["id"]]["detail"] == detail
+    # The control plane's log: one JSON object per line, this run's failure with its id.
+    lines = [json.loads(x) for x in server.log.read_text().splitlines() if x.startswith("{")]
+    logged = [x for x in lines if x.get("run_id") == run["id"] and x["level"] == "error"]
+    assert logged and "Traceback" in logged[0]["message"], lines[-5:]
+    assert any(x.get("run_id") == run["id"] and "admitted" in x["message"] for x in lines)
 
 
 def test_presets_and_an_on_policy_run_through_the_api(server):

@@ -72,6 +72,36 @@ def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
     assert again.runs(states=["running"])[1] == 1 and again.last_seq("abc") == 2
 
 
+def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, caplog):
+    # The runs table as it was before the ``detail`` column (a failed run's traceback).
+    path = tmp_path / "swarm.db"
+    old = sqlite3.connect(path)
+    old.executescript(
+        """
+        CREATE TABLE runs (
+            id TEXT PRIMARY KEY, submission_id TEXT UNIQUE, name TEXT NOT NULL,
+            state TEXT NOT NULL, reason TEXT, config TEXT NOT NULL, out_dir TEXT NOT NULL,
+            progress TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL, started_at REAL,
+            ended_at REAL, host_cursor INTEGER NOT NULL DEFAULT 0,
+            generation INTEGER NOT NULL DEFAULT 0
+        );
+        INSERT INTO runs (id, name, state, reason, config, out_dir, created_at)
+        VALUES ('old1', 'n', 'failed', 'ValueError: x', '{"episodes": 3}', '/tmp/old1', 1.0);
+        """
+    )
+    old.close()
+    with caplog.at_level("INFO", logger="services.store"):
+        store = Store(f"sqlite:///{path}")
+    assert "added column runs.detail" in caplog.text
+    row = store.run("old1")
+    assert row["state"] == "failed" and row["reason"] == "ValueError: x" and row["detail"] is None
+    store.update_run("old1", detail="Traceback (most recent call last): ...")
+    store.close()
+    again = Store(f"sqlite:///{path}")  # opening it again changes nothing
+    assert again.run("old1")["detail"].startswith("Traceback")
+    assert again.runs()[1] == 1
+
+
 def test_run_view_columns_and_window_mean_rewards():
     view = RunView(window=2)
     recent = {t: deque(maxlen=2) for t in ("red", "blue")}
