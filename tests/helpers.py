@@ -1,4 +1,5 @@
-"""Hand-built battle states for tests, and the docs scripts as modules."""
+"""Hand-built battle states for tests, the small run the pipeline tests share, and the docs
+scripts as modules."""
 
 from __future__ import annotations
 
@@ -9,12 +10,45 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
+from agents.config import MADDPGConfig, MASACConfig
+from agents.run_config import MADDPGTeam, MASACTeam, RunConfig
 from envs import core
 from envs.config import ScenarioConfig
 from envs.state import BattleState
+
+# The small, quick run of the trainer, Ray-pipeline and control-plane tests: 2 vs 2 on
+# 30-step battles, MASAC red against MADDPG blue with 16x16 networks, so that the
+# plumbing, not the learning, takes the time.
+SMALL_SCENARIO = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
+SMALL_LEARNER: dict[str, Any] = dict(
+    hidden=(16, 16), batch_size=64, update_every=32, warmup_steps=128
+)
+SMALL_DISTRIBUTED: dict[str, Any] = dict(
+    workers=1, steps_per_call=10, worker_cpus=0.25, learner_cpus=0.25
+)
+
+
+def small_run(learner: dict[str, Any] | None = None, **changes: Any) -> RunConfig:
+    """The small run (120 episodes of 8 battles, no checkpoints, seed 5) with ``changes`` to
+    its fields; ``learner`` changes both learners' configs, ``distributed`` is merged into
+    ``SMALL_DISTRIBUTED``."""
+    nets = {**SMALL_LEARNER, **(learner or {})}
+    base: dict[str, Any] = dict(
+        scenario=SMALL_SCENARIO,
+        red=MASACTeam(config=MASACConfig(**nets)),
+        blue=MADDPGTeam(config=MADDPGConfig(**nets)),
+        episodes=120,
+        n_battles=8,
+        replay={"capacity": 20_000},
+        checkpoint_every=0,
+        seed=5,
+    )
+    dist = {**SMALL_DISTRIBUTED, **changes.pop("distributed", {})}
+    return RunConfig(**{**base, **changes, "distributed": dist})
 
 
 def deg(*a: float) -> np.ndarray:

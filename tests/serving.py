@@ -16,28 +16,24 @@ from typing import Any
 
 import httpx
 
-# A small, quick run: 2 vs 2 on a 30-step battle, one learner per algorithm.
-SMALL_RUN: dict[str, Any] = {
-    "name": "small",
-    "scenario": {"n_red": 2, "n_blue": 2, "max_steps": 30},
-    "red": {
-        "kind": "masac",
-        "config": {"hidden": [16, 16], "batch_size": 64, "update_every": 32, "warmup_steps": 128},
-    },
-    "blue": {
-        "kind": "maddpg",
-        "config": {"hidden": [16, 16], "batch_size": 64, "update_every": 32, "warmup_steps": 128},
-    },
-    "episodes": 400,
-    "n_battles": 4,
-    "replay": {"capacity": 20000},
-    "checkpoint_every": 40,
-    "metrics_window": 20,
-    "distributed": {"workers": 1, "worker_cpus": 0.5, "learner_cpus": 0.25, "steps_per_call": 10},
-}
+from tests import helpers
+
+# The suite's small run (tests.helpers) as the JSON body of POST /runs: 400 episodes of 4
+# battles, a checkpoint every 40, half a CPU per worker.
+SMALL_RUN: dict[str, Any] = helpers.small_run(
+    name="small",
+    episodes=400,
+    n_battles=4,
+    checkpoint_every=40,
+    metrics_window=20,
+    seed=0,
+    distributed={"worker_cpus": 0.5},
+).model_dump(mode="json")
 
 
 def small_run(**changes: Any) -> dict[str, Any]:
+    """``SMALL_RUN`` with fields replaced as given, unchecked (bad input is sent as it is);
+    ``workers`` sets the rollout workers."""
     run = json.loads(json.dumps(SMALL_RUN))
     for key, value in changes.items():
         if key == "workers":

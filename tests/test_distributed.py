@@ -18,28 +18,9 @@ import pytest
 from agents import checkpoint, run_folder
 from agents.config import MADDPGConfig, MASACConfig
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
-from envs.config import ScenarioConfig
 from services.coordinator import RunCoordinator
-
-SMALL = dict(hidden=(16, 16), batch_size=64, update_every=32, warmup_steps=128)
-SCEN = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
-
-
-def small_run(**kw) -> RunConfig:
-    dist = dict(workers=1, steps_per_call=10, worker_cpus=0.25, learner_cpus=0.25)
-    dist.update(kw.pop("distributed", {}))
-    base = dict(
-        scenario=SCEN,
-        red=MASACTeam(config=MASACConfig(**SMALL)),
-        blue=MADDPGTeam(config=MADDPGConfig(**SMALL)),
-        episodes=120,
-        n_battles=8,
-        replay={"capacity": 20_000},
-        checkpoint_every=0,
-        seed=5,
-        distributed=dist,
-    )
-    return RunConfig(**{**base, **kw})
+from tests.helpers import SMALL_LEARNER as SMALL
+from tests.helpers import small_run
 
 
 @pytest.fixture(scope="module", autouse=True)

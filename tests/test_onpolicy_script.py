@@ -88,6 +88,16 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     png = onpolicy.figure(points, tmp_path / "tts.png")
     assert png.stat().st_size > 10_000
 
+    # Selection by validation: the last checkpoints on seeds apart from the held-out ones.
+    *scored, best = onpolicy.validation_points(folder, "tactical", 8, 2)
+    assert [r["checkpoint"] for r in scored] == [p.name for p in onpolicy.checkpoints(folder)[-2:]]
+    for r in scored:
+        assert r["validation_seeds"] == [onpolicy.EVAL_SEED + 100, onpolicy.EVAL_SEED + 101]
+        assert r["battles"] == 16 and r["wins"] + r["draws"] + r["losses"] == 16
+        assert r["margin"] == (r["wins"] - r["losses"]) / 16
+    assert best["margin"] == max(r["margin"] for r in scored)
+    assert Path(best["best"]).is_file() and Path(best["best"]).name == best["checkpoint"]
+
 
 def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
     torch.set_num_threads(1)

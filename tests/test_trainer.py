@@ -12,24 +12,21 @@ from agents.config import MADDPGConfig, MASACConfig
 from agents.run_config import FrozenTeam, MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam, preset
 from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
+from tests import helpers
+from tests.helpers import SMALL_LEARNER, SMALL_SCENARIO
 
-SMALL = dict(hidden=(16, 16), batch_size=64, update_every=8, warmup_steps=64)
-SCEN = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
+# The suite's small run with this module's changes: quicker updates, a short run with
+# checkpoints (and the replay in them) every 8 episodes.
+TRAINER_LEARNER = dict(update_every=8, warmup_steps=64)
+SMALL = {**SMALL_LEARNER, **TRAINER_LEARNER}
+SCEN = SMALL_SCENARIO
 
 
 def small_run(**kw) -> RunConfig:
     base = dict(
-        scenario=SCEN,
-        red=MASACTeam(config=MASACConfig(**SMALL)),
-        blue=MADDPGTeam(config=MADDPGConfig(**SMALL)),
-        episodes=24,
-        n_battles=8,
-        replay={"capacity": 5000},
-        checkpoint_every=8,
-        checkpoint_replay=True,
-        seed=3,
+        episodes=24, replay={"capacity": 5000}, checkpoint_every=8, checkpoint_replay=True, seed=3
     )
-    return RunConfig(**{**base, **kw})
+    return helpers.small_run(learner=TRAINER_LEARNER, **{**base, **kw})
 
 
 def weights(trainer: LocalTrainer, team: str) -> list[torch.Tensor]:

@@ -3,6 +3,7 @@
     python docs/scripts/onpolicy.py train --preset mappo-vs-greedy --seeds 0 1 2
     python docs/scripts/onpolicy.py evaluate runs/onpolicy/mappo-vs-greedy-s0 --battles 1000
     python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
+    python docs/scripts/onpolicy.py select runs/onpolicy/mappo-vs-tactical-s2 --rung tactical
     python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
@@ -16,7 +17,10 @@ the same battles as the baseline; one JSON line per pairing goes to
 ``curve`` evaluates every checkpoint of the given runs against greedy (fewer battles, one
 seed) with the wall-clock time the run had trained when it wrote it (``wall_s`` in the
 checkpoint), and greedy itself on the same battles; ``figure`` draws those curves, one
-colour per algorithm, one line per training seed.
+colour per algorithm, one line per training seed.  ``select`` picks a run's checkpoint by
+validation: its last ``--last`` checkpoints against a rung on validation battles (evaluation
+seeds 9100-9101, both sides, apart from the held-out seeds), one JSON line each, and the best
+by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.
 """
 
 from __future__ import annotations
@@ -190,6 +194,35 @@ def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
             "loss_rate": total.losses / max(total.episodes, 1),
             "greedy_self_win_rate": baseline,
         }
+
+
+def validation_points(run_dir: Path, rung: str, battles: int, last: int) -> Iterator[dict]:
+    """The run's last ``last`` checkpoints against ``rung`` on validation battles
+    (``battles`` per side over seeds 9100-9101), then the best by wins minus losses."""
+    seeds = (EVAL_SEED + 100, EVAL_SEED + 101)
+    rows = []
+    for path in checkpoints(run_dir)[-last:]:
+        policy, run, meta = team_policy(path)
+        total = evaluate(policy, make_policy(rung), run.scenario, battles // 2, seeds).total
+        n = total.episodes
+        rows.append(
+            {
+                "run": run.name,
+                "checkpoint": path.name,
+                "opponent": rung,
+                "seed": run.seed,
+                "validation_seeds": list(seeds),
+                **meta,
+                "wins": total.wins,
+                "draws": total.draws,
+                "losses": total.losses,
+                "battles": n,
+                "margin": (total.wins - total.losses) / max(n, 1),
+            }
+        )
+        yield rows[-1]
+    best = max(rows, key=lambda r: r["margin"])
+    yield {"best": str(run_dir / "checkpoints" / best["checkpoint"]), **best}
 
 
 def figure(points: list[dict], out: Path) -> Path:
@@ -390,6 +423,12 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("runs", type=Path, nargs="+")
     c.add_argument("--battles", type=int, default=200, help="battles per side")
     c.add_argument("--jsonl", type=Path, default=FIGURES / "time-to-strength.jsonl")
+    sel = sub.add_parser("select", help="a run's checkpoint best on validation battles")
+    sel.add_argument("run", type=Path, help="the run folder")
+    sel.add_argument("--rung", default="tactical", choices=RUNGS)
+    sel.add_argument("--battles", type=int, default=400, help="validation battles per side")
+    sel.add_argument("--last", type=int, default=6, help="how many of the last checkpoints")
+    sel.add_argument("--jsonl", type=Path, default=None, help="also append the rows here")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
     tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
@@ -423,6 +462,13 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "curve":
         for run_dir in args.runs:
             _append(args.jsonl, curve_points(run_dir, args.battles))
+    elif args.what == "select":
+        rows = validation_points(args.run, args.rung, args.battles, args.last)
+        if args.jsonl is not None:
+            _append(args.jsonl, rows)
+        else:
+            for row in rows:
+                print(json.dumps(row), flush=True)
     elif args.what == "league":
         print(league_table(args.run))
     else:
