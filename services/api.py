@@ -240,7 +240,9 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
         temperatures, noise) and throughput series (steps/s, updates/s, policy lag,
         samples per insert, workers) as columns, each with its ``episode`` column."""
         names = [n for item in name or () for n in item.split(",") if n] or None
-        return Response(m.metrics(run_id, names, start, end), media_type="application/json")
+        # In a thread: building a reply (or a first read from the store) never holds the loop.
+        body = await run_in_threadpool(m.metrics, run_id, names, start, end)
+        return Response(body, media_type="application/json")
 
     @app.get(
         "/runs/{run_id}/events",
@@ -261,7 +263,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
         """Server-Sent Events: ``episode``, ``throughput``, ``log``, ``league`` (a member of a
         league's pool joined, left or was refused) and ``state`` items as they arrive, each
         with its id; ``end`` once the run has ended and everything is sent."""
-        m.get(run_id)
+        await run_in_threadpool(m.get, run_id)  # a database read: never on the event loop
         start = last_event_id if last_event_id is not None else (after or 0)
 
         async def stream() -> AsyncIterator[bytes]:
@@ -269,7 +271,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
             quiet = 0.0
             yield b"retry: 1000\n\n"
             while True:
-                items, ended = m.events_after(run_id, cursor)
+                items, ended = await run_in_threadpool(m.events_after, run_id, cursor)
                 for seq, kind, data in items:
                     yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n".encode()
                     cursor = seq

@@ -56,6 +56,7 @@ from agents.run_config import RunConfig
 from agents.run_loop import RunBook, RunResult
 from agents.teams import check_league_run, snapshot_builder, team_spec
 from envs import core
+from services.messages import LearnerResult, RolloutResult
 from services.rate_limit import team_rates
 from services.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
 from services.replay_actor import shard_rates
@@ -222,7 +223,7 @@ class RunCoordinator:
         """The process of each replay shard (tests kill them)."""
         import ray
 
-        return [int(w["pid"]) for w in ray.get([s.where.remote() for s in self.shards])]
+        return [w.pid for w in ray.get([s.where.remote() for s in self.shards])]
 
     def worker_pids(self) -> dict[int, int]:
         with self._lock:
@@ -384,19 +385,19 @@ class RunCoordinator:
         where = ray.get([h.where.remote() for h in handles.values()], timeout=300)
         gpus, _ = self._learner_resources()
         for (team, handle), w in zip(handles.items(), where, strict=True):
-            self.learner_pids[team] = int(w["pid"])
+            self.learner_pids[team] = w.pid
             self.learner_placement[team] = {
-                "node_id": w["node_id"],
+                "node_id": w.node_id,
                 "gpus": gpus,
-                "gpu_ids": w["gpu_ids"],
-                "device": w["device"],
+                "gpu_ids": w.gpu_ids,
+                "device": w.device,
             }
-            if w["note"]:
+            if w.note:
                 with self._lock:
-                    self.events.append(f"learner {team}: {w['note']}")
-            if w.get("published"):
+                    self.events.append(f"learner {team}: {w.note}")
+            if w.published:
                 with self._lock:
-                    self.weights[team] = (int(w["version"]), w["published"])
+                    self.weights[team] = (w.version, w.published)
             self.learners[team] = handle
             self._call_learner(team)
 
@@ -453,7 +454,7 @@ class RunCoordinator:
             return
         where = ray.get([h.where.remote() for _, h in started], timeout=300)
         for (wid, handle), w in zip(started, where, strict=True):
-            slot = WorkerSlot(wid, handle, w["node_id"], int(w["pid"]))
+            slot = WorkerSlot(wid, handle, w.node_id, w.pid)
             with self._lock:
                 self.workers[wid] = slot
                 self.worker_nodes_seen[wid] = slot.node_id
@@ -564,9 +565,9 @@ class RunCoordinator:
                 )
             return  # _apply_scaling starts a replacement
         self._record(out)
-        if out.get("replay_died") and self.shards:
+        if out.replay_died and self.shards:
             self._check_shard(slot.worker_id % len(self.shards))
-        for team, made in out.get("segments", {}).items():
+        for team, made in out.segments.items():
             for version, refs in made:
                 self.segments.put(team, SegmentRef(slot.worker_id, int(version), refs))
             if team not in self.learner_refs and team in self.learners:
@@ -584,30 +585,30 @@ class RunCoordinator:
             self.events.append(f"worker {slot.worker_id} retired")
         ray.kill(slot.handle)
 
-    def _record(self, out: dict[str, Any]) -> None:
+    def _record(self, out: RolloutResult) -> None:
         with self._lock:
-            self.book.add_steps(int(out["steps"]))
-            self.worker_time["step_s"] += float(out["step_s"])
-            self.worker_time["call_s"] += float(out["call_s"])
-            for part, seconds in out.get("seconds", {}).items():
+            self.book.add_steps(out.steps)
+            self.worker_time["step_s"] += out.step_s
+            self.worker_time["call_s"] += out.call_s
+            for part, seconds in out.seconds.items():
                 self.worker_time[part] = self.worker_time.get(part, 0.0) + float(seconds)
-            for team, version in out["versions"].items():
+            for team, version in out.versions.items():
                 # On-policy teams: the lag that matters is at consumption (the learner's).
                 if team in self.weights and team not in self.segment_teams:
                     self.lags.append(self.weights[team][0] - int(version))
             accepted = 0
-            for ep in out["episodes"]:
+            for ep in out.episodes:
                 ep = ep if isinstance(ep, EpisodeResult) else EpisodeResult(**ep)
                 if self.book.add_episode(ep) is not None:
                     accepted += 1
-                    self.reported_at.append(float(out.get("reported_at", math.nan)))
+                    self.reported_at.append(out.reported_at)
                     if self.league is not None:
                         self.league.record(ep.opponent, ep.red_outcome)
-            self.episodes_by_worker[out["worker"]] = (
-                self.episodes_by_worker.get(out["worker"], 0) + accepted
+            self.episodes_by_worker[out.worker] = (
+                self.episodes_by_worker.get(out.worker, 0) + accepted
             )
         if self.league is not None:
-            self._follow_league(out.get("league_missing", []))
+            self._follow_league(out.league_missing)
         if accepted and self.on_episode is not None:
             self.on_episode(self)
 
@@ -672,29 +673,29 @@ class RunCoordinator:
             self._start_learners([team])
             return
         with self._lock:
-            self.updates[team] = int(out["updates"])
-            if out["metrics"]:
-                self.last_metrics[team] = dict(out["metrics"])
-            if "version" in out:
-                self.weights[team] = (int(out["version"]), out["weights"])
-            self.learner_time[team] = {"wait_s": out["wait_s"], "update_s": out["update_s"]}
+            self.updates[team] = out.updates
+            if out.metrics:
+                self.last_metrics[team] = dict(out.metrics)
+            if out.version is not None and out.weights is not None:
+                self.weights[team] = (out.version, out.weights)
+            self.learner_time[team] = {"wait_s": out.wait_s, "update_s": out.update_s}
             if team in self.segment_teams:
                 self._count_segments(team, out)
-        for k in out.get("dead_shards", []):
+        for k in out.dead_shards:
             self._check_shard(k)
-        if "state" in out and self.pending_states is not None:
-            self.pending_states[team] = out["state"]
-        if not out["closed"] and not self._stop_requested:
+        if out.state is not None and self.pending_states is not None:
+            self.pending_states[team] = out.state
+        if not out.closed and not self._stop_requested:
             self._call_learner(team)
 
-    def _count_segments(self, team: str, out: dict[str, Any]) -> None:
+    def _count_segments(self, team: str, out: LearnerResult) -> None:
         """An on-policy learner's call: its consumption lags and what it used or dropped."""
         self.handed.pop(team, None)
-        self.lags.extend(int(x) for x in out["lags"])
-        self.segments.record(team, out["consumed"], out["stale"], out["lost"])
-        if out["stale"] or out["lost"]:
+        self.lags.extend(out.lags)
+        self.segments.record(team, out.consumed, out.stale, out.lost)
+        if out.stale or out.lost:
             self.events.append(
-                f"learner {team} dropped {out['stale']} stale and {out['lost']} lost "
+                f"learner {team} dropped {out.stale} stale and {out.lost} lost "
                 f"segments at episode {self.log.episodes}"
             )
 
@@ -852,7 +853,7 @@ class RunCoordinator:
             try:
                 if ref is not None:
                     out = ray.get(ref, timeout=60)
-                    self.updates[team] = int(out["updates"])
+                    self.updates[team] = out.updates
                     if team in self.segment_teams:
                         self._count_segments(team, out)
                 states[team] = ray.get(self.learners[team].state_dict.remote(), timeout=60)

@@ -24,6 +24,7 @@ import numpy as np
 
 from agents.run_config import RunConfig
 from agents.teams import make_learner, team_seed, team_spec
+from services.messages import LearnerPlacement, LearnerResult
 
 logger = logging.getLogger(__name__)
 
@@ -141,7 +142,7 @@ class LearnerActor:
         env_steps: int,
         include_state: bool = False,
         shards: list[Any] | None = None,
-    ) -> dict[str, Any]:
+    ) -> LearnerResult:
         """``n_updates`` updates, then one new weight version; stops early if the replay closed
         or every shard it samples from died (``dead_shards`` names them; the next call brings
         their replacements in ``shards``)."""
@@ -170,27 +171,28 @@ class LearnerActor:
             td = learner.last_td_errors
             if self.prioritized and td is not None:
                 self.shards[shard].update_priorities.remote(sample["indices"], td + 1e-6)
-        out: dict[str, Any] = {
-            "team": self.team,
-            "updates": learner.updates,
-            "done": done,
-            "metrics": metrics,
-            "wait_s": self.wait_s,
-            "update_s": self.update_s,
-            "closed": self.closed,
-            "dead_shards": sorted(self.dead_shards),
-        }
+        version: int | None = None
+        weights: list[Any] | None = None
         if done:
             self.version += 1
-            out["version"] = self.version
-            out["weights"] = [ray.put(learner.get_weights())]
-        if include_state:
-            out["state"] = self.state_dict()
-        return out
+            version, weights = self.version, [ray.put(learner.get_weights())]
+        return LearnerResult(
+            team=self.team,
+            updates=learner.updates,
+            done=done,
+            metrics=metrics,
+            wait_s=self.wait_s,
+            update_s=self.update_s,
+            closed=self.closed,
+            dead_shards=sorted(self.dead_shards),
+            version=version,
+            weights=weights,
+            state=self.state_dict() if include_state else None,
+        )
 
     def learn_segments(
         self, segments: list[tuple[int, list[Any]]], env_steps: int, include_state: bool = False
-    ) -> dict[str, Any]:
+    ) -> LearnerResult:
         """One update on the queued segments ``(version, [ref])`` (none: only the state, for
         a checkpoint), then one new weight version."""
         import ray
@@ -202,8 +204,8 @@ class LearnerActor:
         learner.env_steps = env_steps
         fresh, lags, stale, lost = [], [], 0, 0
         t0 = time.perf_counter()
-        for version, refs in segments:
-            lag = self.version - int(version)
+        for behaviour, refs in segments:
+            lag = self.version - int(behaviour)
             if lag > learner.config.max_policy_lag:
                 stale += 1
                 continue
@@ -212,7 +214,7 @@ class LearnerActor:
             except (ray.exceptions.ObjectLostError, ray.exceptions.RayActorError) as exc:
                 # The worker that owned it died before we fetched it: the data is gone (the
                 # coordinator replaces the worker); the update goes on without it.
-                logger.info("team %s: segment of version %s lost (%s)", self.team, version, exc)
+                logger.info("team %s: segment of version %s lost (%s)", self.team, behaviour, exc)
                 lost += 1
                 continue
             lags.append(lag)
@@ -222,47 +224,46 @@ class LearnerActor:
             t0 = time.perf_counter()
             metrics = learner.learn(fresh)  # TrainingDiverged reaches the coordinator
             self.update_s += time.perf_counter() - t0
-        out: dict[str, Any] = {
-            "team": self.team,
-            "updates": learner.updates,
-            "done": int(bool(fresh)),
-            "metrics": metrics,
-            "wait_s": self.wait_s,
-            "update_s": self.update_s,
-            "closed": False,
-            "dead_shards": [],
-            "consumed": len(fresh),
-            "stale": stale,
-            "lost": lost,
-            "lags": lags,
-        }
+        version: int | None = None
+        weights: list[Any] | None = None
         if fresh:
             self.version += 1
-            out["version"] = self.version
-            out["weights"] = [ray.put(learner.get_weights())]
-        if include_state:
-            out["state"] = self.state_dict()
-        return out
+            version, weights = self.version, [ray.put(learner.get_weights())]
+        return LearnerResult(
+            team=self.team,
+            updates=learner.updates,
+            done=int(bool(fresh)),
+            metrics=metrics,
+            wait_s=self.wait_s,
+            update_s=self.update_s,
+            version=version,
+            weights=weights,
+            state=self.state_dict() if include_state else None,
+            consumed=len(fresh),
+            stale=stale,
+            lost=lost,
+            lags=lags,
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """The learner's full state, every tensor on the CPU (the coordinator may have no GPU)."""
         return _to_cpu(self.learner.state_dict())
 
-    def where(self) -> dict[str, Any]:
+    def where(self) -> LearnerPlacement:
         import os
 
         import ray
 
-        return {
-            "node_id": ray.get_runtime_context().get_node_id(),
-            "pid": os.getpid(),
-            "version": self.version,
-            "published": self.published,  # the restored weights' reference, if restored
-            "gpu_ids": _gpu_ids(),
-            "device": str(self.learner.device),
-            "note": "; ".join(n for n in (self.device_note, self.learner.precision_note) if n)
-            or None,
-        }
+        notes = (self.device_note, self.learner.precision_note)
+        return LearnerPlacement(
+            node_id=ray.get_runtime_context().get_node_id(),
+            pid=os.getpid(),
+            version=self.version,
+            published=self.published,
+            gpu_ids=_gpu_ids(),
+            device=str(self.learner.device),
+            note="; ".join(n for n in notes if n) or None,
+        )
 
 
 def _gpu_ids() -> list[str]:

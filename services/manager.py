@@ -169,6 +169,12 @@ class RunManager:
         self.views: OrderedDict[str, RunView] = OrderedDict()
         self.cluster: dict[str, float] = {}
         self.poll_errors: dict[str, str] = {}
+        # Two locks, always taken in this order: ``_writes`` serializes what changes a run's
+        # stored state and items (admission, stops, item numbers) and is held across the
+        # database write; ``_lock`` guards the in-memory maps and views and is never held
+        # across a database write or a Ray call, so a reader (a metrics request, an event
+        # stream) never waits for SQLite.
+        self._writes = threading.RLock()
         self._lock = threading.RLock()
         self._wake = threading.Event()
         self._stopping = threading.Event()
@@ -371,8 +377,9 @@ class RunManager:
         row = self.get(run_id)
         if row["state"] in FINAL_STATES:
             raise Conflict(f"run {run_id} has already ended ({row['state']})")
-        with self._lock:  # the poller admits runs under the same lock
-            host = self.hosts.get(run_id)
+        with self._writes:  # the poller admits runs under the same lock
+            with self._lock:
+                host = self.hosts.get(run_id)
             if host is None:  # pending: it never starts
                 self._finish(run_id, "stopped", "stopped before it started")
         if host is not None:
@@ -401,8 +408,8 @@ class RunManager:
                 f"got {workers}",
             )
         out = ray.get(host.scale.remote(workers), timeout=30)
-        if "error" in out:
-            raise InvalidInput(("body", "workers"), out["error"])
+        if isinstance(out, str):  # why the run cannot have them
+            raise InvalidInput(("body", "workers"), out)
         with self._lock:
             self.needs[run_id] = cpus_needed(run, workers)
         self._add_log(run_id, f"scale to {workers} workers requested")
@@ -455,7 +462,7 @@ class RunManager:
                 full = len(self.hosts) >= self.settings.max_active_runs
             if full or busy + need > self.cluster_cpus() + 1e-9:
                 return  # first come, first served: later runs wait behind this one
-            with self._lock:
+            with self._writes:  # a stop request waits, or is seen here
                 now = self.store.run(row["id"])
                 if now is None or now["state"] != "pending":  # stopped meanwhile
                     continue
@@ -527,13 +534,14 @@ class RunManager:
             self._finish(run_id, "failed", f"its host died ({type(exc).__name__})")
             return
         self.poll_errors.pop(run_id, None)
-        items = out["items"]
-        progress = clean(out["status"])
-        cursor = items[-1][0] if items else row["host_cursor"]
-        with self._lock:  # item numbers are handed out under the lock (see _add_item)
+        items = out.items
+        progress = clean(out.status.as_dict())
+        cursor = items[-1].seq if items else row["host_cursor"]
+        with self._writes:  # item numbers are handed out under this lock (see _add_item)
             view = self._view(run_id)
-            seq = view.last_seq
-            recent = {t: deque(q, maxlen=view.window) for t, q in view.recent.items()}
+            with self._lock:
+                seq = view.last_seq
+                recent = {t: deque(q, maxlen=view.window) for t, q in view.recent.items()}
             stored = []
             for _, kind, payload in items:
                 seq += 1
@@ -542,20 +550,21 @@ class RunManager:
                 ep = payload.get("episode") if kind == "episode" else payload.get("episodes")
                 stored.append((seq, kind, ep, dumps(payload)))
             self.store.append_items(run_id, stored, host_cursor=cursor, progress=progress)
-            for s, kind, _, data in stored:
-                view.add(s, kind, data)
-            self.needs[run_id] = cpus_needed(
-                RunConfig.model_validate(row["config"]),
-                int(progress.get("target_workers") or 1),
-            )
-        state = out["state"]
-        if out["done"] and state in HOST_TERMINAL and not (final and state == "suspended"):
+            with self._lock:
+                for s, kind, _, data in stored:
+                    view.add(s, kind, data)
+                self.needs[run_id] = cpus_needed(
+                    RunConfig.model_validate(row["config"]),
+                    int(progress.get("target_workers") or 1),
+                )
+        state = out.state
+        if out.done and state in HOST_TERMINAL and not (final and state == "suspended"):
             if state == "suspended":  # suspended without a shutdown: resume it at once
                 self._drop_host(run_id, kill=True)
                 self._resume(self.get(run_id), RunConfig.model_validate(row["config"]))
                 return
             self._drop_host(run_id, kill=True)
-            self._finish(run_id, state, out["reason"], out.get("detail"))
+            self._finish(run_id, state, out.reason, out.detail)
 
     def _drop_host(self, run_id: str, kill: bool = False) -> None:
         import ray
@@ -589,12 +598,13 @@ class RunManager:
 
     # -- items and views ----------------------------------------------------------------------
     def _add_item(self, run_id: str, kind: str, payload: dict[str, Any]) -> None:
-        with self._lock:
+        with self._writes:
             view = self._view(run_id)
             seq = view.last_seq + 1
             data = dumps(payload)
             self.store.append_items(run_id, [(seq, kind, None, data)])
-            view.add(seq, kind, data)
+            with self._lock:
+                view.add(seq, kind, data)
 
     def _add_log(self, run_id: str, text: str) -> None:
         """A line in the run's events (restarts, scaling, stops), and in the server's log."""
@@ -602,10 +612,16 @@ class RunManager:
         self._add_item(run_id, "log", {"text": text})
 
     def _view(self, run_id: str) -> RunView:
+        """The run's view, read from the store the first time (no item is written meanwhile)."""
         with self._lock:
             view = self.views.get(run_id)
             if view is not None:
                 self.views.move_to_end(run_id)
+                return view
+        with self._writes:
+            with self._lock:
+                view = self.views.get(run_id)
+            if view is not None:  # another reader loaded it while this one waited
                 return view
             row = self.store.run(run_id)
             if row is None:
@@ -613,15 +629,16 @@ class RunManager:
             view = RunView(window=int(row["config"].get("metrics_window", 100)))
             for seq, kind, _, data in self.store.items(run_id):
                 view.add(seq, kind, data)
-            self.views[run_id] = view
-            while len(self.views) > self.views_kept:
-                self.views.popitem(last=False)
+            with self._lock:
+                self.views[run_id] = view
+                while len(self.views) > self.views_kept:
+                    self.views.popitem(last=False)
             return view
 
     def events_after(self, run_id: str, after: int) -> tuple[list[tuple[int, str, str]], bool]:
         """Items past ``after``, and whether the run has ended (nothing more will come)."""
+        view = self._view(run_id)
         with self._lock:
-            view = self._view(run_id)
             return view.after(after), view.state in FINAL_STATES
 
     def metrics(
@@ -640,8 +657,8 @@ class RunManager:
         if start is not None and end is not None and start > end:
             raise InvalidInput(("query", "start"), f"start ({start}) must not exceed end ({end})")
         key = (tuple(names or ()), start, end)
+        view = self._view(run_id)
         with self._lock:
-            view = self._view(run_id)
             reply = view.replies.get(key)
             if reply is not None:
                 return reply
@@ -663,8 +680,9 @@ class RunManager:
         if row["config"].get("blue", {}).get("kind") != "league":
             raise NotFound(f"run {run_id!r} has no league: its blue team is not a league")
         pool = row["progress"].get("league") or {}
+        view = self._view(run_id)
         with self._lock:
-            events = list(self._view(run_id).league)
+            events = list(view.league)
         return {
             "run_id": run_id,
             "episode": pool.get("episode", 0),
@@ -675,8 +693,8 @@ class RunManager:
         }
 
     def latest(self, run_id: str) -> dict[str, Any]:
+        view = self._view(run_id)
         with self._lock:
-            view = self._view(run_id)
             ep = {k: v[-1] for k, v in view.episodes.items()} if view.episodes["episode"] else None
             tp = (
                 {k: v[-1] for k, v in view.throughput.items()}

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from agents.replay import ReplayBuffer
+from services.messages import Placement
 from services.rate_limit import RateLimiter, TeamRate
 
 
@@ -92,13 +93,13 @@ class ReplayShard:
             cond.notify_all()
         return batch
 
-    def where(self) -> dict[str, Any]:
+    def where(self) -> Placement:
         """The node and process this shard runs in."""
         import os
 
         import ray
 
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+        return Placement(ray.get_runtime_context().get_node_id(), os.getpid())
 
     def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
         self.buffer.update_priorities(indices, priorities)

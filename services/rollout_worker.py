@@ -34,6 +34,7 @@ from agents.league import League
 from agents.rollout import TEAMS, BattleRunner
 from agents.run_config import RunConfig
 from agents.teams import Controller, build_controller, league_controller, team_seed
+from services.messages import Placement, RolloutResult
 
 
 def _concat(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -79,11 +80,11 @@ class RolloutWorker:
         )
         self.versions = {t: 0 for t in TEAMS}
 
-    def where(self) -> dict[str, Any]:
+    def where(self) -> Placement:
         """The node and process this worker runs in."""
         import ray
 
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+        return Placement(ray.get_runtime_context().get_node_id(), os.getpid())
 
     def _take_weights(self, weights: dict[str, tuple[int, list[Any]]]) -> None:
         import ray
@@ -117,7 +118,7 @@ class RolloutWorker:
         env_steps: int,
         replay: Any = None,
         league: dict[str, Any] | None = None,
-    ) -> dict[str, Any]:
+    ) -> RolloutResult:
         """Step ``steps_per_call`` times and send the chunk to ``replay`` (the shard it was
         given last when None: the coordinator passes a replacement after a shard died).
         ``league``: the pool's shares and snapshot references, where blue is a league."""
@@ -160,19 +161,18 @@ class RolloutWorker:
             except ray.exceptions.RayActorError:
                 replay_died = True  # the chunk is lost with the shard; episodes still count
         parts["transfer_s"] += time.perf_counter() - t_insert
-        return {
-            "worker": self.worker_id,
-            "episodes": episodes,
-            "steps": steps * self.run.n_battles,
-            "segments": segments,
-            "transitions": sent,
-            "replay_died": replay_died,
-            "versions": dict(self.versions),
-            "step_s": step_s,
-            "call_s": time.perf_counter() - t0,
-            "seconds": parts,  # of step_s: inference, scripted, simulation; transfer after it
-            "reported_at": time.time(),  # wall clock: when these episodes left the worker
-            "league_missing": sorted(self.teams["blue"].league.missing)
-            if self.teams["blue"].league is not None
-            else [],
-        }
+        blue_league = self.teams["blue"].league
+        return RolloutResult(
+            worker=self.worker_id,
+            episodes=episodes,
+            steps=steps * self.run.n_battles,
+            segments=segments,
+            transitions=sent,
+            replay_died=replay_died,
+            versions=dict(self.versions),
+            step_s=step_s,
+            call_s=time.perf_counter() - t0,
+            seconds=parts,
+            reported_at=time.time(),
+            league_missing=sorted(blue_league.missing) if blue_league is not None else [],
+        )

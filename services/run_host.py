@@ -30,9 +30,9 @@ import time
 import traceback
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
 from agents.run_config import RunConfig
+from services.messages import FeedItem, HostReport, HostStatus, Placement
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ class RunHost:
         self.reason: str | None = None
         self.detail: str | None = None  # the traceback of an exception that ended the run
         self.resumed_at = 0  # episodes restored from a checkpoint
-        self._feed: list[tuple[int, str, dict[str, Any]]] = []
+        self._feed: list[FeedItem] = []
         self._seq = 0
         # episodes, throughput rows, events and league events taken from the coordinator
         self._cursors = [0, 0, 0, 0]
@@ -101,37 +101,36 @@ class RunHost:
             self._collect()
 
     # -- what the control plane calls ------------------------------------------------------
-    def poll(self, after: int, limit: int = 10_000) -> dict[str, Any]:
+    def poll(self, after: int, limit: int = 10_000) -> HostReport:
         """Feed items past ``after`` (items up to it are dropped: the caller has them)."""
         self._collect()
         with self._lock:
-            self._feed = [item for item in self._feed if item[0] > after]
+            self._feed = [item for item in self._feed if item.seq > after]
             items = self._feed[:limit]
-            done = self.state in TERMINAL and len(items) == len(self._feed)
-            return {
-                "state": self.state,
-                "reason": self.reason,
-                "detail": self.detail,
-                "items": items,
-                "done": done,  # terminal and nothing left to send
-                "status": self._status(),
-            }
+            return HostReport(
+                state=self.state,
+                reason=self.reason,
+                detail=self.detail,
+                items=items,
+                done=self.state in TERMINAL and len(items) == len(self._feed),
+                status=self._status(),
+            )
 
-    def _status(self) -> dict[str, Any]:
+    def _status(self) -> HostStatus:
         s = self.coordinator.status()
-        return {
-            "episodes": s["episodes"],
-            "target_episodes": s["target_episodes"],
-            "env_steps": s["env_steps"],
-            "workers": s["workers"],
-            "target_workers": s["target_workers"],
-            "updates": s["updates"],
-            "win_rates": s["win_rates"],
-            "versions": s["versions"],
-            "policy_lag": s["policy_lag"],
-            "resumed_at": self.resumed_at,
-            "league": s["league"],
-        }
+        return HostStatus(
+            episodes=s["episodes"],
+            target_episodes=s["target_episodes"],
+            env_steps=s["env_steps"],
+            workers=s["workers"],
+            target_workers=s["target_workers"],
+            updates=s["updates"],
+            win_rates=s["win_rates"],
+            versions=s["versions"],
+            policy_lag=s["policy_lag"],
+            resumed_at=self.resumed_at,
+            league=s["league"],
+        )
 
     def _collect(self) -> None:
         episodes, reported, rows, events, league = self.coordinator.since(*self._cursors)
@@ -154,16 +153,16 @@ class RunHost:
             ):
                 for payload in payloads:
                     self._seq += 1
-                    self._feed.append((self._seq, kind, payload))
+                    self._feed.append(FeedItem(self._seq, kind, payload))
 
-    def scale(self, workers: int) -> dict[str, Any]:
-        """Ask for ``workers`` rollout workers; ``{"error": ...}`` when it cannot be placed."""
+    def scale(self, workers: int) -> int | str:
+        """Ask for ``workers`` rollout workers: the number it will have, or why it cannot."""
         if self.state not in ("starting", "running"):
-            return {"error": f"the run is {self.state}; only a running run can be scaled"}
+            return f"the run is {self.state}; only a running run can be scaled"
         try:
-            return {"workers": self.coordinator.scale(workers)}
+            return int(self.coordinator.scale(workers))
         except ValueError as exc:
-            return {"error": str(exc)}
+            return str(exc)
 
     def max_workers(self) -> int:
         return self.coordinator.max_workers()
@@ -190,9 +189,9 @@ class RunHost:
             self._thread.join(timeout=min(0.5, max(0.0, deadline - time.monotonic())))
         return self.state
 
-    def where(self) -> dict[str, Any]:
+    def where(self) -> Placement:
         import os
 
         import ray
 
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+        return Placement(ray.get_runtime_context().get_node_id(), os.getpid())

@@ -234,7 +234,7 @@ def test_a_worker_plays_the_scripted_curriculum_at_the_runs_steps():
     worker = RolloutWorker(small_run(blue=ramp).model_dump_json(), 0, Shard())
     for env_steps in (0, 500, 5000):  # what the coordinator passes with each call
         out = worker.rollout({}, env_steps)
-        assert out["transitions"] > 0
+        assert out.transitions > 0
         assert worker.teams["blue"].policy.strength == pytest.approx(ramp.strength_at(env_steps))
 
 

@@ -159,3 +159,52 @@ def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkey
         manager._poll_once()
     assert manager.poll_errors == {}
     assert any("succeed again" in r.getMessage() for r in caplog.records)
+
+
+def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
+    """While the poller is inside a slow SQLite write of a run's items, the metrics reply
+    and the event stream of that run are served from memory: they return before the write
+    ends (issue 20: no handler takes a lock held across a database write)."""
+    import threading
+
+    from services.manager import RunManager
+
+    store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
+    manager = RunManager(ServiceSettings(data_dir=tmp_path / "runs"), store)
+    store.insert_run(
+        {
+            "id": "r1",
+            "name": "n",
+            "state": "running",
+            "config": {"metrics_window": 10},
+            "out_dir": str(tmp_path / "r1"),
+            "created_at": 1.0,
+        }
+    )
+    manager._add_item("r1", "log", {"text": "first"})
+    assert [kind for _, kind, _ in manager.events_after("r1", 0)[0]] == ["log"]
+
+    writing, readers_done = threading.Event(), threading.Event()
+    append = store.append_items
+
+    def slow_append(*args, **kw):  # a write that lasts until the readers have their replies
+        writing.set()
+        finished_first = readers_done.wait(timeout=30)
+        append(*args, **kw)
+        return finished_first
+
+    monkeypatch.setattr(store, "append_items", slow_append)
+    writer = threading.Thread(target=manager._add_item, args=("r1", "log", {"text": "second"}))
+    writer.start()
+    assert writing.wait(timeout=30)
+    body = json.loads(manager.metrics("r1", None, None, None))
+    items, ended = manager.events_after("r1", 0)
+    latest = manager.latest("r1")
+    readers_done.set()  # only now may the write finish
+    writer.join(timeout=30)
+    assert [x["text"] for x in body["logs"]] == ["first"] and len(items) == 1 and not ended
+    assert latest == {"episode": None, "throughput": None}
+    assert [json.loads(d)["text"] for _, _, d in manager.events_after("r1", 0)[0]] == [
+        "first",
+        "second",
+    ]
