@@ -159,7 +159,7 @@ def _sse_delays(url: str, seconds: float) -> dict[str, Any]:
 
 def _naive_vs_view(db: Path, run_id: str, repeats: int) -> dict[str, Any]:
     """Per reply: rebuild from SQLite (naive) against the in-memory view (ours)."""
-    from services.manager import RunView, _columns, dumps
+    from services.run_views import RunView, _columns, dumps
     from services.store import Store
 
     store = Store(f"sqlite:///{db}")

@@ -26,15 +26,11 @@ from starlette.concurrency import run_in_threadpool
 
 from agents.run_config import PRESETS, RunConfig
 from services.crossplay import CrossplayCreate
-from services.manager import (
-    METRICS,
-    REPLAY_FORMATS,
-    Conflict,
-    InvalidInput,
-    NotFound,
-    RunManager,
-)
+from services.errors import Conflict, InvalidInput, NotFound
+from services.manager import RunManager
 from services.policies import EvaluationCreate
+from services.run_files import REPLAY_FORMATS
+from services.run_views import METRICS
 from services.schemas import (
     CheckpointPublic,
     CheckpointsPublic,
@@ -138,7 +134,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
             progress=Progress.model_validate(
                 {k: v for k, v in p.items() if k in Progress.model_fields}
             ),
-            latest=m.latest(row["id"]),
+            latest=m.views.latest(row["id"]),
             created_at=row["created_at"],
             started_at=row["started_at"],
             ended_at=row["ended_at"],
@@ -172,7 +168,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
         return Health(
             status="ok" if ok and not m.poll_errors else "degraded",
             ray=ok,
-            database=m.store.journal_mode,
+            database=m.database_mode(),
             runs=m.counts(),
         )
 
@@ -241,7 +237,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
         samples per insert, workers) as columns, each with its ``episode`` column."""
         names = [n for item in name or () for n in item.split(",") if n] or None
         # In a thread: building a reply (or a first read from the store) never holds the loop.
-        body = await run_in_threadpool(m.metrics, run_id, names, start, end)
+        body = await run_in_threadpool(m.views.metrics, run_id, names, start, end)
         return Response(body, media_type="application/json")
 
     @app.get(
@@ -271,7 +267,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
             quiet = 0.0
             yield b"retry: 1000\n\n"
             while True:
-                items, ended = await run_in_threadpool(m.events_after, run_id, cursor)
+                items, ended = await run_in_threadpool(m.views.events_after, run_id, cursor)
                 for seq, kind, data in items:
                     yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n".encode()
                     cursor = seq
@@ -298,13 +294,13 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
     def get_league(run_id: RunId, m: Manager) -> LeaguePublic:
         """A league run's opponent pool: each member's sampling weight, games and the
         learning team's wins, draws and losses against it; joins and leaves so far."""
-        return LeaguePublic.model_validate(m.league(run_id))
+        return LeaguePublic.model_validate(m.views.league(run_id))
 
     @app.get("/runs/{run_id}/checkpoints", response_model=CheckpointsPublic)
     def list_checkpoints(run_id: RunId, m: Manager) -> CheckpointsPublic:
         data = [
             CheckpointPublic(**c, url=f"/runs/{run_id}/checkpoints/{c['name']}")
-            for c in m.checkpoints(run_id)
+            for c in m.files.checkpoints(run_id)
         ]
         return CheckpointsPublic(data=data, count=len(data))
 
@@ -316,13 +312,14 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
     def download_checkpoint(
         run_id: RunId, name: Annotated[str, Path(max_length=64)], m: Manager
     ) -> FileResponse:
-        path = m.checkpoint_path(run_id, name)
+        path = m.files.checkpoint_path(run_id, name)
         return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
     @app.get("/runs/{run_id}/replays", response_model=ReplaysPublic)
     def list_replays(run_id: RunId, m: Manager) -> ReplaysPublic:
         return ReplaysPublic(
-            episodes=[c["episode"] for c in m.checkpoints(run_id)], formats=list(REPLAY_FORMATS)
+            episodes=[c["episode"] for c in m.files.checkpoints(run_id)],
+            formats=list(REPLAY_FORMATS),
         )
 
     @app.get(
@@ -340,7 +337,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
     ) -> FileResponse:
         """One battle flown by the run's teams as they were at the checkpoint of episode ``n``
         (generated on first request, then kept in the run's folder)."""
-        path = m.replay(run_id, n, format)
+        path = m.files.replay(run_id, n, format)
         return FileResponse(path, media_type=REPLAY_FORMATS[format], filename=path.name)
 
     # -- evaluations ------------------------------------------------------------------------------
@@ -348,7 +345,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
     def submit_evaluation(
         body: EvaluationCreate, response: Response, m: Manager
     ) -> EvaluationPublic:
-        row = m.submit_evaluation(body)
+        row = m.jobs.submit_evaluation(body)
         response.headers["Location"] = f"/evaluations/{row['id']}"
         return EvaluationPublic(**row)
 
@@ -358,20 +355,20 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     ) -> EvaluationsPublic:
-        rows, count = m.store.jobs("evaluations", limit=limit, offset=offset)
+        rows, count = m.jobs.page("evaluations", limit, offset)
         return EvaluationsPublic(data=[EvaluationPublic(**r) for r in rows], count=count)
 
     @app.get("/evaluations/{eval_id}", response_model=EvaluationPublic)
     def get_evaluation(
         eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
     ) -> EvaluationPublic:
-        return EvaluationPublic(**m.evaluation(eval_id))
+        return EvaluationPublic(**m.jobs.evaluation(eval_id))
 
     # -- cross-play -------------------------------------------------------------------------------
     @app.post("/crossplay", status_code=202, response_model=CrossplayPublic, dependencies=Auth)
     def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
         """Play every pair of the policies (Ray tasks); poll the returned id for the table."""
-        row = m.submit_crossplay(body)
+        row = m.jobs.submit_crossplay(body)
         response.headers["Location"] = f"/crossplay/{row['id']}"
         return CrossplayPublic(**row)
 
@@ -384,7 +381,7 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
             bool, Query(description="Results without the tables: only the pairs done")
         ] = False,
     ) -> CrossplaysPublic:
-        rows, count = m.store.jobs("crossplays", limit=limit, offset=offset)
+        rows, count = m.jobs.page("crossplays", limit, offset)
         if summary:
             for r in rows:
                 res = r["result"] or {}
@@ -395,6 +392,6 @@ def create_app(  # noqa: C901 - every route a closure; issue 20 splits it into r
     def get_crossplay(
         job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
     ) -> CrossplayPublic:
-        return CrossplayPublic(**m.crossplay(job_id))
+        return CrossplayPublic(**m.jobs.crossplay(job_id))
 
     return app

@@ -28,7 +28,7 @@ class RunsCollector:
         for state, n in m.counts().items():
             states.add_metric([state], n)
         yield states
-        rows, _ = m.store.runs(states=["running"], limit=1000)
+        rows = m.running()
         win = GaugeMetricFamily(
             "swarm_run_win_rate", "Win rate over the run's window (0-1)", labels=["run", "team"]
         )
@@ -73,7 +73,7 @@ class RunsCollector:
                 member_weight.add_metric([rid, member["id"]], float(member["weight"]))
                 member_games.add_metric([rid, member["id"]], float(member["games"]))
                 member_score.add_metric([rid, member["id"]], float(member["score"]))
-            latest: dict[str, Any] = m.latest(rid)
+            latest: dict[str, Any] = m.views.latest(rid)
             for team, rate in (p.get("win_rates") or {}).items():
                 win.add_metric([rid, team], float(rate))
             ep = latest.get("episode") or {}

@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from services.cli import main as swarm
-from services.manager import RunView, mean_rewards
+from services.run_views import RunView, mean_rewards
 from services.settings import ServiceSettings, is_loopback
 from services.store import Store
 
@@ -181,8 +181,8 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
             "created_at": 1.0,
         }
     )
-    manager._add_item("r1", "log", {"text": "first"})
-    assert [kind for _, kind, _ in manager.events_after("r1", 0)[0]] == ["log"]
+    manager.views.add("r1", "log", {"text": "first"})
+    assert [kind for _, kind, _ in manager.views.events_after("r1", 0)[0]] == ["log"]
 
     writing, readers_done = threading.Event(), threading.Event()
     append = store.append_items
@@ -194,17 +194,17 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
         return finished_first
 
     monkeypatch.setattr(store, "append_items", slow_append)
-    writer = threading.Thread(target=manager._add_item, args=("r1", "log", {"text": "second"}))
+    writer = threading.Thread(target=manager.views.add, args=("r1", "log", {"text": "second"}))
     writer.start()
     assert writing.wait(timeout=30)
-    body = json.loads(manager.metrics("r1", None, None, None))
-    items, ended = manager.events_after("r1", 0)
-    latest = manager.latest("r1")
+    body = json.loads(manager.views.metrics("r1", None, None, None))
+    items, ended = manager.views.events_after("r1", 0)
+    latest = manager.views.latest("r1")
     readers_done.set()  # only now may the write finish
     writer.join(timeout=30)
     assert [x["text"] for x in body["logs"]] == ["first"] and len(items) == 1 and not ended
     assert latest == {"episode": None, "throughput": None}
-    assert [json.loads(d)["text"] for _, _, d in manager.events_after("r1", 0)[0]] == [
+    assert [json.loads(d)["text"] for _, _, d in manager.views.events_after("r1", 0)[0]] == [
         "first",
         "second",
     ]
