@@ -103,6 +103,8 @@ def cpus_needed(run: RunConfig, workers: int | None = None) -> float:
 
 @dataclass
 class WorkerSlot:
+    """A rollout worker of the run: its actor, where it runs, its call in flight."""
+
     worker_id: int
     handle: Any
     node_id: str
@@ -116,6 +118,8 @@ DistributedResult = RunResult  # the one result type of a run (agents.run_loop)
 
 
 class RunCoordinator:
+    """One run on Ray: starts its workers, shards and learners, routes results, records."""
+
     report_every_s = 2.0
 
     def __init__(

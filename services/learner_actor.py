@@ -30,6 +30,8 @@ logger = logging.getLogger(__name__)
 
 
 class LearnerActor:
+    """One team's learner on Ray: updates from the replay or from segments, publishes weights."""
+
     def __init__(
         self,
         run_json: str,

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class TeamRate:
+    """How fast one team's learner may sample against what the workers insert."""
+
     spi: float  # samples per inserted transition
     min_size: int  # transitions inserted before the first sample
     error_buffer: float  # samples the learner may be ahead or behind
@@ -36,6 +38,8 @@ class TeamRate:
 
 @dataclass
 class RateLimiter:
+    """Holds inserts or samples back so each team keeps its samples per insert."""
+
     teams: Mapping[str, TeamRate]
     inserted: int = 0
     sampled: dict[str, int] = field(default_factory=dict)

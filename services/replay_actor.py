@@ -26,6 +26,8 @@ from services.rate_limit import RateLimiter, TeamRate
 
 
 class ReplayShard:
+    """One shard of the shared replay on Ray: inserts from workers, samples for learners."""
+
     def __init__(
         self,
         capacity: int,

@@ -42,6 +42,8 @@ def _concat(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 class RolloutWorker:
+    """Plays the run's battles on Ray with the latest weights; returns episodes and data."""
+
     def __init__(self, run_json: str, worker_id: int, replay: Any) -> None:
         import torch
 
@@ -79,6 +81,30 @@ class RolloutWorker:
             segment_steps=run.segment_steps,
         )
         self.versions = {t: 0 for t in TEAMS}
+
+    def _put_segments(self) -> dict[str, list[tuple[int, list[Any]]]]:
+        """The finished on-policy segments in the object store, with the version that made
+        them: team -> [(version, [ref])]."""
+        import ray
+
+        segments: dict[str, list[tuple[int, list[Any]]]] = {}
+        for seg in self.runner.take_segments():
+            version = self.versions[seg.team]
+            ref = ray.put(dataclasses.replace(seg, version=version))
+            segments.setdefault(seg.team, []).append((version, [ref]))
+        return segments
+
+    def _insert(self, chunks: list[dict[str, np.ndarray]]) -> tuple[int, bool]:
+        """Send the call's transitions to the replay shard: how many it took, whether it died."""
+        import ray
+
+        if not chunks or self.replay is None:
+            return 0, False
+        chunk = _concat(chunks)
+        try:
+            return (len(chunk["obs"]) if ray.get(self.replay.insert.remote(chunk)) else 0), False
+        except ray.exceptions.RayActorError:
+            return 0, True  # the chunk is lost with the shard; episodes still count
 
     def where(self) -> Placement:
         """The node and process this worker runs in."""
@@ -122,7 +148,6 @@ class RolloutWorker:
         """Step ``steps_per_call`` times and send the chunk to ``replay`` (the shard it was
         given last when None: the coordinator passes a replacement after a shard died).
         ``league``: the pool's shares and snapshot references, where blue is a league."""
-        import ray
 
         if replay is not None:
             self.replay = replay
@@ -144,23 +169,10 @@ class RolloutWorker:
             episodes.extend(finished)
         step_s = time.perf_counter() - t0
         parts = {f"{k}_s": v - before[k] for k, v in self.runner.seconds.items()}
-        t_put = time.perf_counter()
-        segments: dict[str, list[tuple[int, list[Any]]]] = {}
-        for seg in self.runner.take_segments():
-            version = self.versions[seg.team]
-            ref = ray.put(dataclasses.replace(seg, version=version))
-            segments.setdefault(seg.team, []).append((version, [ref]))
-        parts["transfer_s"] = time.perf_counter() - t_put
-        sent, replay_died = 0, False
-        t_insert = time.perf_counter()
-        if chunks and self.replay is not None:
-            chunk = _concat(chunks)
-            try:
-                if ray.get(self.replay.insert.remote(chunk)):
-                    sent = len(chunk["obs"])
-            except ray.exceptions.RayActorError:
-                replay_died = True  # the chunk is lost with the shard; episodes still count
-        parts["transfer_s"] += time.perf_counter() - t_insert
+        t_send = time.perf_counter()
+        segments = self._put_segments()
+        sent, replay_died = self._insert(chunks)
+        parts["transfer_s"] = time.perf_counter() - t_send
         blue_league = self.teams["blue"].league
         return RolloutResult(
             worker=self.worker_id,

@@ -40,6 +40,8 @@ TERMINAL = ("succeeded", "stopped", "failed", "suspended")
 
 
 class RunHost:
+    """A run's detached Ray actor: its coordinator in a thread, a numbered feed to poll."""
+
     def __init__(self, run_json: str, out_dir: str, resume: bool = False) -> None:
         from services.coordinator import RunCoordinator
 

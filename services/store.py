@@ -107,6 +107,8 @@ def sqlite_path(url: str) -> Path:
 
 
 class Store:
+    """The control plane's SQLite file: runs, their items, evaluations and cross-plays."""
+
     def __init__(self, url: str) -> None:
         self.path = sqlite_path(url)
         self.path.parent.mkdir(parents=True, exist_ok=True)

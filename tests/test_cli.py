@@ -16,7 +16,7 @@ import pytest
 
 from envs.config import ScenarioConfig
 from envs.replay import record_battle
-from services import cli
+from services import cli, cli_battle
 from tests.test_replay import chase, circle, jittery
 
 LADDER = ("random", "greedy", "tactical")
@@ -250,7 +250,7 @@ def test_play_battles_agrees_with_record_battle() -> None:
     """Battle b of a batch is the battle record_battle flies for the same key; with
     deterministic policies, battle 0 of seed s is the replay of seed s."""
     cfg = ScenarioConfig(n_red=3, n_blue=3, max_steps=60)
-    res = cli.play_battles(cfg, chase, circle, seed=11, episodes=5)
+    res = cli_battle.play_battles(cfg, chase, circle, seed=11, episodes=5)
     rec = record_battle(cfg, chase, circle, 11)
     assert tuple(res["outcome"][0]) == rec.outcome
     assert res["length"][0] == rec.steps

@@ -1,0 +1,76 @@
+"""services/ that a newcomer can find their way in (issue 20): size limits and docstrings.
+
+No module over about 400 lines, no class over about 300, no function over about 60, each
+module with a docstring of its job.  What is over a limit today is listed in ``OVER`` with
+its size as a ceiling: it may shrink, never grow, and leaves the list once it fits (the test
+says so), so the list only gets shorter.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LIMITS = {"module": 400, "class": 300, "function": 60}
+# What is over its limit now, with its size as the ceiling (lines, docstrings included).
+OVER = {
+    "services/coordinator.py": 899,
+    "services/coordinator.py::RunCoordinator": 780,
+    "services/manager.py": 431,
+    "services/manager.py::RunManager": 376,
+}
+# Public functions and classes without a docstring, at most (it only goes down).
+UNDOCUMENTED_AT_MOST = 109
+
+
+def _sizes() -> dict[str, tuple[str, int]]:
+    """Every module, class and function of services/ with its kind and length in lines."""
+    out: dict[str, tuple[str, int]] = {}
+    for path in sorted((ROOT / "services").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        text = path.read_text(encoding="utf-8")
+        out[rel] = ("module", len(text.splitlines()))
+        tree = ast.parse(text)
+
+        def visit(node: ast.AST, prefix: str, rel: str = rel) -> None:
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    name = f"{prefix}{child.name}"
+                    kind = "class" if isinstance(child, ast.ClassDef) else "function"
+                    assert child.end_lineno is not None
+                    out[f"{rel}::{name}"] = (kind, child.end_lineno - child.lineno + 1)
+                    visit(child, f"{name}.")
+
+        visit(tree, "")
+    return out
+
+
+def test_nothing_in_services_grows_past_the_size_limits() -> None:
+    sizes = _sizes()
+    over = {k: n for k, (kind, n) in sizes.items() if n > LIMITS[kind]}
+    new = {k: n for k, n in over.items() if k not in OVER}
+    assert not new, f"over the limits {LIMITS}: {new}; split them"
+    grown = {k: (n, OVER[k]) for k, n in over.items() if n > OVER[k]}
+    assert not grown, f"grew past their ceiling (now, ceiling): {grown}"
+    fits = sorted(k for k in OVER if k not in over)
+    assert not fits, f"now within the limits: remove {fits} from OVER"
+
+
+def test_every_services_module_says_what_it_is_for() -> None:
+    missing = []
+    undocumented = []
+    for path in sorted((ROOT / "services").rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        rel = path.relative_to(ROOT).as_posix()
+        if not ast.get_docstring(tree):
+            missing.append(rel)
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                if not node.name.startswith("_") and not ast.get_docstring(node):
+                    undocumented.append(f"{rel}::{node.name}")
+    assert not missing, f"modules without a docstring: {missing}"
+    assert len(undocumented) <= UNDOCUMENTED_AT_MOST, (
+        f"{len(undocumented)} public functions and classes without a docstring "
+        f"(at most {UNDOCUMENTED_AT_MOST}): {undocumented}"
+    )
