@@ -58,14 +58,16 @@ class Ratio:
     name: str
     numerator: str  # row id
     denominator: str
-    target: float
+    target: float | None  # None: a figure to read, not a bar (the verdict is "info")
 
 
 RATIOS = (
     Ratio("core(B=1024) / MPE simple_tag", "core_b1024", "mpe", 100.0),
     Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 4.0),
     Ratio("adapter / MPE ParallelEnv", "adapter", "mpe", 5.0),
-    Ratio("core mixed 5v5 / core default 5v5 (B=1024)", "core_mixed_b1024", "core_b1024", 0.9),
+    # What flying three UAV types costs; issue 19's bar on what the types cost the default
+    # scenario is benchmarks/bench_types_cost.py (the default before and after them).
+    Ratio("core mixed 5v5 / core default 5v5 (B=1024)", "core_mixed_b1024", "core_b1024", None),
 )
 
 
@@ -319,7 +321,12 @@ def ratios(rows: Sequence[Row], wanted: Sequence[Ratio] = RATIOS) -> list[dict[s
         value = None
         if q.numerator in rate and q.denominator in rate:
             value = rate[q.numerator] / rate[q.denominator]
-        verdict = "n/a" if value is None else ("PASS" if value >= q.target else "FAIL")
+        if value is None:
+            verdict = "n/a"
+        elif q.target is None:
+            verdict = "info"
+        else:
+            verdict = "PASS" if value >= q.target else "FAIL"
         out.append({**asdict(q), "value": value, "verdict": verdict})
     return out
 
@@ -369,7 +376,8 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append("")
     for q in report["ratios"]:
         value = "n/a" if q["value"] is None else f"{q['value']:,.1f}x"
-        lines.append(f"{q['name']:<40} {value:>10}  target >= {q['target']:g}x  {q['verdict']}")
+        bar = "no target" if q["target"] is None else f"target >= {q['target']:g}x"
+        lines.append(f"{q['name']:<40} {value:>10}  {bar}  {q['verdict']}")
     lines += [f"skipped: {msg}" for msg in report["missing"]]
     return "\n".join(lines)
 

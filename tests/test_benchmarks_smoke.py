@@ -33,6 +33,7 @@ def test_core_and_adapter_report() -> None:
     for q in report["ratios"]:  # without peers only the ratio between two core rows is there
         own = q["denominator"].startswith("core")
         assert (q["value"] is not None) == own and (q["verdict"] == "n/a") != own
+        assert q["verdict"] in ("n/a", "info") if q["target"] is None else q["verdict"] != "info"
     assert report["missing"] == []
     json.dumps(report)  # JSON-ready as it is
     text = bench_env.format_report(report)
@@ -45,7 +46,8 @@ def test_peer_ratios() -> None:
     report = bench_env.run(seconds=0.2, warmup=0.05, core_batches=(1024,))
     check_rows(report, ["core_b1024", "core_mixed_b1024", "adapter", "mpe", "vmas"])
     for q in report["ratios"]:
-        assert q["value"] > 0 and q["verdict"] in ("PASS", "FAIL")
+        bars = ("info",) if q["target"] is None else ("PASS", "FAIL")  # the mixed swarm: info
+        assert q["value"] > 0 and q["verdict"] in bars
 
 
 def test_missing_peers_message(monkeypatch, capsys, tmp_path) -> None:
