@@ -223,6 +223,19 @@ class RunViews:
             view.replies[key] = reply
             return reply
 
+    def cached_reply(
+        self, run_id: str, names: list[str] | None, start: int | None, end: int | None
+    ) -> bytes | None:
+        """The metrics reply already built for these arguments, or None; never waits (the
+        event loop calls it before handing the request to a thread)."""
+        if not self._lock.acquire(blocking=False):
+            return None
+        try:
+            view = self._views.get(run_id)
+            return None if view is None else view.replies.get((tuple(names or ()), start, end))
+        finally:
+            self._lock.release()
+
     def league(self, run_id: str) -> dict[str, Any]:
         """A league run's pool as its host last reported it, with the joins and leaves."""
         row = self.store.run(run_id)
