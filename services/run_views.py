@@ -198,43 +198,49 @@ class RunViews:
         end: int | None,
     ) -> bytes:
         """The run's metric history as JSON columns, cached until the next item arrives."""
-        for name in names or ():
-            if name not in METRICS:
-                raise InvalidInput(
-                    ("query", "name"), f"unknown metric {name!r}; known: {', '.join(METRICS)}"
-                )
-        if start is not None and end is not None and start > end:
-            raise InvalidInput(("query", "start"), f"start ({start}) must not exceed end ({end})")
-        key = (tuple(names or ()), start, end)
+        _check_metrics(names, start, end)
         view = self.view(run_id)
         with self._lock:
-            reply = view.replies.get(key)
-            if reply is not None:
-                return reply
-            wanted = set(names) if names else set(METRICS)
-            body = {
-                "run_id": run_id,
-                "last_event_id": view.last_seq,
-                "episodes": _columns(view.episodes, wanted, start, end),
-                "throughput": _columns(view.throughput, wanted, start, end),
-                "logs": view.logs[-LOGS_IN_METRICS:],
-            }
-            reply = dumps(body).encode()
-            view.replies[key] = reply
-            return reply
+            return self._reply(view, run_id, names, start, end)
 
-    def cached_reply(
+    def metrics_now(
         self, run_id: str, names: list[str] | None, start: int | None, end: int | None
     ) -> bytes | None:
-        """The metrics reply already built for these arguments, or None; never waits (the
-        event loop calls it before handing the request to a thread)."""
+        """``metrics`` where it needs no wait: the run's view is in memory and its lock free
+        at once; else None (the event loop calls this, and hands a None to a thread)."""
+        _check_metrics(names, start, end)
         if not self._lock.acquire(blocking=False):
             return None
         try:
             view = self._views.get(run_id)
-            return None if view is None else view.replies.get((tuple(names or ()), start, end))
+            return None if view is None else self._reply(view, run_id, names, start, end)
         finally:
             self._lock.release()
+
+    def _reply(
+        self,
+        view: RunView,
+        run_id: str,
+        names: list[str] | None,
+        start: int | None,
+        end: int | None,
+    ) -> bytes:
+        """The metrics reply from ``view`` (built once per item; the caller holds the lock)."""
+        key = (tuple(names or ()), start, end)
+        reply = view.replies.get(key)
+        if reply is not None:
+            return reply
+        wanted = set(names) if names else set(METRICS)
+        body = {
+            "run_id": run_id,
+            "last_event_id": view.last_seq,
+            "episodes": _columns(view.episodes, wanted, start, end),
+            "throughput": _columns(view.throughput, wanted, start, end),
+            "logs": view.logs[-LOGS_IN_METRICS:],
+        }
+        reply = dumps(body).encode()
+        view.replies[key] = reply
+        return reply
 
     def league(self, run_id: str) -> dict[str, Any]:
         """A league run's pool as its host last reported it, with the joins and leaves."""
@@ -267,6 +273,17 @@ class RunViews:
                 else None
             )
             return {"episode": ep, "throughput": tp}
+
+
+def _check_metrics(names: list[str] | None, start: int | None, end: int | None) -> None:
+    """Refuse unknown metric names and an episode range that ends before it starts."""
+    for name in names or ():
+        if name not in METRICS:
+            raise InvalidInput(
+                ("query", "name"), f"unknown metric {name!r}; known: {', '.join(METRICS)}"
+            )
+    if start is not None and end is not None and start > end:
+        raise InvalidInput(("query", "start"), f"start ({start}) must not exceed end ({end})")
 
 
 def mean_rewards(rec: dict[str, Any], recent: dict[str, deque[float]]) -> dict[str, float | None]:

@@ -197,17 +197,17 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
     writer = threading.Thread(target=manager.views.add, args=("r1", "log", {"text": "second"}))
     writer.start()
     assert writing.wait(timeout=30)
-    assert manager.views.cached_reply("r1", None, None, None) is None  # not built yet
     body = json.loads(manager.views.metrics("r1", None, None, None))
-    assert manager.views.cached_reply("r1", None, None, None) is not None  # built: cached
-    assert manager.views.cached_reply("r1", ["red_win_rate"], None, None) is None
+    now = manager.views.metrics_now("r1", None, None, None)  # no wait: the view is in memory
+    assert now is not None and json.loads(now) == body
+    assert manager.views.metrics_now("other", None, None, None) is None  # not loaded: a thread
     items, ended = manager.views.events_after("r1", 0)
     latest = manager.views.latest("r1")
     readers_done.set()  # only now may the write finish
     writer.join(timeout=30)
     assert [x["text"] for x in body["logs"]] == ["first"] and len(items) == 1 and not ended
     assert latest == {"episode": None, "throughput": None}
-    assert manager.views.cached_reply("r1", None, None, None) is None  # a new item came
+    assert json.loads(manager.views.metrics_now("r1", None, None, None))["last_event_id"] == 2
     assert [json.loads(d)["text"] for _, _, d in manager.views.events_after("r1", 0)[0]] == [
         "first",
         "second",

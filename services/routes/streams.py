@@ -38,9 +38,10 @@ async def run_metrics(
     temperatures, noise) and throughput series (steps/s, updates/s, policy lag,
     samples per insert, workers) as columns, each with its ``episode`` column."""
     names = [n for item in name or () for n in item.split(",") if n] or None
-    # A reply already built is sent at once; building one (or a first read from the store)
-    # happens in a thread, so the event loop never waits.
-    body = m.views.cached_reply(run_id, names, start, end)
+    # Built here when the run's view is in memory and free at once (a few milliseconds of
+    # work); a first read from the store, or a view another thread holds, goes to a thread,
+    # so the event loop never waits.
+    body = m.views.metrics_now(run_id, names, start, end)
     if body is None:
         body = await run_in_threadpool(m.views.metrics, run_id, names, start, end)
     return Response(body, media_type="application/json")
