@@ -43,6 +43,23 @@ def detail_text(r: httpx.Response) -> str:
     return json.dumps(r.json()["detail"])
 
 
+def first_checkpoint(server: Server, run_id: str, timeout: float = 240) -> None:
+    """Wait until the run has saved a checkpoint (alone, under pytest -k, it may not yet)."""
+    deadline = time.monotonic() + timeout
+    while not server.get(f"/runs/{run_id}/checkpoints").json()["data"]:
+        assert time.monotonic() < deadline, f"run {run_id} saved no checkpoint"
+        time.sleep(1)
+
+
+@pytest.fixture(scope="module")
+def ended(server):
+    """A run of its own that has been stopped (the tests of an ended run need no other)."""
+    run = server.submit(small_run(name="ended", episodes=100_000))
+    server.wait_for(run["id"], lambda x: x["progress"]["episodes"] >= 1)
+    assert server.post(f"/runs/{run['id']}/stop").status_code == 202
+    return server.wait_for(run["id"], lambda x: x["state"] == "stopped", timeout=120)
+
+
 def test_health_openapi_and_database(server):
     h = server.get("/healthz").json()
     assert h["status"] == "ok" and h["ray"] is True
@@ -243,6 +260,7 @@ def test_evaluations(server, trained):
     )
     assert scripted.status_code == 202, scripted.text
     assert scripted.headers["location"] == f"/evaluations/{scripted.json()['id']}"
+    first_checkpoint(server, trained["id"])
     trained_vs = server.post(
         "/evaluations",
         json={
@@ -283,10 +301,7 @@ def test_evaluations(server, trained):
 
 
 def test_crossplay_table_over_http_and_cli(server, trained, tmp_path, capsys):
-    deadline = time.monotonic() + 240  # alone (pytest -k), the run may not have saved one yet
-    while not server.get(f"/runs/{trained['id']}/checkpoints").json()["data"]:
-        assert time.monotonic() < deadline, "the watched run saved no checkpoint"
-        time.sleep(1)
+    first_checkpoint(server, trained["id"])
     request = {
         "policies": [
             {
@@ -352,12 +367,12 @@ def test_crossplay_table_over_http_and_cli(server, trained, tmp_path, capsys):
     assert server.get("/crossplay/nosuch").status_code == 404
 
 
-def test_cli_client(server, trained, capsys):
+def test_cli_client(server, ended, capsys):
     common = ["--server", server.url, "--token", TOKEN]
     assert swarm(["runs", *common]) == 0
     out = capsys.readouterr().out
-    assert trained["id"] in out and "stopped" in out
-    assert swarm(["status", trained["id"], *common]) == 0
+    assert ended["id"] in out and "stopped" in out
+    assert swarm(["status", ended["id"], *common]) == 0
     assert "episode" in capsys.readouterr().out
     assert (
         swarm(
@@ -375,7 +390,7 @@ def test_cli_client(server, trained, capsys):
         == 2
     )
     assert "workers" in capsys.readouterr().err
-    assert swarm(["scale", trained["id"], "2", *common]) == 2  # it has ended: 409
+    assert swarm(["scale", ended["id"], "2", *common]) == 2  # it has ended: 409
     assert "only a running run" in capsys.readouterr().err
     assert swarm(["stop", "nosuchrun", *common]) == 2
     assert "not found" in capsys.readouterr().err
