@@ -11,6 +11,7 @@ stopped died with it and are marked failed at start (``fail_interrupted``).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 import uuid
@@ -27,6 +28,8 @@ from services.run_files import RunFiles
 from services.run_views import clean
 from services.settings import ServiceSettings
 from services.store import JOBS, Store
+
+logger = logging.getLogger(__name__)
 
 
 class Jobs:
@@ -201,22 +204,9 @@ class Jobs:
         for ref, eval_id in done.items():
             try:
                 result = ray.get(ref)
-                self.store.update_job(
-                    "evaluations",
-                    eval_id,
-                    state="succeeded",
-                    result=clean(result),
-                    ended_at=time.time(),
-                )
+                self._end("evaluations", eval_id, result=clean(result))
             except Exception as exc:  # noqa: BLE001 - the task's error is the reason
-                cause = getattr(exc, "cause", None) or exc
-                self.store.update_job(
-                    "evaluations",
-                    eval_id,
-                    state="failed",
-                    reason=f"{type(cause).__name__}: {cause}",
-                    ended_at=time.time(),
-                )
+                self._end("evaluations", eval_id, error=exc)
             with self._lock:
                 self.evals.pop(eval_id, None)
 
@@ -242,23 +232,28 @@ class Jobs:
                         )
                     continue
                 result = {"pairs_done": len(done), "pairs_total": len(refs), **report(req, done)}
-                self.store.update_job(
-                    "crossplays",
-                    job_id,
-                    state="succeeded",
-                    result=clean(result),
-                    ended_at=time.time(),
-                )
+                self._end("crossplays", job_id, result=clean(result))
             except Exception as exc:  # noqa: BLE001 - a failed pair fails the table
-                cause = getattr(exc, "cause", None) or exc
                 for ref in refs.values():
                     ray.cancel(ref)
-                self.store.update_job(
-                    "crossplays",
-                    job_id,
-                    state="failed",
-                    reason=f"{type(cause).__name__}: {cause}",
-                    ended_at=time.time(),
-                )
+                self._end("crossplays", job_id, error=exc)
             with self._lock:
                 self.crossplays.pop(job_id, None)
+
+    def _end(
+        self,
+        table: str,
+        job_id: str,
+        result: dict[str, Any] | None = None,
+        error: Exception | None = None,
+    ) -> None:
+        """Store a job's end: its result, or (logged) the error its task raised."""
+        if error is None:
+            self.store.update_job(
+                table, job_id, state="succeeded", result=result, ended_at=time.time()
+            )
+            return
+        cause = getattr(error, "cause", None) or error  # a Ray task error wraps the task's
+        reason = f"{type(cause).__name__}: {cause}"
+        logger.warning("%s %s failed: %s", table, job_id, reason)
+        self.store.update_job(table, job_id, state="failed", reason=reason, ended_at=time.time())

@@ -212,3 +212,29 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
         "first",
         "second",
     ]
+
+
+def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path, caplog):
+    import threading
+
+    from services.jobs import Jobs
+    from services.run_files import RunFiles
+
+    store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
+    jobs = Jobs(ServiceSettings(data_dir=tmp_path), store, RunFiles(store), threading.Event())
+    for job_id in ("ok", "bad"):
+        store.insert_job(
+            "evaluations", {"id": job_id, "state": "running", "request": {}, "created_at": 1.0}
+        )
+
+    class TaskError(Exception):  # the shape of a Ray task error: the task's own under .cause
+        cause = ValueError("checkpoint ckpt-00000040.pt is not a checkpoint")
+
+    jobs._end("evaluations", "ok", result={"total": {"episodes": 20}})
+    with caplog.at_level("WARNING", logger="services.jobs"):
+        jobs._end("evaluations", "bad", error=TaskError("wrapped"))
+    ok, bad = store.job("evaluations", "ok"), store.job("evaluations", "bad")
+    assert ok["state"] == "succeeded" and ok["result"] == {"total": {"episodes": 20}}
+    assert ok["ended_at"] is not None and bad["ended_at"] is not None
+    assert bad["state"] == "failed" and bad["reason"].startswith("ValueError: checkpoint")
+    assert "evaluations bad failed: ValueError" in caplog.text
