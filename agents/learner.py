@@ -10,8 +10,8 @@ it learns, which it declares in ``learns_from``:
   ``"segments"``  on-policy (MAPPO, IPPO: ``agents.ppo``): ``learn(segments)`` on fresh
                   fixed-length trajectory segments, each consumed once
 
-The trainers (``agents.trainer`` in one process, ``services.coordinator`` on Ray) route data
-by that declaration and need nothing else of an algorithm.
+The trainers (``agents.trainer`` in one process, ``services.runtime.coordinator`` on Ray)
+route data by that declaration and need nothing else of an algorithm.
 """
 
 from __future__ import annotations

@@ -7,13 +7,13 @@
     book.finish(book.result(updates=...))           # figures and summary.json
 
 The single-process trainer (``agents.trainer.LocalTrainer``) and the Ray coordinator
-(``services.coordinator.RunCoordinator``) each drive a ``RunBook``: it owns the episode log
-(numbering, the moving win-rate window, ``metrics.csv``), the environment-step count, the
-learners' latest metrics, the run's events and why it stopped, the checkpoint schedule, the
-checkpoint payload and its restore, retention, the end-of-run figures and the result.  What
-differs between the two drivers is only what they add to a checkpoint (``extra``): the
-single-process trainer its battles, random streams and replay for an exact resume, the
-coordinator its worker ids and weight versions.
+(``services.runtime.coordinator.RunCoordinator``) each drive a ``RunBook``: it owns the
+episode log (numbering, the moving win-rate window, ``metrics.csv``), the environment-step
+count, the learners' latest metrics, the run's events and why it stopped, the checkpoint
+schedule, the checkpoint payload and its restore, retention, the end-of-run figures and the
+result.  What differs between the two drivers is only what they add to a checkpoint
+(``extra``): the single-process trainer its battles, random streams and replay for an exact
+resume, the coordinator its worker ids and weight versions.
 
 Checkpoint files and their names belong to ``agents.checkpoint``; this module decides when
 one is written and what goes in it.

@@ -159,8 +159,8 @@ def _sse_delays(url: str, seconds: float) -> dict[str, Any]:
 
 def _naive_vs_view(db: Path, run_id: str, repeats: int) -> dict[str, Any]:
     """Per reply: rebuild from SQLite (naive) against the in-memory view (ours)."""
-    from services.run_views import RunView, _columns, dumps
-    from services.store import Store
+    from services.control.run_views import RunView, _columns, dumps
+    from services.control.store import Store
 
     store = Store(f"sqlite:///{db}")
     wanted = {"red_win_rate", "blue_win_rate", "draw_rate", "red_mean_reward", "blue_mean_reward"}

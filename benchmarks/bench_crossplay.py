@@ -4,7 +4,7 @@ The policies are the six scripted rungs (random, greedy and tactical at full and
 strength) and four learned teams (red and blue of two briefly trained runs, MADDPG vs
 MASAC, loaded from their checkpoints as the service loads them). Rows:
 
-* ``ray``: the service's way, one Ray task per pair (``services.crossplay.pair_task``) on an
+* ``ray``: the service's way, one Ray task per pair (``services.jobs.crossplay.pair_task``) on an
   embedded local Ray with one CPU per task;
 * ``sequential``: the same pairs one after another in this process (batched core, one
   thread), the peer the Ray row is measured against;
@@ -82,8 +82,8 @@ def run(
 
     from agents.crossplay import play_pair
     from envs.config import ScenarioConfig
-    from services.crossplay import NamedPolicy, launch_pairs
-    from services.policies import build_policy
+    from services.jobs.crossplay import NamedPolicy, launch_pairs
+    from services.jobs.policies import build_policy
 
     say = progress or (lambda _m: None)
     torch.set_num_threads(1)

@@ -59,7 +59,7 @@ def _run(
     red: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """One pipeline on preset ``name``; ``red`` overrides fields of its red team's config."""
-    from services.coordinator import RunCoordinator
+    from services.runtime.coordinator import RunCoordinator
 
     values = preset(name).model_dump(mode="json")
     if red:
@@ -125,7 +125,7 @@ def run(
     """The two pipelines and MAPPO in one process, about ``seconds`` each (``battles``
     overrides the presets' battles per rollout loop)."""
     del warmup, torch_threads  # actors set one torch thread each; start-up is excluded
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     resources = ensure_ray()
     rows = []

@@ -27,7 +27,7 @@ from agents.evaluate import LearnerPolicy, evaluate
 from agents.run_config import PRESETS, RunConfig, preset
 from agents.teams import make_learner, team_spec
 from envs.scripted import make_policy
-from services.coordinator import RunCoordinator
+from services.runtime.coordinator import RunCoordinator
 
 
 def against_greedy(run: RunConfig, ckpt: Path, episodes: int) -> dict[str, object]:
@@ -76,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "(as ray-<preset>-*.png / .json; docs/figures for the docs)",
     )
     args = ap.parse_args(argv)
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     values = preset(args.preset).model_dump(mode="json")
     values["distributed"]["workers"] = args.workers

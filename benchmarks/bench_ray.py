@@ -74,8 +74,8 @@ class Echo:
 def _shards(n: int, capacity: int = 200_000) -> list[Any]:
     import ray
 
-    from services.rate_limit import TeamRate
-    from services.replay_actor import ReplayShard
+    from services.runtime.rate_limit import TeamRate
+    from services.runtime.replay_actor import ReplayShard
 
     cls = ray.remote(num_cpus=0)(ReplayShard)
     free = {"red": TeamRate(spi=1e9, min_size=1, error_buffer=1e18)}  # never limits
@@ -127,7 +127,7 @@ def sampling(seconds: float, progress: Callable[[str], None]) -> dict[str, float
 
     from agents.replay import ReplayBuffer
     from agents.teams import make_learner, team_spec
-    from services.learner_actor import LearnerActor
+    from services.runtime.learner_actor import LearnerActor
 
     run = _paper_run()
     torch.set_num_threads(1)
@@ -172,7 +172,7 @@ def sampling(seconds: float, progress: Callable[[str], None]) -> dict[str, float
 
 def pipeline(episodes: int, workers: Sequence[int], progress: Callable[[str], None]) -> list[dict]:
     from agents.trainer import LocalTrainer
-    from services.coordinator import RunCoordinator
+    from services.runtime.coordinator import RunCoordinator
 
     base = preset("paper-maddpg").model_dump(mode="json")
     base.update(episodes=episodes, checkpoint_every=0, n_battles=16)
@@ -219,7 +219,7 @@ def run(
     episodes: int = 300,
 ) -> dict[str, Any]:
     del warmup, torch_threads  # each row warms up itself; actors use one thread each
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     resources = ensure_ray()
     report: dict[str, Any] = {"cpus": resources.get("CPU", 0.0), "rtt_ms": rtt()}

@@ -16,7 +16,8 @@ import pytest
 
 from envs.config import ScenarioConfig
 from envs.replay import record_battle
-from services import cli, cli_battle
+from services.cli import battle as cli_battle
+from services.cli import registry as cli
 from tests.test_replay import chase, circle, jittery
 
 LADDER = ("random", "greedy", "tactical")
@@ -291,10 +292,12 @@ def test_logging_is_configured_once_from_flags_or_the_environment(monkeypatch, c
         root = logging.getLogger()
         mine = [h for h in root.handlers if getattr(h, "_swarm", False)]
         assert len(mine) == 1 and root.level == logging.DEBUG
-        logging.getLogger("services.manager").info("run %s: hi", "r1", extra=logs.run_extra("r1"))
+        logging.getLogger("services.control.manager").info(
+            "run %s: hi", "r1", extra=logs.run_extra("r1")
+        )
         line = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
         assert line["run_id"] == "r1" and line["message"] == "run r1: hi"
-        assert line["level"] == "info" and line["logger"] == "services.manager"
+        assert line["level"] == "info" and line["logger"] == "services.control.manager"
 
         monkeypatch.setenv("SWARM_LOG_FORMAT", "text")
         monkeypatch.setenv("SWARM_LOG_LEVEL", "warning")

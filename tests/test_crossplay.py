@@ -101,11 +101,11 @@ def test_pair_result_interval_and_mirror_arithmetic():
 def test_a_pair_task_process_builds_each_policy_once_until_its_file_changes(tmp_path):
     import os
 
-    import services.crossplay as cp
+    import services.jobs.crossplay as cp
     from agents.config import MADDPGConfig
     from agents.run_config import MADDPGTeam, RunConfig, ScriptedTeam
     from agents.trainer import LocalTrainer
-    from services.crossplay import NamedPolicy, cached_policy, pair_task
+    from services.jobs.crossplay import NamedPolicy, cached_policy, pair_task
 
     run = RunConfig(
         scenario=SMALL,

@@ -18,7 +18,7 @@ import pytest
 from agents import checkpoint, run_folder
 from agents.config import MADDPGConfig, MASACConfig
 from agents.run_config import MADDPGTeam, MASACTeam, RunConfig, ScriptedTeam
-from services.coordinator import RunCoordinator
+from services.runtime.coordinator import RunCoordinator
 from tests.helpers import SMALL_LEARNER as SMALL
 from tests.helpers import small_run
 
@@ -27,7 +27,7 @@ from tests.helpers import small_run
 def local_ray():
     import ray
 
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     ensure_ray()
     yield
@@ -222,7 +222,7 @@ def test_refusals_name_the_range(tmp_path):
 def test_a_worker_plays_the_scripted_curriculum_at_the_runs_steps():
     import ray
 
-    from services.rollout_worker import RolloutWorker
+    from services.runtime.rollout_worker import RolloutWorker
 
     class Shard:  # takes every chunk, as a replay shard with room does
         class insert:  # lower case: the shape of a Ray actor method

@@ -31,7 +31,7 @@ import torch
 from agents.run_config import RunConfig, ScriptedTeam
 from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
-from services.coordinator import RunCoordinator
+from services.runtime.coordinator import RunCoordinator
 from tests.test_learning import (
     BUDGET,
     EVAL_SEEDS,
@@ -48,7 +48,7 @@ from tests.test_learning import (
 def local_ray():
     import ray
 
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -137,7 +137,7 @@ def stop_at_budget(coordinator: RunCoordinator, env_steps: int) -> None:
 def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_path):
     from agents.evaluate import LearnerPolicy
     from envs.scripted import make_policy
-    from services.policies import checkpoint_policy
+    from services.jobs.policies import checkpoint_policy
 
     run = RunConfig(
         scenario=SCENARIO,

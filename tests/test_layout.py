@@ -15,10 +15,10 @@ ROOT = Path(__file__).resolve().parents[1]
 LIMITS = {"module": 400, "class": 300, "function": 60}
 # What is over its limit now, with its size as the ceiling (lines, docstrings included).
 OVER = {
-    "services/coordinator.py": 899,
-    "services/coordinator.py::RunCoordinator": 780,
-    "services/manager.py": 431,
-    "services/manager.py::RunManager": 376,
+    "services/runtime/coordinator.py": 899,
+    "services/runtime/coordinator.py::RunCoordinator": 780,
+    "services/control/manager.py": 431,
+    "services/control/manager.py::RunManager": 376,
 }
 # Public functions and classes without a docstring, at most (it only goes down).
 UNDOCUMENTED_AT_MOST = 109
@@ -74,3 +74,55 @@ def test_every_services_module_says_what_it_is_for() -> None:
         f"{len(undocumented)} public functions and classes without a docstring "
         f"(at most {UNDOCUMENTED_AT_MOST}): {undocumented}"
     )
+
+
+# What each services package may import of the others (every package may import itself,
+# agents, envs and services.logs): the runtime and the jobs know nothing of the control
+# plane, the control plane nothing of the command line.
+MAY_IMPORT = {
+    "runtime": set(),
+    "jobs": set(),
+    "control": {"runtime", "jobs"},
+    "cli": {"runtime", "jobs", "control"},
+}
+
+
+def _services_imports(path: Path) -> set[str]:
+    """The services packages a module imports (``services.X...`` -> ``X``), lazy imports too."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        out |= {n.split(".")[1] for n in names if n.startswith("services.")}
+    return out
+
+
+def test_services_packages_import_one_way() -> None:
+    assert set(MAY_IMPORT) | {"logs", "api"} >= {
+        p.stem if p.is_file() else p.name
+        for p in (ROOT / "services").iterdir()
+        if p.name != "__init__.py" and not p.name.startswith("__")
+    }, "a new module or package under services/: give it a place in MAY_IMPORT"
+    wrong = {}
+    for pkg, allowed in MAY_IMPORT.items():
+        for path in sorted((ROOT / "services" / pkg).rglob("*.py")):
+            bad = _services_imports(path) - allowed - {pkg, "logs"}
+            if bad:
+                wrong[path.relative_to(ROOT).as_posix()] = sorted(bad)
+    assert not wrong, f"imports against the layering {MAY_IMPORT}: {wrong}"
+
+
+def test_the_documented_entry_points_resolve() -> None:
+    # services.api.create_app (issue 20: kept as documented) and `swarm` = services.cli:main.
+    import tomllib
+
+    from services import api
+    from services.cli import main
+    from services.control import app
+
+    assert api.create_app is app.create_app
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["swarm"] == "services.cli:main" and callable(main)

@@ -5,7 +5,7 @@ import pytest
 
 from agents.config import MADDPGConfig
 from agents.run_config import MADDPGTeam, RunConfig, ScriptedTeam
-from services.rate_limit import RateLimiter, TeamRate, team_rates
+from services.runtime.rate_limit import RateLimiter, TeamRate, team_rates
 
 
 def test_no_samples_before_warm_up_and_inserts_free_until_then():

@@ -20,7 +20,7 @@ from agents.evaluate import evaluate
 from agents.run_config import RunConfig
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
-from services.coordinator import RunCoordinator
+from services.runtime.coordinator import RunCoordinator
 from tests.helpers import docs_script
 from tests.serving import small_run
 
@@ -36,7 +36,7 @@ def runs(tmp_path_factory) -> Path:
     """One MASAC-red against MADDPG-blue run with a checkpoint about every 8 episodes."""
     import ray
 
-    from services.ray_runtime import ensure_ray
+    from services.runtime.ray_runtime import ensure_ray
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("repro")

@@ -10,9 +10,9 @@ import pytest
 from pydantic import ValidationError
 
 from services.cli import main as swarm
-from services.run_views import RunView, mean_rewards
-from services.settings import ServiceSettings, is_loopback
-from services.store import Store
+from services.control.run_views import RunView, mean_rewards
+from services.control.settings import ServiceSettings, is_loopback
+from services.control.store import Store
 
 
 def test_binding_beyond_loopback_needs_a_token(capsys):
@@ -90,7 +90,7 @@ def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, ca
         """
     )
     old.close()
-    with caplog.at_level("INFO", logger="services.store"):
+    with caplog.at_level("INFO", logger="services.control.store"):
         store = Store(f"sqlite:///{path}")
     assert "added column runs.detail" in caplog.text
     row = store.run("old1")
@@ -118,7 +118,7 @@ def test_run_view_columns_and_window_mean_rewards():
 
 
 def test_the_segment_queue_hands_over_everything_and_holds_workers_back():
-    from services.segment_queue import SegmentQueue, SegmentRef
+    from services.runtime.segment_queue import SegmentQueue, SegmentRef
 
     q = SegmentQueue(["red"])
     assert not q.full(workers=2)
@@ -138,7 +138,7 @@ def test_the_segment_queue_hands_over_everything_and_holds_workers_back():
 def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkeypatch, caplog):
     """A failed poll round makes /healthz "degraded" (logged once); the next good round
     clears it."""
-    from services.manager import RunManager
+    from services.control.manager import RunManager
 
     settings = ServiceSettings(data_dir=tmp_path / "runs")
     manager = RunManager(settings, Store(f"sqlite:///{tmp_path / 'swarm.db'}"))
@@ -150,7 +150,7 @@ def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkey
             raise OSError("disk I/O error")
 
     monkeypatch.setattr(manager, "_admit", admit)
-    with caplog.at_level("INFO", logger="services.manager"):
+    with caplog.at_level("INFO", logger="services.control.manager"):
         manager._poll_once()
         manager._poll_once()
         assert manager.poll_errors == {"loop": "OSError: disk I/O error"}
@@ -167,7 +167,7 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
     ends (issue 20: no handler takes a lock held across a database write)."""
     import threading
 
-    from services.manager import RunManager
+    from services.control.manager import RunManager
 
     store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
     manager = RunManager(ServiceSettings(data_dir=tmp_path / "runs"), store)
@@ -217,8 +217,8 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
 def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path, caplog):
     import threading
 
-    from services.jobs import Jobs
-    from services.run_files import RunFiles
+    from services.control.jobs import Jobs
+    from services.control.run_files import RunFiles
 
     store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
     jobs = Jobs(ServiceSettings(data_dir=tmp_path), store, RunFiles(store), threading.Event())
@@ -231,7 +231,7 @@ def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path,
         cause = ValueError("checkpoint ckpt-00000040.pt is not a checkpoint")
 
     jobs._end("evaluations", "ok", result={"total": {"episodes": 20}})
-    with caplog.at_level("WARNING", logger="services.jobs"):
+    with caplog.at_level("WARNING", logger="services.control.jobs"):
         jobs._end("evaluations", "bad", error=TaskError("wrapped"))
     ok, bad = store.job("evaluations", "ok"), store.job("evaluations", "bad")
     assert ok["state"] == "succeeded" and ok["result"] == {"total": {"episodes": 20}}

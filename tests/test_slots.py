@@ -16,7 +16,7 @@ from envs import core
 from envs.config import ScenarioConfig, mixed_5v5
 from envs.observations import features
 from envs.scripted import make_policy
-from services.policies import checkpoint_policy
+from services.jobs.policies import checkpoint_policy
 
 SIZES = [
     ScenarioConfig(),

@@ -32,7 +32,7 @@ from envs.geometry import unit_heading
 from envs.policy import Policy
 from envs.scripted import LADDER, make_policy, team_view
 from envs.state import BattleState
-from services.policies import checkpoint_policy
+from services.jobs.policies import checkpoint_policy
 
 EXPOSED_RANGE, EXPOSED_ANGLE = 350.0, 40.0  # the tactical rung's threat_range and jam_angle
 

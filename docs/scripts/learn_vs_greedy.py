@@ -166,7 +166,7 @@ def evaluate_checkpoints(paths: list[Path], seeds: tuple[int, ...]) -> Iterator[
     """Each checkpoint's red team (on its run's scenario) against greedy on 200 battles per
     seed, then greedy itself as red on the same battles (one line per scenario)."""
     from agents import checkpoint
-    from services.policies import checkpoint_policy
+    from services.jobs.policies import checkpoint_policy
 
     greedy = make_policy("greedy")
     baselines: dict[str, ScenarioConfig] = {}

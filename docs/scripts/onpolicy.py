@@ -90,7 +90,7 @@ def train(
 
         result = trainer.train(on_episode=on_episode)
     else:
-        from services.coordinator import RunCoordinator
+        from services.runtime.coordinator import RunCoordinator
 
         coordinator = RunCoordinator(run, folder)
         if deadline is not None:

@@ -11,7 +11,7 @@ Every number in the report comes from this script's run:
    teams of the checkpoints at the ``--stages`` episodes (grouped as ``<algorithm>-e<N>``),
    plus the scripted ladder (random, greedy, tactical). Every pair plays ``--episodes``
    battles per seed on each side, with greedy actions, as Ray tasks
-   (``services.crossplay.pair_task``, the service's own code).
+   (``services.jobs.crossplay.pair_task``, the service's own code).
 2. **Ratings and equilibria.** Plackett-Luce ratings, the all-against-all meta-game
    equilibrium, and the game between every two populations: MASAC against MADDPG, and each
    algorithm's final teams against its own earlier stages (``agents.metagame``).
@@ -145,8 +145,8 @@ def crossplay(
     import ray
 
     from envs.config import ScenarioConfig
-    from services.crossplay import CrossplayCreate, NamedPolicy, launch_pairs, report
-    from services.ray_runtime import ensure_ray
+    from services.jobs.crossplay import CrossplayCreate, NamedPolicy, launch_pairs, report
+    from services.runtime.ray_runtime import ensure_ray
 
     scenarios = {json.dumps(e["scenario"], sort_keys=True) for e in entries if "scenario" in e}
     if len(scenarios) > 1:

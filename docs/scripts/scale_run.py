@@ -4,8 +4,9 @@
     python docs/scripts/scale_run.py --n 20 --obs-k 8 --capacity 100000 --minutes 6
 
 Trains MASAC red against the greedy rung at ``--n`` vs ``--n`` (nearest ``--obs-k`` slots,
-or every UAV with ``--obs-k 0``) through ``services.coordinator.RunCoordinator``: one rollout
-worker, one replay shard, one learner, as ``swarm train --config`` does.  Every ``--every``
+or every UAV with ``--obs-k 0``) through
+``services.runtime.coordinator.RunCoordinator``: one rollout worker, one replay shard, one
+learner, as ``swarm train --config`` does.  Every ``--every``
 seconds it reads the replay shard's stored transitions (``stats``) and its process's resident
 memory (``VmRSS`` of ``/proc/<pid>/status``), and at the end prints one JSON line: the
 transitions stored, ``ReplayBuffer.bytes_per_transition`` for the scenario, the measured
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from services.coordinator import RunCoordinator
+    from services.runtime.coordinator import RunCoordinator
 
     run = scale_run(args.n, args.obs_k or None, args.capacity, args.minutes, args.every)
     tb = core.tables(run.scenario)

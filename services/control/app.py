@@ -1,0 +1,72 @@
+"""The control plane's HTTP API: submit, list, scale, stop and watch runs; evaluate policies.
+
+    app = create_app(ServiceSettings())        # nothing connects at import time
+    uvicorn.run(app, host="127.0.0.1", port=8000)   # what `swarm serve` does
+
+The routes live in ``services.control.routes`` (one module per resource) and call the
+``RunManager`` and its parts; the logic lives in ``services.control.manager``.  Errors: 404 for an
+unknown run, evaluation or file, 409 for what the run's state forbids (scaling a finished
+run), 422 with FastAPI's ``detail`` list (``loc`` names the field, ``msg`` the allowed
+range) for bad values, 401 without the token where one is configured.  See
+``docs/control_plane.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from services.control.errors import Conflict, InvalidInput, NotFound
+from services.control.manager import RunManager
+from services.control.routes import files, jobs, pages, runs, streams
+from services.control.settings import ServiceSettings
+from services.control.store import Store
+
+
+def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> FastAPI:
+    """Build the app; the manager (store, Ray connection, poller) starts with the app."""
+    settings.check_exposure()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        mgr = manager or RunManager(settings, Store(settings.database))
+        app.state.manager = mgr
+        if not mgr.started:
+            mgr.start()  # in the main thread: Ray installs its signal handlers there
+        try:
+            yield
+        finally:
+            await run_in_threadpool(mgr.shutdown)
+
+    app = FastAPI(
+        title="UAV swarm training control plane",
+        version="0.1.0",
+        description="Submit, scale, stop and watch MADDPG/MASAC training runs on Ray.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings  # the token check reads it (services.control.routes.common)
+    add_error_handlers(app)
+    for module in (pages, runs, streams, files, jobs):
+        app.include_router(module.router)
+    return app
+
+
+def add_error_handlers(app: FastAPI) -> None:
+    """404 for what is not there, 409 for what the state forbids, 422 naming the field."""
+
+    @app.exception_handler(NotFound)
+    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(InvalidInput)
+    async def _invalid(_: Request, exc: InvalidInput) -> JSONResponse:
+        detail = [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]
+        return JSONResponse({"detail": detail}, status_code=422)

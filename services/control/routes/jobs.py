@@ -1,0 +1,75 @@
+"""Evaluations and cross-play tables: submit, list, read."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Response
+
+from services.control.routes.common import Auth, Manager
+from services.control.schemas import (
+    CrossplayPublic,
+    CrossplaysPublic,
+    EvaluationPublic,
+    EvaluationsPublic,
+)
+from services.jobs.crossplay import CrossplayCreate
+from services.jobs.policies import EvaluationCreate
+
+router = APIRouter()
+
+
+@router.post("/evaluations", status_code=202, response_model=EvaluationPublic, dependencies=Auth)
+def submit_evaluation(body: EvaluationCreate, response: Response, m: Manager) -> EvaluationPublic:
+    row = m.jobs.submit_evaluation(body)
+    response.headers["Location"] = f"/evaluations/{row['id']}"
+    return EvaluationPublic(**row)
+
+
+@router.get("/evaluations", response_model=EvaluationsPublic)
+def list_evaluations(
+    m: Manager,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> EvaluationsPublic:
+    rows, count = m.jobs.page("evaluations", limit, offset)
+    return EvaluationsPublic(data=[EvaluationPublic(**r) for r in rows], count=count)
+
+
+@router.get("/evaluations/{eval_id}", response_model=EvaluationPublic)
+def get_evaluation(
+    eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
+) -> EvaluationPublic:
+    return EvaluationPublic(**m.jobs.evaluation(eval_id))
+
+
+@router.post("/crossplay", status_code=202, response_model=CrossplayPublic, dependencies=Auth)
+def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
+    """Play every pair of the policies (Ray tasks); poll the returned id for the table."""
+    row = m.jobs.submit_crossplay(body)
+    response.headers["Location"] = f"/crossplay/{row['id']}"
+    return CrossplayPublic(**row)
+
+
+@router.get("/crossplay", response_model=CrossplaysPublic)
+def list_crossplays(
+    m: Manager,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    summary: Annotated[
+        bool, Query(description="Results without the tables: only the pairs done")
+    ] = False,
+) -> CrossplaysPublic:
+    rows, count = m.jobs.page("crossplays", limit, offset)
+    if summary:
+        for r in rows:
+            res = r["result"] or {}
+            r["result"] = {k: res[k] for k in ("pairs_done", "pairs_total") if k in res}
+    return CrossplaysPublic(data=[CrossplayPublic(**r) for r in rows], count=count)
+
+
+@router.get("/crossplay/{job_id}", response_model=CrossplayPublic)
+def get_crossplay(
+    job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
+) -> CrossplayPublic:
+    return CrossplayPublic(**m.jobs.crossplay(job_id))

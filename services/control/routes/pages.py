@@ -1,0 +1,42 @@
+"""The dashboard page, the health check and the Prometheus exposition."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+from fastapi import APIRouter, Response
+from fastapi.responses import HTMLResponse
+
+from services.control.routes.common import Manager
+from services.control.schemas import (
+    Health,
+)
+
+router = APIRouter()
+
+
+@router.get("/", response_class=HTMLResponse, include_in_schema=False)
+def dashboard() -> HTMLResponse:
+    page = resources.files("services.control").joinpath("static/dashboard.html").read_text("utf-8")
+    return HTMLResponse(page)
+
+
+@router.get("/healthz", response_model=Health)
+def healthz(m: Manager) -> Health:
+    import ray
+
+    ok = ray.is_initialized()
+    return Health(
+        status="ok" if ok and not m.poll_errors else "degraded",
+        ray=ok,
+        database=m.database_mode(),
+        runs=m.counts(),
+    )
+
+
+@router.get("/metrics", response_class=Response, responses={200: {"content": {"text/plain": {}}}})
+def prometheus(m: Manager) -> Response:
+    from services.control.prometheus import exposition
+
+    body, content_type = exposition(m)
+    return Response(body, media_type=content_type)

@@ -1,0 +1,68 @@
+"""Runs: submit (a config or a preset), list, read, stop, scale; a league run's pool."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+
+from agents.run_config import PRESETS, RunConfig
+from services.control.routes.common import Auth, Manager, RunId, public
+from services.control.schemas import (
+    LeaguePublic,
+    RunCreate,
+    RunPublic,
+    RunsPublic,
+    RunState,
+    ScaleRequest,
+)
+
+router = APIRouter()
+
+
+@router.post("/runs", status_code=201, response_model=RunPublic, dependencies=Auth)
+def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
+    row, created = m.submit(body.run_config(), body.submission_id)
+    response.headers["Location"] = f"/runs/{row['id']}"
+    if not created:
+        response.status_code = 200
+    return public(m, row)
+
+
+@router.get("/presets", response_model=dict[str, RunConfig])
+def list_presets() -> dict[str, RunConfig]:
+    """The named run configurations ``POST /runs`` takes as ``preset``."""
+    return {name: make() for name, make in sorted(PRESETS.items())}
+
+
+@router.get("/runs", response_model=RunsPublic)
+def list_runs(
+    m: Manager,
+    state: Annotated[list[RunState] | None, Query(description="Only runs in these states")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000, description="Runs per page")] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip")] = 0,
+) -> RunsPublic:
+    rows, count = m.list_runs(state, limit, offset)
+    return RunsPublic(data=[public(m, r) for r in rows], count=count)
+
+
+@router.get("/runs/{run_id}", response_model=RunPublic)
+def get_run(run_id: RunId, m: Manager) -> RunPublic:
+    return public(m, m.get(run_id))
+
+
+@router.post("/runs/{run_id}/stop", status_code=202, response_model=RunPublic, dependencies=Auth)
+def stop_run(run_id: RunId, m: Manager) -> RunPublic:
+    return public(m, m.stop(run_id))
+
+
+@router.post("/runs/{run_id}/scale", status_code=202, response_model=RunPublic, dependencies=Auth)
+def scale_run(run_id: RunId, body: ScaleRequest, m: Manager) -> RunPublic:
+    return public(m, m.scale(run_id, body.workers))
+
+
+@router.get("/runs/{run_id}/league", response_model=LeaguePublic)
+def get_league(run_id: RunId, m: Manager) -> LeaguePublic:
+    """A league run's opponent pool: each member's sampling weight, games and the
+    learning team's wins, draws and losses against it; joins and leaves so far."""
+    return LeaguePublic.model_validate(m.views.league(run_id))

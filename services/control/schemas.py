@@ -1,0 +1,178 @@
+"""What clients send to the control plane and what they get back.
+
+``RunCreate`` embeds the very ``RunConfig`` the trainers use, so the OpenAPI schema of a run
+is the trainer's schema (and its range errors are the trainer's).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field, field_validator, model_validator
+
+from agents.run_config import PRESETS, RunConfig, preset
+from envs.validation import FrozenModel
+from services.jobs.crossplay import CrossplayCreate
+from services.jobs.policies import EvaluationCreate
+
+RunState = Literal["pending", "running", "succeeded", "failed", "stopped"]
+EvalState = Literal["running", "succeeded", "failed"]
+
+
+class RunCreate(FrozenModel):
+    """A run to start: its whole ``config``, or the name of a ``preset`` (one of the two)."""
+
+    config: RunConfig | None = Field(
+        None, description="The run: scenario, teams, budget, Ray layout"
+    )
+    preset: str | None = Field(
+        None,
+        description=f"A named run configuration instead of config: one of {sorted(PRESETS)}",
+    )
+    submission_id: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9._:-]{1,100}$",
+        description="Client key: submitting the same key again returns the first run",
+    )
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, name: str | None) -> str | None:
+        if name is not None and name not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+        return name
+
+    @model_validator(mode="after")
+    def _one_of(self) -> RunCreate:
+        if (self.config is None) == (self.preset is None):
+            raise ValueError("give exactly one of config (a RunConfig) and preset (a name)")
+        return self
+
+    def run_config(self) -> RunConfig:
+        """The run to start: the config given, or the named preset's."""
+        return self.config if self.config is not None else preset(str(self.preset))
+
+
+class ScaleRequest(FrozenModel):
+    workers: int = Field(..., ge=1, le=1024, description="Rollout workers the run should have")
+
+
+class Progress(BaseModel):
+    episodes: int = 0
+    target_episodes: int = 0
+    fraction: float = 0.0
+    env_steps: int = 0
+    workers: int = 0
+    target_workers: int = 0
+    updates: dict[str, int] = Field(default_factory=dict)
+    win_rates: dict[str, float] = Field(default_factory=dict)
+    policy_lag: dict[str, float | None] = Field(default_factory=dict)
+
+
+class RunPublic(BaseModel):
+    id: str
+    name: str
+    state: RunState
+    reason: str | None = None
+    detail: str | None = Field(
+        None, description="The traceback of a run that failed with an exception"
+    )
+    submission_id: str | None = None
+    config: RunConfig
+    progress: Progress
+    latest: dict[str, Any] | None = Field(
+        None, description="The latest episode record and throughput row"
+    )
+    created_at: float
+    started_at: float | None = None
+    ended_at: float | None = None
+    links: dict[str, str]
+
+
+class LeagueMemberPublic(BaseModel):
+    id: str = Field(..., description="latest, anchor:<rung>, frozen:<n> or snapshot:<episode>")
+    kind: str
+    joined_episode: int
+    weight: float = Field(..., description="Share of the next battles against it (0-1)")
+    games: int
+    wins: int = Field(..., description="The learning (red) team's wins against it")
+    draws: int
+    losses: int
+    recent_games: int = Field(..., description="Battles in its live window")
+    score: float = Field(..., description="Red's live score against it: wins + draws/2")
+
+
+class LeaguePublic(BaseModel):
+    run_id: str
+    episode: int = Field(..., description="The run's episode count when the pool was reported")
+    sampler: str | None = None
+    members: list[LeagueMemberPublic]
+    departed: list[dict[str, Any]] = Field(
+        default_factory=list, description="Members that left, with their results"
+    )
+    events: list[dict[str, Any]] = Field(
+        default_factory=list, description="Joins, leaves and refused snapshots, in order"
+    )
+
+
+class RunsPublic(BaseModel):
+    data: list[RunPublic]
+    count: int = Field(..., description="Runs matching the filter in all pages")
+
+
+class CheckpointPublic(BaseModel):
+    name: str
+    episode: int
+    bytes: int
+    url: str
+
+
+class CheckpointsPublic(BaseModel):
+    data: list[CheckpointPublic]
+    count: int
+
+
+class ReplaysPublic(BaseModel):
+    episodes: list[int] = Field(..., description="Checkpoint episodes a replay can be flown at")
+    formats: list[str]
+
+
+class EvaluationPublic(BaseModel):
+    id: str
+    state: EvalState
+    reason: str | None = None
+    request: EvaluationCreate
+    result: dict[str, Any] | None = None
+    created_at: float
+    ended_at: float | None = None
+
+
+class EvaluationsPublic(BaseModel):
+    data: list[EvaluationPublic]
+    count: int
+
+
+class CrossplayPublic(BaseModel):
+    id: str
+    state: EvalState
+    reason: str | None = None
+    request: CrossplayCreate
+    result: dict[str, Any] | None = Field(
+        None,
+        description="pairs_done, pairs_total; when done also table, ratings, equilibrium, "
+        "populations",
+    )
+    created_at: float
+    ended_at: float | None = None
+
+
+class CrossplaysPublic(BaseModel):
+    data: list[CrossplayPublic]
+    count: int
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    ray: bool
+    database: str
+    runs: dict[str, int]
