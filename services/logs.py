@@ -36,6 +36,7 @@ class JsonFormatter(logging.Formatter):
     """One JSON object per record: time, level, logger, message, run_id, traceback."""
 
     def format(self, record: logging.LogRecord) -> str:
+        """The record as one JSON object: time, level, logger, message, run_id, traceback."""
         out: dict[str, Any] = {
             "time": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
             + f".{int(record.msecs):03d}Z",
@@ -60,10 +61,12 @@ class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
 
     @property  # type: ignore[override]
     def stream(self) -> Any:
+        """The process's stderr now (pytest's capture replaces it)."""
         return sys.stderr
 
     @stream.setter
     def stream(self, _value: Any) -> None:
+        """Ignored: the handler always writes to the current stderr."""
         pass
 
 

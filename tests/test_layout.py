@@ -1,7 +1,8 @@
 """services/ that a newcomer can find their way in (issue 20): size limits and docstrings.
 
 No module over about 400 lines, no class over about 300, no function over about 60, each
-module with a docstring of its job.  What is over a limit today is listed in ``OVER`` with
+module and each public function and class with a docstring of its job; the packages import
+one way.  What is over a limit today is listed in ``OVER`` with
 its size as a ceiling: it may shrink, never grow, and leaves the list once it fits (the test
 says so), so the list only gets shorter.
 """
@@ -15,13 +16,11 @@ ROOT = Path(__file__).resolve().parents[1]
 LIMITS = {"module": 400, "class": 300, "function": 60}
 # What is over its limit now, with its size as the ceiling (lines, docstrings included).
 OVER = {
-    "services/runtime/coordinator.py": 899,
-    "services/runtime/coordinator.py::RunCoordinator": 780,
-    "services/control/manager.py": 431,
-    "services/control/manager.py::RunManager": 376,
+    "services/runtime/coordinator.py": 706,
+    "services/runtime/coordinator.py::RunCoordinator": 619,
+    "services/control/manager.py": 421,
+    "services/control/manager.py::RunManager": 368,
 }
-# Public functions and classes without a docstring, at most (it only goes down).
-UNDOCUMENTED_AT_MOST = 109
 
 
 def _sizes() -> dict[str, tuple[str, int]]:
@@ -59,7 +58,7 @@ def test_nothing_in_services_grows_past_the_size_limits() -> None:
 
 def test_every_services_module_says_what_it_is_for() -> None:
     missing = []
-    undocumented = []
+    undocumented = []  # public functions and classes, nested ones too
     for path in sorted((ROOT / "services").rglob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         rel = path.relative_to(ROOT).as_posix()
@@ -70,10 +69,7 @@ def test_every_services_module_says_what_it_is_for() -> None:
                 if not node.name.startswith("_") and not ast.get_docstring(node):
                     undocumented.append(f"{rel}::{node.name}")
     assert not missing, f"modules without a docstring: {missing}"
-    assert len(undocumented) <= UNDOCUMENTED_AT_MOST, (
-        f"{len(undocumented)} public functions and classes without a docstring "
-        f"(at most {UNDOCUMENTED_AT_MOST}): {undocumented}"
-    )
+    assert not undocumented, f"public functions and classes without a docstring: {undocumented}"
 
 
 # What each services package may import of the others (every package may import itself,

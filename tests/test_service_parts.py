@@ -238,3 +238,69 @@ def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path,
     assert ok["ended_at"] is not None and bad["ended_at"] is not None
     assert bad["state"] == "failed" and bad["reason"].startswith("ValueError: checkpoint")
     assert "evaluations bad failed: ValueError" in caplog.text
+
+
+def test_throughput_rows_are_rates_since_the_last_and_the_csv_has_one_header(tmp_path):
+    import csv
+    import math
+
+    from services.runtime.throughput import THROUGHPUT_COLUMNS, Throughput, lag_stats
+
+    assert all(math.isnan(v) for v in lag_stats([]).values())
+    assert lag_stats(deque([0, 1, 1, 2, 9])) == pytest.approx({"p50": 1.0, "p95": 7.6, "max": 9.0})
+    meter = Throughput(tmp_path, {"red": 0})
+    t0 = meter.t0
+    assert not meter.due(t0 + 1.0) and meter.due(t0 + meter.report_every_s)
+    lag = lag_stats([1])
+    spi = {"red": {"inserted": 1000.0, "held": 2.5}}
+    first = meter.add(
+        t0 + 2.0, episodes=5, env_steps=400, workers=2, updates={"red": 10}, lag=lag, spi=spi
+    )
+    second = meter.add(
+        t0 + 4.0,
+        episodes=9,
+        env_steps=1000,
+        workers=3,
+        updates={"red": 14},
+        lag=lag,
+        spi={"red": {"inserted": 1600.0, "held": 2.4}},
+    )
+    assert first["env_steps_per_s"] == pytest.approx(200.0)
+    assert second["env_steps_per_s"] == pytest.approx(300.0)  # (1000 - 400) / 2 s
+    assert second["transitions_per_s"] == pytest.approx(300.0)
+    assert second["red_updates_per_s"] == pytest.approx(2.0)
+    assert second["red_samples_per_insert"] == 2.4
+    assert math.isnan(second["blue_samples_per_insert"]) and meter.rows == [first, second]
+    # On-policy runs have no replay: no transition rate rather than a zero.
+    assert math.isnan(
+        meter.add(
+            t0 + 6.0, episodes=9, env_steps=1000, workers=3, updates={"red": 14}, lag=lag, spi={}
+        )["transitions_per_s"]
+    )
+    for row in meter.rows:
+        meter.write(row)
+    with (tmp_path / "throughput.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and list(rows[0]) == list(THROUGHPUT_COLUMNS)
+    assert float(rows[1]["env_steps"]) == 1000
+
+
+def test_worker_ids_and_episode_counts_continue_across_a_checkpoint():
+    import threading
+
+    from agents.run_config import preset
+    from services.runtime.fleet import WorkerFleet, WorkerSlot
+    from services.runtime.shards import ReplayShards
+
+    run = preset("mappo-vs-greedy")
+    lock = threading.Lock()
+    fleet = WorkerFleet(run, ReplayShards(run, {}), lock)
+    fleet.slots = {0: WorkerSlot(0, None, "n", 1), 1: WorkerSlot(1, None, "n", 2, retiring=True)}
+    fleet.next_id = 2
+    fleet.count(0, 7)
+    fleet.count(1, 3)
+    assert [s.worker_id for s in fleet.active()] == [0] and fleet.pids() == {0: 1}
+    again = WorkerFleet(run, ReplayShards(run, {}), lock)
+    again.restore(json.loads(json.dumps(fleet.state())))  # as the checkpoint stores it
+    assert again.next_id == 2 and again.episodes_by_worker == {0: 7, 1: 3}
+    assert ReplayShards(run, {}).of(5) is None  # an on-policy run has no replay

@@ -84,6 +84,7 @@ def _guarded(run: Any) -> Any:
     """Refusals become exit code 2 with the server's reason on stderr."""
 
     def wrapper(args: argparse.Namespace) -> int:
+        """The command, with a refusal of the server printed as one line (exit 2)."""
         try:
             return int(run(args))
         except Refused as exc:
@@ -99,6 +100,7 @@ def _print(args: argparse.Namespace, body: Any, text: str) -> None:
 
 
 def run_line(run: dict[str, Any]) -> str:
+    """One run as a line of ``swarm runs``: id, state, name, algorithms, progress, win rates."""
     p = run["progress"]
     rates = p.get("win_rates") or {}
     algos = f"{run['config']['red']['kind']} vs {run['config']['blue']['kind']}"
@@ -304,6 +306,7 @@ def league(args: argparse.Namespace) -> int:
 
 
 def league_text(body: dict[str, Any]) -> str:
+    """A run's opponent pool as the table ``swarm league`` prints."""
     lines = [
         f"run {body['run_id']}: league at episode {body['episode']} ({body['sampler']} sampler)",
         f"{'member':<20} {'kind':<9} {'weight':>7} {'games':>7} {'W':>6} {'D':>6} {'L':>6}"
@@ -357,6 +360,7 @@ def crossplay(args: argparse.Namespace) -> int:
 
 
 def crossplay_text(result: dict[str, Any]) -> str:
+    """A cross-play table as text: the row policy's payoff against each column."""
     names = result["table"]["names"]
     width = max(len(n) for n in names)
     lines = ["payoff of the row policy (win rate - loss rate):"]

@@ -64,6 +64,7 @@ def command(
     """Register ``run(args) -> exit code`` as subcommand ``name``; its docstring describes it."""
 
     def register(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+        """Add the decorated function to :data:`COMMANDS` under the command's name."""
         if name in COMMANDS:
             raise ValueError(f"subcommand {name!r} is already registered")
         doc = inspect.cleandoc(run.__doc__) if run.__doc__ else None
@@ -79,6 +80,7 @@ def command(
 
 def _int_between(lo: int, hi: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
+        """The integer in ``text``, or an argparse error naming the allowed range."""
         try:
             value = int(text)
         except ValueError:
@@ -92,6 +94,7 @@ def _int_between(lo: int, hi: int) -> Callable[[str], int]:
 
 def _float_between(lo: float, hi: float) -> Callable[[str], float]:
     def parse(text: str) -> float:
+        """The finite number in ``text``, or an argparse error naming the allowed range."""
         try:
             value = float(text)
         except ValueError:
@@ -137,6 +140,7 @@ def load_json_object(path: Path, option: str, what: str) -> dict[str, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``swarm`` parser with every registered subcommand and the logging options."""
     # Importing the command modules registers their subcommands (submit, runs, status, watch,
     # ..., serve, train).
     from services.cli import battle, client, serve, train  # noqa: F401

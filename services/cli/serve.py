@@ -42,6 +42,7 @@ def _serve_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def settings_from(args: argparse.Namespace) -> Any:
+    """The control plane's settings: the given flags over the environment's ``SWARM_*``."""
     from services.control.settings import ServiceSettings
 
     given = {

@@ -169,6 +169,7 @@ def _train_with_progress(trainer: Any, *, quiet: bool, initial: int | None = Non
     )
 
     def on_episode(t: Any) -> None:
+        """Advance the progress bar and show the latest win rates and returns."""
         bar.update(t.log.episodes - bar.n)
         last = t.log.history[-1]
         bar.set_postfix_str(

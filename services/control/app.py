@@ -33,6 +33,7 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        """Start the run manager with the app (in the main thread) and shut it down after."""
         mgr = manager or RunManager(settings, Store(settings.database))
         app.state.manager = mgr
         if not mgr.started:

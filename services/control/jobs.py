@@ -69,6 +69,7 @@ class Jobs:
         self._poll_crossplays()
 
     def submit_evaluation(self, req: EvaluationCreate) -> dict[str, Any]:
+        """Store an evaluation as running and start its Ray task; its row."""
         import ray
 
         from services.jobs.policies import evaluate_policies
@@ -94,6 +95,7 @@ class Jobs:
         return self.evaluation(eval_id)
 
     def evaluation(self, eval_id: str) -> dict[str, Any]:
+        """An evaluation's row (404 when unknown)."""
         row = self.store.job("evaluations", eval_id)
         if row is None:
             raise NotFound(f"evaluation {eval_id!r} not found")
@@ -150,6 +152,7 @@ class Jobs:
         return scenario, paths
 
     def submit_crossplay(self, req: CrossplayCreate) -> dict[str, Any]:
+        """Store a cross-play table as running and start its pairs on Ray; its row."""
         from services.jobs.crossplay import launch_pairs
 
         specs = [(("body", "policies", k, "policy"), p.policy) for k, p in enumerate(req.policies)]
@@ -187,6 +190,7 @@ class Jobs:
         return self.crossplay(job_id)
 
     def crossplay(self, job_id: str) -> dict[str, Any]:
+        """A cross-play job's row (404 when unknown)."""
         row = self.store.job("crossplays", job_id)
         if row is None:
             raise NotFound(f"cross-play {job_id!r} not found")

@@ -50,8 +50,6 @@ from services.runtime.run_host import TERMINAL as HOST_TERMINAL
 
 logger = logging.getLogger(__name__)
 
-STATES = ("pending", "running", "succeeded", "failed", "stopped")
-
 
 class RunManager:
     """The runs' life cycle: admission, hosts, polling, stops, scaling and restarts."""
@@ -192,6 +190,7 @@ class RunManager:
         return self.get(run_id), True
 
     def get(self, run_id: str) -> dict[str, Any]:
+        """A run's stored row (404 when unknown)."""
         row = self.store.run(run_id)
         if row is None:
             raise NotFound(f"run {run_id!r} not found")
@@ -200,9 +199,11 @@ class RunManager:
     def list_runs(
         self, states: Sequence[str] | None, limit: int, offset: int
     ) -> tuple[list[dict[str, Any]], int]:
+        """One page of runs, newest first, optionally only some states; with the total count."""
         return self.store.runs(states=states, limit=limit, offset=offset)
 
     def stop(self, run_id: str) -> dict[str, Any]:
+        """Ask a run to stop (a queued one ends at once); 409 when it has already ended."""
         import ray
 
         row = self.get(run_id)
@@ -220,6 +221,7 @@ class RunManager:
         return self.get(run_id)
 
     def scale(self, run_id: str, workers: int) -> dict[str, Any]:
+        """Set a running run's rollout workers; refused beyond what the cluster can place."""
         import ray
 
         row = self.get(run_id)
@@ -247,6 +249,7 @@ class RunManager:
         return self.get(run_id)
 
     def cluster_cpus(self) -> float:
+        """The cluster's CPUs now (the last known count while Ray does not answer)."""
         import ray
 
         try:
@@ -416,16 +419,3 @@ class RunManager:
         """A line in the run's events (restarts, scaling, stops), and in the server's log."""
         logger.info("run %s: %s", run_id, text, extra=run_extra(run_id))
         self.views.add(run_id, "log", {"text": text})
-
-    # -- monitoring ----------------------------------------------------------------------------
-    def database_mode(self) -> str:
-        """The store's journal mode (``wal`` when readers and the writer do not block)."""
-        return self.store.journal_mode
-
-    def running(self) -> list[dict[str, Any]]:
-        """The running runs' rows."""
-        return self.store.runs(states=["running"], limit=1_000_000)[0]
-
-    def counts(self) -> dict[str, int]:
-        """How many runs are in each state."""
-        return {s: self.store.runs(states=[s], limit=0)[1] for s in STATES}

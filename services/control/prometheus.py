@@ -28,11 +28,11 @@ class RunsCollector:
         """The runs per state, then each running run's series (one family per figure)."""
         m = self.manager
         states = GaugeMetricFamily("swarm_runs", "Runs on record by state", labels=["state"])
-        for state, n in m.counts().items():
+        for state, n in m.views.counts().items():
             states.add_metric([state], n)
         yield states
         families = _run_families()
-        for row in m.running():
+        for row in m.views.running():
             _add_run(families, row["id"], row["progress"], m.views.latest(row["id"]))
         yield from families.values()
 

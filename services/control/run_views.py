@@ -26,9 +26,10 @@ from typing import Any
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from services.control.errors import InvalidInput, NotFound
 from services.control.store import Store
-from services.runtime.coordinator import THROUGHPUT_COLUMNS
 from services.runtime.messages import FeedItem
+from services.runtime.throughput import THROUGHPUT_COLUMNS
 
+STATES = ("pending", "running", "succeeded", "failed", "stopped")
 FINAL_STATES = ("succeeded", "failed", "stopped")
 # Episode series: the records' fields, each team's reward averaged over the run's window, and
 # when the episode was reported.
@@ -80,9 +81,11 @@ class RunView:
 
     @property
     def last_seq(self) -> int:
+        """The number of the newest item held (0 when none)."""
         return self.seq[-1] if self.seq else 0
 
     def add(self, seq: int, kind: str, data: str) -> None:
+        """Hold one numbered item and add it to the metric columns it feeds."""
         self.seq.append(seq)
         self.raw.append((seq, kind, data))
         self.replies.clear()
@@ -109,6 +112,7 @@ class RunView:
                 self.throughput[m].append(row.get(m))
 
     def after(self, seq: int) -> list[tuple[int, str, str]]:
+        """The items numbered after ``seq``, in order."""
         return self.raw[bisect.bisect_right(self.seq, seq) :]
 
 
@@ -123,6 +127,20 @@ class RunViews:
         self._lock = threading.RLock()
         self._views: OrderedDict[str, RunView] = OrderedDict()
 
+    # -- the runs as the store lists them ---------------------------------------------------
+    def database_mode(self) -> str:
+        """The store's journal mode (``wal`` when readers and the writer do not block)."""
+        return self.store.journal_mode
+
+    def running(self) -> list[dict[str, Any]]:
+        """The running runs' rows."""
+        return self.store.runs(states=["running"], limit=1_000_000)[0]
+
+    def counts(self) -> dict[str, int]:
+        """How many runs are in each state."""
+        return {s: self.store.runs(states=[s], limit=0)[1] for s in STATES}
+
+    # -- each run's items ---------------------------------------------------------------------
     def view(self, run_id: str) -> RunView:
         """The run's view, read from the store the first time (no item is written meanwhile)."""
         with self._lock:

@@ -54,10 +54,14 @@ class RunCreate(FrozenModel):
 
 
 class ScaleRequest(FrozenModel):
+    """The body of ``POST /runs/{id}/scale``."""
+
     workers: int = Field(..., ge=1, le=1024, description="Rollout workers the run should have")
 
 
 class Progress(BaseModel):
+    """A run's progress as the API reports it: episodes, steps, workers, win rates."""
+
     episodes: int = 0
     target_episodes: int = 0
     fraction: float = 0.0
@@ -70,6 +74,8 @@ class Progress(BaseModel):
 
 
 class RunPublic(BaseModel):
+    """A run as the API returns it."""
+
     id: str
     name: str
     state: RunState
@@ -90,6 +96,8 @@ class RunPublic(BaseModel):
 
 
 class LeagueMemberPublic(BaseModel):
+    """One member of a run's opponent pool with its sampling weight and results."""
+
     id: str = Field(..., description="latest, anchor:<rung>, frozen:<n> or snapshot:<episode>")
     kind: str
     joined_episode: int
@@ -103,6 +111,8 @@ class LeagueMemberPublic(BaseModel):
 
 
 class LeaguePublic(BaseModel):
+    """A run's opponent pool: ``GET /runs/{id}/league``."""
+
     run_id: str
     episode: int = Field(..., description="The run's episode count when the pool was reported")
     sampler: str | None = None
@@ -116,11 +126,15 @@ class LeaguePublic(BaseModel):
 
 
 class RunsPublic(BaseModel):
+    """One page of runs."""
+
     data: list[RunPublic]
     count: int = Field(..., description="Runs matching the filter in all pages")
 
 
 class CheckpointPublic(BaseModel):
+    """One checkpoint file of a run."""
+
     name: str
     episode: int
     bytes: int
@@ -128,16 +142,22 @@ class CheckpointPublic(BaseModel):
 
 
 class CheckpointsPublic(BaseModel):
+    """A run's checkpoints."""
+
     data: list[CheckpointPublic]
     count: int
 
 
 class ReplaysPublic(BaseModel):
+    """What a run's replays can be made of: checkpoint episodes and formats."""
+
     episodes: list[int] = Field(..., description="Checkpoint episodes a replay can be flown at")
     formats: list[str]
 
 
 class EvaluationPublic(BaseModel):
+    """An evaluation job as the API returns it."""
+
     id: str
     state: EvalState
     reason: str | None = None
@@ -148,11 +168,15 @@ class EvaluationPublic(BaseModel):
 
 
 class EvaluationsPublic(BaseModel):
+    """One page of evaluations."""
+
     data: list[EvaluationPublic]
     count: int
 
 
 class CrossplayPublic(BaseModel):
+    """A cross-play job as the API returns it."""
+
     id: str
     state: EvalState
     reason: str | None = None
@@ -167,11 +191,15 @@ class CrossplayPublic(BaseModel):
 
 
 class CrossplaysPublic(BaseModel):
+    """One page of cross-play jobs."""
+
     data: list[CrossplayPublic]
     count: int
 
 
 class Health(BaseModel):
+    """``GET /healthz``: the service's state now."""
+
     status: Literal["ok", "degraded"]
     ray: bool
     database: str

@@ -24,6 +24,7 @@ LOOPBACK_NAMES = ("localhost",)
 
 
 def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (a loopback name or address)."""
     if host in LOOPBACK_NAMES:
         return True
     try:
@@ -72,10 +73,12 @@ class ServiceSettings(BaseSettings):
 
     @property
     def database(self) -> str:
+        """The database URL: the one given, else SQLite in the data folder."""
         return self.database_url or f"sqlite:///{self.data_dir / 'swarm.db'}"
 
     @property
     def resolved_ray_address(self) -> str | None:
+        """The Ray cluster to join: the setting, else ``RAY_ADDRESS``, else None (embedded)."""
         return self.ray_address or os.environ.get("RAY_ADDRESS") or None
 
     def check_exposure(self) -> None:

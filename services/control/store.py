@@ -134,15 +134,18 @@ class Store:
 
     @property
     def journal_mode(self) -> str:
+        """SQLite's journal mode (``wal`` for a file database)."""
         with self._lock:
             return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             self._db.close()
 
     # -- runs ------------------------------------------------------------------------------
     def insert_run(self, row: dict[str, Any]) -> None:
+        """Store a new run's row."""
         cols = [c for c in RUN_COLUMNS if c in row]
         with self._lock:
             self._db.execute(
@@ -151,6 +154,7 @@ class Store:
             )
 
     def update_run(self, run_id: str, **fields: Any) -> None:
+        """Change some columns of a run's row (unknown columns refused)."""
         unknown = set(fields) - set(RUN_COLUMNS)
         if unknown:
             raise KeyError(f"not run columns: {sorted(unknown)}")
@@ -161,11 +165,13 @@ class Store:
             )
 
     def run(self, run_id: str) -> dict[str, Any] | None:
+        """A run's row, or None."""
         with self._lock:
             row = self._db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return _run_row(row) if row is not None else None
 
     def run_by_submission(self, submission_id: str) -> dict[str, Any] | None:
+        """The run made for a client's submission id, or None."""
         with self._lock:
             row = self._db.execute(
                 "SELECT * FROM runs WHERE submission_id = ?", (submission_id,)
@@ -215,6 +221,7 @@ class Store:
                 raise
 
     def items(self, run_id: str, after: int = 0) -> list[tuple[int, str, int | None, str]]:
+        """A run's stored items after ``after``: (seq, kind, episode, JSON data)."""
         with self._lock:
             rows = self._db.execute(
                 "SELECT seq, kind, episode, data FROM items WHERE run_id = ? AND seq > ? "
@@ -233,6 +240,7 @@ class Store:
         return int(cur.rowcount)
 
     def last_seq(self, run_id: str) -> int:
+        """The number of a run's newest stored item (0 when none)."""
         with self._lock:
             row = self._db.execute(
                 "SELECT MAX(seq) FROM items WHERE run_id = ?", (run_id,)
@@ -241,6 +249,7 @@ class Store:
 
     # -- evaluations and cross-play tables ----------------------------------------------------
     def insert_job(self, table: str, row: dict[str, Any]) -> None:
+        """Store a new evaluation or cross-play job's row in ``table``."""
         cols = [c for c in EVAL_COLUMNS if c in row]
         with self._lock:
             self._db.execute(
@@ -250,6 +259,7 @@ class Store:
             )
 
     def update_job(self, table: str, job_id: str, **fields: Any) -> None:
+        """Change some columns of a job's row (unknown columns refused)."""
         unknown = set(fields) - set(EVAL_COLUMNS)
         if unknown:
             raise KeyError(f"not {table} columns: {sorted(unknown)}")
@@ -261,6 +271,7 @@ class Store:
             )
 
     def job(self, table: str, job_id: str) -> dict[str, Any] | None:
+        """A job's row in ``table``, or None."""
         with self._lock:
             row = self._db.execute(
                 f"SELECT * FROM {_job(table)} WHERE id = ?", (job_id,)
@@ -275,6 +286,7 @@ class Store:
         offset: int = 0,
         states: Sequence[str] | None = None,
     ) -> tuple[list[dict[str, Any]], int]:
+        """One page of a job table, newest first, with the total count."""
         where, args = "", []
         if states:
             where = f"WHERE state IN ({', '.join('?' * len(states))})"

@@ -32,6 +32,8 @@ NAME_PATTERN = r"^[A-Za-z0-9._:-]{1,64}$"
 
 
 class NamedPolicy(FrozenModel):
+    """One policy of a cross-play table, with its name and group."""
+
     name: str = Field(..., pattern=NAME_PATTERN, description="Unique name in the table")
     group: str = Field(
         "default",

@@ -27,6 +27,8 @@ ScriptedPolicySpec = ScriptedTeam
 
 
 class CheckpointPolicySpec(FrozenModel):
+    """A team of a run's checkpoint (the run's latest when no file is named)."""
+
     kind: Literal["checkpoint"] = "checkpoint"
     run_id: str = Field(..., pattern=RUN_ID_PATTERN, description="The run that saved it")
     checkpoint: str | None = Field(
@@ -69,6 +71,7 @@ class EvaluationCreate(FrozenModel):
 
 
 def scripted_policy(spec: ScriptedPolicySpec) -> Any:
+    """The scripted rung a spec names, as a batched policy."""
     from envs.scripted import make_policy
 
     return make_policy(spec.name, strength=spec.strength)

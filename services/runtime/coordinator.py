@@ -33,49 +33,30 @@ schedule and a run resumes from its folder's latest checkpoint.  See ``docs/dist
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import json
 import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from agents import run_folder
-from agents.league import League, event_text, take_snapshot
+from agents.league import League
 from agents.learner import TrainingDiverged
 from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.rollout import TEAMS, EpisodeResult
 from agents.run_config import RunConfig
 from agents.run_loop import RunBook, RunResult
-from agents.teams import check_league_run, snapshot_builder, team_spec
-from envs import core
+from agents.teams import check_league_run
+from services.runtime.fleet import WorkerFleet, WorkerSlot
 from services.runtime.messages import LearnerResult, RolloutResult
 from services.runtime.rate_limit import team_rates
 from services.runtime.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
-from services.runtime.replay_actor import shard_rates
+from services.runtime.run_league import RunLeague
 from services.runtime.segment_queue import SegmentQueue, SegmentRef
-
-THROUGHPUT_COLUMNS = (
-    "time_s",
-    "episodes",
-    "env_steps",
-    "workers",
-    "env_steps_per_s",
-    "transitions_per_s",
-    "red_updates_per_s",
-    "blue_updates_per_s",
-    "policy_lag_p50",
-    "policy_lag_p95",
-    "red_samples_per_insert",
-    "blue_samples_per_insert",
-)
+from services.runtime.shards import ReplayShards
+from services.runtime.throughput import Throughput, lag_stats
 
 
 def learning_teams(run: RunConfig) -> list[str]:
@@ -101,26 +82,11 @@ def cpus_needed(run: RunConfig, workers: int | None = None) -> float:
     return learner_cpus_needed(run) + n * run.distributed.worker_cpus
 
 
-@dataclass
-class WorkerSlot:
-    """A rollout worker of the run: its actor, where it runs, its call in flight."""
-
-    worker_id: int
-    handle: Any
-    node_id: str
-    pid: int
-    ref: Any = None  # the call in flight
-    retiring: bool = False
-    parked: bool = False  # waiting for an on-policy learner to take the queued segments
-
-
 DistributedResult = RunResult  # the one result type of a run (agents.run_loop)
 
 
 class RunCoordinator:
     """One run on Ray: starts its workers, shards and learners, routes results, records."""
-
-    report_every_s = 2.0
 
     def __init__(
         self,
@@ -139,10 +105,7 @@ class RunCoordinator:
         self.segments = SegmentQueue(self.segment_teams)
         self.learning = learning_teams(run)
         self.target_workers = self.dist.workers
-        self.next_worker_id = 0
-        self.workers: dict[int, WorkerSlot] = {}
-        self.shards: list[Any] = []
-        self.shard_generations = [0] * self.dist.replay_shards
+        self.replay = ReplayShards(run, self.rates)
         self.learners: dict[str, Any] = {}
         self.learner_refs: dict[str, Any] = {}
         self.learner_pids: dict[str, int] = {}
@@ -159,46 +122,63 @@ class RunCoordinator:
         self.handed: dict[str, int] = {}  # segments in each on-policy learner's call in flight
         self.lags: deque[int] = deque(maxlen=20_000)
         self.reported_at: list[float] = []  # wall clock each episode left its worker
-        self.episodes_by_worker: dict[int, int] = {}
-        self.worker_nodes_seen: dict[int, str] = {}  # every worker the run started
         self.learner_placement: dict[str, dict[str, Any]] = {}  # the latest of each team
-        self.throughput: list[dict[str, float]] = []
+        self.meter = Throughput(self.out_dir, self.updates)
         self.spi_final: dict[str, dict[str, float]] = {}  # the ratio held, taken at the end
         self._stop_requested = False
         self._lock = threading.Lock()
-        self._t0 = time.perf_counter()
-        self._last_report = (self._t0, 0, 0, dict(self.updates))
+        self.fleet = WorkerFleet(run, self.replay, self._lock)
         self.started = False
         self.finished = False
         # Blue as an opponent pool (agents.league): the book is here, each worker plays it.
-        self.league: League | None = None
-        self.league_refs: dict[str, Any] = {}  # snapshot id -> its weights in the object store
-        self.league_events: list[dict[str, Any]] = []  # joins and leaves, for the feed
-        if run.league is not None:
-            self.league = League(run.league)
-            learner = run.red.config  # type: ignore[union-attr]
-            self.build_member = snapshot_builder(learner, team_spec(run.scenario, "red"), "cpu")
+        self.pool = RunLeague(run, self._lock) if run.league is not None else None
 
     # -- what the run loop keeps (agents.run_loop.RunBook) -----------------------------
     @property
     def log(self) -> EpisodeLog:
+        """The run's episode log (the run book's)."""
         return self.book.log
 
     @property
     def env_steps(self) -> int:
+        """Environment steps the run has taken."""
         return self.book.env_steps
 
     @property
     def last_metrics(self) -> dict[str, dict[str, float]]:
+        """Each learner's latest training metrics."""
         return self.book.last_metrics
 
     @property
     def events(self) -> list[str]:
+        """The run's events as lines (starts, deaths, scaling, league changes)."""
         return self.book.events
 
     @property
     def stopped_reason(self) -> str | None:
+        """Why the run stopped early (None while it goes or when it ran its budget)."""
         return self.book.stopped_reason
+
+    # -- what its parts keep --------------------------------------------------------------
+    @property
+    def shards(self) -> list[Any]:
+        """The replay shards' actor handles (none without an off-policy team)."""
+        return self.replay.handles
+
+    @property
+    def throughput(self) -> list[dict[str, float]]:
+        """The throughput rows so far."""
+        return self.meter.rows
+
+    @property
+    def league(self) -> League | None:
+        """Blue's opponent pool (None when blue is not a league)."""
+        return None if self.pool is None else self.pool.book
+
+    @property
+    def league_events(self) -> list[dict[str, Any]]:
+        """The pool's joins and leaves so far."""
+        return [] if self.pool is None else self.pool.events
 
     # -- control (safe to call from other threads) --------------------------------------
     def max_workers(self) -> int:
@@ -219,53 +199,40 @@ class RunCoordinator:
         return n
 
     def stop(self, reason: str = "stopped") -> None:
+        """Ask the loop to stop (safe from any thread); the run ends as after its budget."""
         with self._lock:
             self._stop_requested = True
             self.book.stop(reason)
 
     def shard_pids(self) -> list[int]:
         """The process of each replay shard (tests kill them)."""
-        import ray
-
-        return [w.pid for w in ray.get([s.where.remote() for s in self.shards])]
+        return self.replay.pids()
 
     def worker_pids(self) -> dict[int, int]:
-        with self._lock:
-            return {w.worker_id: w.pid for w in self.workers.values() if not w.retiring}
+        """Each active worker's process id (tests kill them)."""
+        return self.fleet.pids()
 
     def status(self) -> dict[str, Any]:
+        """A snapshot of the run's progress for observers (the run host's poll)."""
         with self._lock:
             rates = self.log.rates()
             return {
                 "episodes": self.log.episodes,
                 "target_episodes": self.run_config.episodes,
                 "env_steps": self.env_steps,
-                "workers": len([w for w in self.workers.values() if not w.retiring]),
+                "workers": self._active_workers(),
                 "target_workers": self.target_workers,
                 "updates": dict(self.updates),
                 "win_rates": rates,
                 "versions": {t: v for t, (v, _) in self.weights.items()},
-                "policy_lag": self._lag_stats(),
+                "policy_lag": lag_stats(self.lags),
                 "events": list(self.events),
                 "stopped_reason": self.stopped_reason,
                 "finished": self.finished,
                 "throughput": self.throughput[-1] if self.throughput else None,
                 "segments": {t: dict(c) for t, c in self.segments.counts.items()},
-                "league": None if self.league is None else self.league_status(),
+                "league": None if self.pool is None else self.pool.status(self.log.episodes),
             }
-
-    def league_status(self) -> dict[str, Any]:
-        """The pool as ``GET /runs/{id}/league`` shows it (call with the lock held)."""
-        assert self.league is not None
-        return {
-            "episode": self.log.episodes,
-            "sampler": self.league.cfg.sampler,
-            "members": self.league.table(),
-            "departed": [
-                {k: v for k, v in m.as_dict().items() if k != "recent"}
-                for m in self.league.departed.values()
-            ],
-        }
 
     def since(
         self, episodes: int, throughput: int, events: int, league: int = 0
@@ -288,6 +255,7 @@ class RunCoordinator:
 
     # -- start -------------------------------------------------------------------------
     def start(self) -> None:
+        """Start the replay shards, learners and workers (refused beyond the cluster)."""
         check_league_run(self.run_config)  # unfit frozen members: refused before any actor
         ensure_ray()
         most = self.max_workers()
@@ -297,59 +265,22 @@ class RunCoordinator:
                 f"({cluster_cpus():g} CPUs, {self.dist.worker_cpus:g} per worker), "
                 f"got {self.target_workers}"
             )
-        # A replay only for teams that learn from one (a pure MAPPO run has none).
-        shards = self.dist.replay_shards if self.rates else 0
-        self.shards = [self._make_shard(k) for k in range(shards)]
+        self.replay.start()  # a replay only for teams that learn from one
         # Learners and workers import torch in parallel processes: spawn all, then wait.
         learners = self._spawn_learners(self.learning)
-        workers = self._spawn_workers(self.target_workers)
+        workers = self.fleet.spawn(self.target_workers)
         self._adopt_learners(learners)
         self._adopt_workers(workers)
         self.started = True
 
-    def _make_shard(self, k: int, generation: int = 0) -> Any:
-        import ray
-
-        from services.runtime.replay_actor import ReplayShard
-
-        n = self.dist.replay_shards
-        tb = core.tables(self.run_config.scenario)
-        dims = {"n_agents": self.run_config.scenario.n_agents, "obs_dim": tb.obs_dim}
-        dims["state_dim"] = tb.state_dim
-        rp = self.run_config.replay
-        return (
-            ray.remote(num_cpus=0)(ReplayShard)
-            .options(max_concurrency=1000)
-            .remote(
-                max(1, math.ceil(rp.capacity / n)),
-                dims,
-                shard_rates(self.rates, n),
-                prioritized=rp.prioritized,
-                alpha=rp.alpha,
-                beta=rp.beta,
-                seed=self.run_config.seed + 100 + k + 1000 * generation,
-                teacher=self.run_config.teacher_actions,
-            )
-        )
-
     def _check_shard(self, k: int) -> None:
         """Replace shard ``k`` with an empty one if it died (idempotent: a live one answers)."""
-        import ray
-
-        try:
-            ray.get(self.shards[k].stats.remote(), timeout=30)
-            return
-        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
-            pass
-        with contextlib.suppress(Exception):
-            ray.kill(self.shards[k])  # one that only stopped answering must not come back
-        self.shard_generations[k] += 1
-        self.shards[k] = self._make_shard(k, self.shard_generations[k])
-        with self._lock:
-            self.events.append(
-                f"replay shard {k} died at episode {self.log.episodes}; replaced by an empty "
-                "shard (its transitions are lost and it warms up again)"
-            )
+        if self.replay.check(k):
+            with self._lock:
+                self.events.append(
+                    f"replay shard {k} died at episode {self.log.episodes}; replaced by an "
+                    "empty shard (its transitions are lost and it warms up again)"
+                )
 
     def _learner_resources(self) -> tuple[float, str]:
         gpus = self.dist.learner_gpus
@@ -425,44 +356,9 @@ class RunCoordinator:
             self.dist.updates_per_call, self.env_steps, include, self.shards
         )
 
-    def _start_workers(self, n: int) -> None:
-        """Start ``n`` rollout workers together and give each its first call."""
-        self._adopt_workers(self._spawn_workers(n))
-
-    def _spawn_workers(self, n: int) -> list[tuple[int, Any]]:
-        import ray
-
-        from services.runtime.rollout_worker import RolloutWorker
-
-        # SPREAD: rollout load goes to every node of a cluster rather than packing the first.
-        cls = ray.remote(num_cpus=self.dist.worker_cpus, scheduling_strategy="SPREAD")(
-            RolloutWorker
-        )
-        started = []
-        for _ in range(n):
-            wid = self.next_worker_id
-            self.next_worker_id += 1
-            started.append(
-                (wid, cls.remote(self.run_config.model_dump_json(), wid, self._shard_of(wid)))
-            )
-        return started
-
-    def _shard_of(self, worker_id: int) -> Any:
-        """The replay shard a worker sends its chunks to (None: the run has no replay)."""
-        return self.shards[worker_id % len(self.shards)] if self.shards else None
-
     def _adopt_workers(self, started: list[tuple[int, Any]]) -> None:
-        import ray
-
-        if not started:
-            return
-        where = ray.get([h.where.remote() for _, h in started], timeout=300)
-        for (wid, handle), w in zip(started, where, strict=True):
-            slot = WorkerSlot(wid, handle, w.node_id, w.pid)
-            with self._lock:
-                self.workers[wid] = slot
-                self.worker_nodes_seen[wid] = slot.node_id
-                self.episodes_by_worker.setdefault(wid, 0)
+        """Register spawned workers once they answer and give each its first call."""
+        for slot in self.fleet.adopt(started):
             self._call_worker(slot)
 
     def _call_worker(self, slot: WorkerSlot) -> None:
@@ -471,42 +367,29 @@ class RunCoordinator:
             return
         slot.parked = False
         slot.ref = slot.handle.rollout.remote(
-            dict(self.weights), self.env_steps, self._shard_of(slot.worker_id), self._league_arg()
+            dict(self.weights), self.env_steps, self.replay.of(slot.worker_id), self._league_arg()
         )
 
     def _league_arg(self) -> dict[str, Any] | None:
-        """What a worker needs to play the pool: each member's share, and the object-store
-        reference of every snapshot's weights (put once; in a list, so Ray passes the
-        reference and a worker fetches only the members new to it)."""
-        import ray
-
-        if self.league is None:
+        """What a worker needs to play the pool (None: blue is not a pool)."""
+        if self.pool is None:
             return None
         with self._lock:
-            playable = self.league.playable
-            for member_id, w in playable.items():
-                if member_id not in self.league_refs:
-                    self.league_refs[member_id] = ray.put(w)
-            for gone in [m for m in self.league_refs if m not in playable]:
-                del self.league_refs[gone]
-            return {
-                "probs": self.league.probabilities(),
-                "refs": {m: [ref] for m, ref in self.league_refs.items()},
-            }
+            return self.pool.worker_arg()
 
     def _active_workers(self) -> int:
-        return len([w for w in self.workers.values() if not w.retiring])
+        return len(self.fleet.active())
 
     def _unpark_workers(self) -> None:
-        for slot in list(self.workers.values()):
+        for slot in list(self.fleet.slots.values()):
             if slot.parked and slot.ref is None and not slot.retiring and not self.log.full:
                 self._call_worker(slot)
 
     def _apply_scaling(self) -> None:
         with self._lock:
             target = self.target_workers
-        active = [w for w in self.workers.values() if not w.retiring]
-        self._start_workers(target - len(active))
+        active = self.fleet.active()
+        self._adopt_workers(self.fleet.spawn(max(0, target - len(active))))
         for slot in sorted(active, key=lambda w: -w.worker_id)[: max(0, len(active) - target)]:
             slot.retiring = True  # stopped when its call in flight returns
             if slot.ref is None:  # parked: nothing in flight, so it retires now
@@ -514,6 +397,7 @@ class RunCoordinator:
 
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> DistributedResult:
+        """Run to the episode budget or a stop, then finish; the run's result."""
         if not self.started:
             self.start()
         self.book.begin()
@@ -534,7 +418,7 @@ class RunCoordinator:
         import ray
 
         owners: dict[Any, tuple[str, Any]] = {}
-        for slot in self.workers.values():
+        for slot in self.fleet.slots.values():
             if slot.ref is not None:
                 owners[slot.ref] = ("worker", slot)
         for team, ref in self.learner_refs.items():
@@ -562,7 +446,7 @@ class RunCoordinator:
             out = ray.get(ref)
         except ray.exceptions.RayActorError as exc:
             with self._lock:
-                del self.workers[slot.worker_id]
+                self.fleet.remove(slot)
                 self.events.append(
                     f"worker {slot.worker_id} died at episode {self.log.episodes} "
                     f"({type(exc).__name__}); lost its call in flight"
@@ -582,12 +466,9 @@ class RunCoordinator:
             self._call_worker(slot)
 
     def _retire(self, slot: WorkerSlot) -> None:
-        import ray
-
+        self.fleet.retire(slot)
         with self._lock:
-            del self.workers[slot.worker_id]
             self.events.append(f"worker {slot.worker_id} retired")
-        ray.kill(slot.handle)
 
     def _record(self, out: RolloutResult) -> None:
         with self._lock:
@@ -606,53 +487,24 @@ class RunCoordinator:
                 if self.book.add_episode(ep) is not None:
                     accepted += 1
                     self.reported_at.append(out.reported_at)
-                    if self.league is not None:
-                        self.league.record(ep.opponent, ep.red_outcome)
-            self.episodes_by_worker[out.worker] = (
-                self.episodes_by_worker.get(out.worker, 0) + accepted
-            )
-        if self.league is not None:
+                    if self.pool is not None:
+                        self.pool.record(ep)
+            self.fleet.count(out.worker, accepted)
+        if self.pool is not None:
             self._follow_league(out.league_missing)
         if accepted and self.on_episode is not None:
             self.on_episode(self)
 
     def _follow_league(self, missing: list[str]) -> None:
-        """Drop members a worker could not load or whose files vanished; take a snapshot of
-        red's latest published weights when one is due."""
-        import ray
-
-        league = self.league
-        assert league is not None
+        """Drop members a worker could not load; take a snapshot of red when one is due."""
+        assert self.pool is not None
         with self._lock:
             episode = self.log.episodes
-            events = league.check_files(episode)
-            for member_id in missing:
-                seen = len(league.events)
-                league.drop(member_id, episode, "a rollout worker could not load it")
-                events += league.events[seen:]
-            due = league.snapshot_due(episode) and bool(self.weights.get("red", (0, []))[1])
-            ref = self.weights["red"][1][0] if due else None
-        if ref is not None:
-            try:
-                weights = ray.get(ref, timeout=60)
-            except ray.exceptions.RayError as exc:  # the learner died: the next one will do
-                with self._lock:
-                    self.events.append(f"league snapshot postponed ({type(exc).__name__})")
-                weights = None
-            if weights is not None:
-                # The gate's matches (if any) play here, in this thread: seconds per snapshot.
-                events += take_snapshot(
-                    league,
-                    episode,
-                    weights,
-                    self.build_member,
-                    self.run_config.scenario,
-                    lock=self._lock,
-                )
-        if events:
+            published = self.weights.get("red", (0, []))[1]
+        lines = self.pool.follow(missing, episode, published[0] if published else None)
+        if lines:
             with self._lock:
-                self.league_events.extend(events)
-                self.events.extend(event_text(e) for e in events)
+                self.events.extend(lines)
 
     def _learner_done(self, team: str, ref: Any) -> None:
         import ray
@@ -722,21 +574,22 @@ class RunCoordinator:
         extra: dict[str, Any] = {
             "distributed": json.dumps(
                 {
-                    "next_worker_id": self.next_worker_id,
+                    **self.fleet.state(),
                     "versions": {t: v for t, (v, _) in self.weights.items()},
-                    "episodes_by_worker": self.episodes_by_worker,
                 }
             )
         }
-        if self.league is not None:
-            extra["league"] = self.league.state_dict()
+        if self.pool is not None:
+            extra["league"] = self.pool.book.state_dict()
         return {t: self.team_states.get(t) for t in TEAMS}, extra
 
     def checkpoint_payload(self) -> dict[str, Any]:
+        """What a checkpoint of the run now would hold."""
         with self._lock:
             return self.book.payload(*self._checkpoint_parts())
 
     def save_checkpoint(self) -> Path:
+        """Write a checkpoint of the learners' last collected states; its path."""
         with self._lock:
             teams, extra = self._checkpoint_parts()
             return self.book.save(teams, extra)
@@ -749,102 +602,56 @@ class RunCoordinator:
         """
         self.team_states = self.book.restore(payload)
         extra = json.loads(payload.get("distributed", "{}"))
-        self.next_worker_id = int(extra.get("next_worker_id", 0))
+        self.fleet.restore(extra)
         # Workers hold the initial weights; versions continue so that they take the resumed ones.
         self.weights = {t: (int(v), []) for t, v in extra.get("versions", {}).items()}
-        self.episodes_by_worker = {
-            int(k): int(v) for k, v in extra.get("episodes_by_worker", {}).items()
-        }
-        if self.league is not None and "league" in payload:
-            self.league.load_state_dict(payload["league"])
+        if self.pool is not None and "league" in payload:
+            self.pool.book.load_state_dict(payload["league"])
         self.events.append(f"resumed at episode {self.log.episodes}")
         self.updates = {
             t: int(s["updates"]) for t, s in self.team_states.items() if t in self.learning
         }
 
     # -- metrics ----------------------------------------------------------------------------
-    def _lag_stats(self) -> dict[str, float]:
-        if not self.lags:
-            return {"p50": math.nan, "p95": math.nan, "max": math.nan}
-        a = np.asarray(self.lags)
-        return {
-            "p50": float(np.percentile(a, 50)),
-            "p95": float(np.percentile(a, 95)),
-            "max": float(a.max()),
-        }
-
     def replay_stats(self) -> list[dict[str, Any]]:
-        import ray
-
-        return list(ray.get([s.stats.remote() for s in self.shards], timeout=30))
+        """Each replay shard's counters."""
+        return self.replay.stats()
 
     def samples_per_insert(self) -> dict[str, dict[str, float]]:
         """Per team: the target ratio, the ratio held (samples / inserts after warm-up), lag."""
-        stats = self.replay_stats()
-        out = {}
-        per_shard = shard_rates(self.rates, len(stats))
-        for team, rate in self.rates.items():
-            sampled = sum(s["sampled"][team] for s in stats)
-            after = sum(max(0, s["inserted"] - per_shard[team].min_size) for s in stats)
-            out[team] = {
-                "target": rate.spi,
-                "held": sampled / after if after else 0.0,
-                "sampled": float(sampled),
-                "inserted": float(sum(s["inserted"] for s in stats)),
-                "max_abs_lag": float(max(abs(s["lag"][team]) for s in stats)),
-                "error_buffer": rate.error_buffer,
-            }
-        return out
+        return self.replay.samples_per_insert()
 
     def _maybe_report(self, force: bool = False) -> None:
         now = time.perf_counter()
-        t_last, steps_last, trans_last, upd_last = self._last_report
-        if not force and now - t_last < self.report_every_s:
+        if not force and not self.meter.due(now):
             return
-        dt = max(now - t_last, 1e-9)
         try:
             spi = self.samples_per_insert() if self.shards else {}
         except Exception:  # noqa: BLE001 - a shard shutting down: report without the ratio
             spi = {}
-        inserted = int(sum(v["inserted"] for v in spi.values()) / max(1, len(spi)))
         with self._lock:
-            lag = self._lag_stats()
-            row = {
-                "time_s": now - self._t0,
-                "episodes": self.log.episodes,
-                "env_steps": self.env_steps,
-                "workers": len([w for w in self.workers.values() if not w.retiring]),
-                "env_steps_per_s": (self.env_steps - steps_last) / dt,
-                "transitions_per_s": (inserted - trans_last) / dt if spi else math.nan,
-                "red_updates_per_s": (self.updates.get("red", 0) - upd_last.get("red", 0)) / dt,
-                "blue_updates_per_s": (self.updates.get("blue", 0) - upd_last.get("blue", 0)) / dt,
-                "policy_lag_p50": lag["p50"],
-                "policy_lag_p95": lag["p95"],
-                "red_samples_per_insert": spi.get("red", {}).get("held", math.nan),
-                "blue_samples_per_insert": spi.get("blue", {}).get("held", math.nan),
-            }
-            self.throughput.append(row)
-            self._last_report = (now, self.env_steps, inserted, dict(self.updates))
-        if self.out_dir is not None:
-            path = self.out_dir / run_folder.THROUGHPUT
-            new = not path.exists()
-            with path.open("a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=THROUGHPUT_COLUMNS)
-                if new:
-                    w.writeheader()
-                w.writerow(row)
+            row = self.meter.add(
+                now,
+                episodes=self.log.episodes,
+                env_steps=self.env_steps,
+                workers=self._active_workers(),
+                updates=self.updates,
+                lag=lag_stats(self.lags),
+                spi=spi,
+            )
+        self.meter.write(row)
 
     # -- the end -----------------------------------------------------------------------------
-    def _finish(self) -> None:  # noqa: C901 - the shutdown in order: shards, workers, learners
+    def _finish(self) -> None:
         import ray
 
         self._maybe_report(force=True)
         self.spi_final = self.samples_per_insert() if self.shards else {}
-        ray.get([s.close.remote() for s in self.shards], timeout=60)
-        for slot in self.workers.values():
+        self.replay.close()
+        for slot in self.fleet.slots.values():
             slot.parked = False  # parked workers have nothing in flight and get no new call
         # Calls in flight return promptly now: inserts and samples are refused.
-        for slot in list(self.workers.values()):
+        for slot in list(self.fleet.slots.values()):
             if slot.ref is not None:
                 ready, _ = ray.wait([slot.ref], timeout=60)
                 if ready:
@@ -869,11 +676,10 @@ class RunCoordinator:
         if self.out_dir is not None:
             self.save_checkpoint()
             self.book.finish(self.result())
-        for handle in [w.handle for w in self.workers.values()] + list(self.learners.values()):
+        self.fleet.kill_all()
+        for handle in self.learners.values():
             ray.kill(handle)
-        for shard in self.shards:
-            ray.kill(shard)
-        self.workers.clear()
+        self.replay.kill()
         with self._lock:
             self.finished = True
 
@@ -886,12 +692,13 @@ class RunCoordinator:
             pass  # it died with its last call: that call's episodes were never reported
 
     def result(self) -> RunResult:
+        """The run's result: the run book's, with the distributed counters."""
         return self.book.result(
             self.updates,
-            episodes_by_worker=dict(self.episodes_by_worker),
-            worker_nodes=dict(self.worker_nodes_seen),
+            episodes_by_worker=dict(self.fleet.episodes_by_worker),
+            worker_nodes=dict(self.fleet.nodes_seen),
             learner_placement={k: dict(v) for k, v in self.learner_placement.items()},
-            policy_lag=self._lag_stats(),
+            policy_lag=lag_stats(self.lags),
             learner_time=dict(self.learner_time),
             worker_time=dict(self.worker_time),
             samples_per_insert=dict(self.spi_final),

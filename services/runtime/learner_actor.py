@@ -252,6 +252,7 @@ class LearnerActor:
         return _to_cpu(self.learner.state_dict())
 
     def where(self) -> LearnerPlacement:
+        """Where the learner runs: node, process, device, GPUs, and its weights."""
         import os
 
         import ray

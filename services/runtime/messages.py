@@ -76,6 +76,7 @@ class HostStatus:
     league: dict[str, Any] | None
 
     def as_dict(self) -> dict[str, Any]:
+        """The status as a JSON-ready dict (what the store and the API keep)."""
         return asdict(self)
 
 

@@ -49,6 +49,7 @@ class RateLimiter:
             self.sampled.setdefault(team, 0)
 
     def budget(self, team: str) -> float:
+        """Samples ``team`` may have drawn by now: its ratio times the inserts after warm-up."""
         rate = self.teams[team]
         return rate.spi * (self.inserted - rate.min_size)
 
@@ -57,21 +58,25 @@ class RateLimiter:
         return self.budget(team) - self.sampled[team]
 
     def can_insert(self) -> bool:
+        """Whether an insert keeps every team within its error buffer."""
         return all(
             self.inserted < rate.min_size or self.lag(team) <= rate.error_buffer
             for team, rate in self.teams.items()
         )
 
     def can_sample(self, team: str, batch: int) -> bool:
+        """Whether ``team`` may draw a batch now (warmed up and within its budget)."""
         rate = self.teams[team]
         if self.inserted < rate.min_size:
             return False
         return self.sampled[team] + batch <= self.budget(team) + rate.error_buffer
 
     def record_insert(self, n: int) -> None:
+        """Count ``n`` inserted transitions."""
         self.inserted += int(n)
 
     def record_sample(self, team: str, batch: int) -> None:
+        """Count a batch ``team`` drew."""
         self.sampled[team] += int(batch)
 
     def ratio(self, team: str) -> float:

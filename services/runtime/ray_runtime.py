@@ -31,12 +31,14 @@ def ensure_ray(address: str | None = None, **init_kwargs: Any) -> dict[str, floa
 
 
 def cluster_cpus() -> float:
+    """CPUs of the Ray cluster this process is connected to."""
     import ray
 
     return float(ray.cluster_resources().get("CPU", 0.0))
 
 
 def cluster_gpus() -> float:
+    """GPUs of the Ray cluster this process is connected to."""
     import ray
 
     return float(ray.cluster_resources().get("GPU", 0.0))

@@ -104,15 +104,18 @@ class ReplayShard:
         return Placement(ray.get_runtime_context().get_node_id(), os.getpid())
 
     def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
+        """New priorities for sampled transitions (prioritized replay)."""
         self.buffer.update_priorities(indices, priorities)
 
     async def close(self) -> None:
+        """Refuse inserts and samples from now on and wake every waiting call."""
         cond = self._condition()
         async with cond:
             self.closed = True
             cond.notify_all()
 
     def stats(self) -> dict[str, Any]:
+        """The shard's counters: size, inserted, sampled and lag per team."""
         lim = self.limiter
         return {
             "size": len(self.buffer),
@@ -126,9 +129,11 @@ class ReplayShard:
         }
 
     def state_dict(self) -> dict[str, np.ndarray]:
+        """The buffer's arrays, for a checkpoint."""
         return self.buffer.state_dict()
 
     def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
+        """Restore the buffer from its arrays."""
         self.buffer.load_state_dict(state)
 
 

@@ -168,9 +168,11 @@ class RunHost:
             return str(exc)
 
     def max_workers(self) -> int:
+        """Workers the cluster can place beside the run's learners."""
         return self.coordinator.max_workers()
 
     def stop(self) -> str:
+        """Ask the run to stop; the host's state (its final one if it has already ended)."""
         return self._ask("stop", "stopped by request")
 
     def suspend(self) -> str:
@@ -193,6 +195,7 @@ class RunHost:
         return self.state
 
     def where(self) -> Placement:
+        """The host's node and process."""
         import os
 
         import ray

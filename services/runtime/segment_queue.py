@@ -47,6 +47,7 @@ class SegmentQueue:
             self.counts.setdefault(team, {"made": 0, "consumed": 0, "stale": 0, "lost": 0})
 
     def put(self, team: str, segment: SegmentRef) -> None:
+        """Queue a segment a worker made for ``team``'s learner."""
         self.queued[team].append(segment)
         self.counts[team]["made"] += 1
 
@@ -57,6 +58,7 @@ class SegmentQueue:
         return out
 
     def pending(self, team: str) -> int:
+        """Segments queued for ``team`` and not yet handed to its learner."""
         return len(self.queued[team])
 
     def full(self, workers: int) -> bool:
@@ -64,6 +66,7 @@ class SegmentQueue:
         return any(len(q) >= max(1, workers) for q in self.queued.values())
 
     def record(self, team: str, consumed: int, stale: int, lost: int) -> None:
+        """Count what ``team``'s learner used, dropped as stale and lost."""
         c = self.counts[team]
         c["consumed"] += consumed
         c["stale"] += stale

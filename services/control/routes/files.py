@@ -20,6 +20,7 @@ router = APIRouter()
 
 @router.get("/runs/{run_id}/checkpoints", response_model=CheckpointsPublic)
 def list_checkpoints(run_id: RunId, m: Manager) -> CheckpointsPublic:
+    """The run's checkpoints with their episode, size and download URL."""
     data = [
         CheckpointPublic(**c, url=f"/runs/{run_id}/checkpoints/{c['name']}")
         for c in m.files.checkpoints(run_id)
@@ -35,12 +36,14 @@ def list_checkpoints(run_id: RunId, m: Manager) -> CheckpointsPublic:
 def download_checkpoint(
     run_id: RunId, name: Annotated[str, Path(max_length=64)], m: Manager
 ) -> FileResponse:
+    """One checkpoint file of the run."""
     path = m.files.checkpoint_path(run_id, name)
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
 @router.get("/runs/{run_id}/replays", response_model=ReplaysPublic)
 def list_replays(run_id: RunId, m: Manager) -> ReplaysPublic:
+    """The episodes a replay can be flown at (the checkpoints') and the formats."""
     return ReplaysPublic(
         episodes=[c["episode"] for c in m.files.checkpoints(run_id)],
         formats=list(REPLAY_FORMATS),

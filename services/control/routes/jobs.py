@@ -21,6 +21,7 @@ router = APIRouter()
 
 @router.post("/evaluations", status_code=202, response_model=EvaluationPublic, dependencies=Auth)
 def submit_evaluation(body: EvaluationCreate, response: Response, m: Manager) -> EvaluationPublic:
+    """Start an evaluation of two policies; 202 with its Location."""
     row = m.jobs.submit_evaluation(body)
     response.headers["Location"] = f"/evaluations/{row['id']}"
     return EvaluationPublic(**row)
@@ -32,6 +33,7 @@ def list_evaluations(
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
 ) -> EvaluationsPublic:
+    """One page of evaluations, newest first."""
     rows, count = m.jobs.page("evaluations", limit, offset)
     return EvaluationsPublic(data=[EvaluationPublic(**r) for r in rows], count=count)
 
@@ -40,6 +42,7 @@ def list_evaluations(
 def get_evaluation(
     eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> EvaluationPublic:
+    """One evaluation: its request, state and, when done, its result."""
     return EvaluationPublic(**m.jobs.evaluation(eval_id))
 
 
@@ -60,6 +63,7 @@ def list_crossplays(
         bool, Query(description="Results without the tables: only the pairs done")
     ] = False,
 ) -> CrossplaysPublic:
+    """One page of cross-play tables, newest first (``summary``: without the tables)."""
     rows, count = m.jobs.page("crossplays", limit, offset)
     if summary:
         for r in rows:
@@ -72,4 +76,5 @@ def list_crossplays(
 def get_crossplay(
     job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> CrossplayPublic:
+    """One cross-play table: its request, progress and, when done, its result."""
     return CrossplayPublic(**m.jobs.crossplay(job_id))

@@ -17,25 +17,28 @@ router = APIRouter()
 
 @router.get("/", response_class=HTMLResponse, include_in_schema=False)
 def dashboard() -> HTMLResponse:
+    """The dashboard page (static HTML; it reads the API for its plots)."""
     page = resources.files("services.control").joinpath("static/dashboard.html").read_text("utf-8")
     return HTMLResponse(page)
 
 
 @router.get("/healthz", response_model=Health)
 def healthz(m: Manager) -> Health:
+    """Whether Ray and the database answer now, and how many runs are in each state."""
     import ray
 
     ok = ray.is_initialized()
     return Health(
         status="ok" if ok and not m.poll_errors else "degraded",
         ray=ok,
-        database=m.database_mode(),
-        runs=m.counts(),
+        database=m.views.database_mode(),
+        runs=m.views.counts(),
     )
 
 
 @router.get("/metrics", response_class=Response, responses={200: {"content": {"text/plain": {}}}})
 def prometheus(m: Manager) -> Response:
+    """Every run's latest progress in the Prometheus text format."""
     from services.control.prometheus import exposition
 
     body, content_type = exposition(m)

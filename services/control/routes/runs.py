@@ -22,6 +22,7 @@ router = APIRouter()
 
 @router.post("/runs", status_code=201, response_model=RunPublic, dependencies=Auth)
 def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
+    """Admit a run (201), or return the one already made for this submission id (200)."""
     row, created = m.submit(body.run_config(), body.submission_id)
     response.headers["Location"] = f"/runs/{row['id']}"
     if not created:
@@ -42,22 +43,26 @@ def list_runs(
     limit: Annotated[int, Query(ge=1, le=1000, description="Runs per page")] = 100,
     offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip")] = 0,
 ) -> RunsPublic:
+    """One page of runs, newest first, optionally only some states."""
     rows, count = m.list_runs(state, limit, offset)
     return RunsPublic(data=[public(m, r) for r in rows], count=count)
 
 
 @router.get("/runs/{run_id}", response_model=RunPublic)
 def get_run(run_id: RunId, m: Manager) -> RunPublic:
+    """One run: its config, state, progress and, for a failed one, its traceback."""
     return public(m, m.get(run_id))
 
 
 @router.post("/runs/{run_id}/stop", status_code=202, response_model=RunPublic, dependencies=Auth)
 def stop_run(run_id: RunId, m: Manager) -> RunPublic:
+    """Stop a run; 409 when it has already ended."""
     return public(m, m.stop(run_id))
 
 
 @router.post("/runs/{run_id}/scale", status_code=202, response_model=RunPublic, dependencies=Auth)
 def scale_run(run_id: RunId, body: ScaleRequest, m: Manager) -> RunPublic:
+    """Set a running run's number of rollout workers."""
     return public(m, m.scale(run_id, body.workers))
 
 

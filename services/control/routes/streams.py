@@ -70,6 +70,7 @@ async def run_events(
     start = last_event_id if last_event_id is not None else (after or 0)
 
     async def stream() -> AsyncIterator[bytes]:
+        """The run's items past the cursor as SSE, then new ones as they come, until it ends."""
         cursor = start
         quiet = 0.0
         yield b"retry: 1000\n\n"
