@@ -126,8 +126,8 @@ RAY_WINS = WINS_AFTER - 5
 
 def stop_at_budget(coordinator: RunCoordinator, env_steps: int) -> None:
     """Stop the run once it has played ``env_steps`` environment steps (or has ended)."""
-    while coordinator.status()["env_steps"] < env_steps:
-        if coordinator.status()["stopped_reason"] is not None or coordinator.finished:
+    while coordinator.status().env_steps < env_steps:
+        if coordinator.stopped_reason is not None or coordinator.finished:
             return
         time.sleep(0.05)
     coordinator.stop(f"the budget of {env_steps} environment steps")

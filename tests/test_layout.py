@@ -18,8 +18,8 @@ LIMITS = {"module": 400, "class": 300, "function": 60}
 OVER = {
     "services/runtime/coordinator.py": 706,
     "services/runtime/coordinator.py::RunCoordinator": 619,
-    "services/control/manager.py": 421,
-    "services/control/manager.py::RunManager": 368,
+    "services/control/manager.py": 419,
+    "services/control/manager.py::RunManager": 366,
 }
 
 

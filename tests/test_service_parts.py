@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from services.cli import main as swarm
 from services.control.run_views import RunView, mean_rewards
 from services.control.settings import ServiceSettings, is_loopback
-from services.control.store import Store
+from services.control.store import JobRecord, RunRecord, Store
 
 
 def test_binding_beyond_loopback_needs_a_token(capsys):
@@ -46,15 +46,15 @@ def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
     store = Store(url)
     assert store.journal_mode == "wal"
     store.insert_run(
-        {
-            "id": "abc",
-            "submission_id": "k1",
-            "name": "n",
-            "state": "pending",
-            "config": {"episodes": 3},
-            "out_dir": str(tmp_path / "abc"),
-            "created_at": 1.0,
-        }
+        RunRecord(
+            id="abc",
+            submission_id="k1",
+            name="n",
+            state="pending",
+            config={"episodes": 3},
+            out_dir=str(tmp_path / "abc"),
+            created_at=1.0,
+        )
     )
     items = [(1, "state", None, '{"state": "pending"}')]
     items += [(i + 2, "episode", i + 1, json.dumps({"episode": i + 1})) for i in range(3)]
@@ -62,8 +62,9 @@ def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
     with pytest.raises(sqlite3.IntegrityError):  # item numbers are unique per run
         store.append_items("abc", [(2, "log", None, "{}")], state="failed")
     row = store.run("abc")
-    assert row["state"] == "running" and row["progress"] == {"episodes": 3}  # rolled back
-    assert store.run_by_submission("k1")["id"] == "abc"
+    assert row.state == "running" and row.progress == {"episodes": 3}  # rolled back
+    assert row.generation == 0 and row.host_cursor == 0 and row.detail is None  # the defaults
+    assert store.run_by_submission("k1").id == "abc"
     assert [s for s, *_ in store.items("abc", after=2)] == [3, 4]
     assert store.drop_episodes_after("abc", 1) == 2
     assert [e for _, kind, e, _ in store.items("abc") if kind == "episode"] == [1]
@@ -94,11 +95,11 @@ def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, ca
         store = Store(f"sqlite:///{path}")
     assert "added column runs.detail" in caplog.text
     row = store.run("old1")
-    assert row["state"] == "failed" and row["reason"] == "ValueError: x" and row["detail"] is None
+    assert row.state == "failed" and row.reason == "ValueError: x" and row.detail is None
     store.update_run("old1", detail="Traceback (most recent call last): ...")
     store.close()
     again = Store(f"sqlite:///{path}")  # opening it again changes nothing
-    assert again.run("old1")["detail"].startswith("Traceback")
+    assert again.run("old1").detail.startswith("Traceback")
     assert again.runs()[1] == 1
 
 
@@ -172,14 +173,14 @@ def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
     store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
     manager = RunManager(ServiceSettings(data_dir=tmp_path / "runs"), store)
     store.insert_run(
-        {
-            "id": "r1",
-            "name": "n",
-            "state": "running",
-            "config": {"metrics_window": 10},
-            "out_dir": str(tmp_path / "r1"),
-            "created_at": 1.0,
-        }
+        RunRecord(
+            id="r1",
+            name="n",
+            state="running",
+            config={"metrics_window": 10},
+            out_dir=str(tmp_path / "r1"),
+            created_at=1.0,
+        )
     )
     manager.views.add("r1", "log", {"text": "first"})
     assert [kind for _, kind, _ in manager.views.events_after("r1", 0)[0]] == ["log"]
@@ -224,7 +225,7 @@ def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path,
     jobs = Jobs(ServiceSettings(data_dir=tmp_path), store, RunFiles(store), threading.Event())
     for job_id in ("ok", "bad"):
         store.insert_job(
-            "evaluations", {"id": job_id, "state": "running", "request": {}, "created_at": 1.0}
+            "evaluations", JobRecord(id=job_id, state="running", request={}, created_at=1.0)
         )
 
     class TaskError(Exception):  # the shape of a Ray task error: the task's own under .cause
@@ -234,9 +235,9 @@ def test_a_job_ends_with_its_result_or_the_logged_cause_of_its_failure(tmp_path,
     with caplog.at_level("WARNING", logger="services.control.jobs"):
         jobs._end("evaluations", "bad", error=TaskError("wrapped"))
     ok, bad = store.job("evaluations", "ok"), store.job("evaluations", "bad")
-    assert ok["state"] == "succeeded" and ok["result"] == {"total": {"episodes": 20}}
-    assert ok["ended_at"] is not None and bad["ended_at"] is not None
-    assert bad["state"] == "failed" and bad["reason"].startswith("ValueError: checkpoint")
+    assert ok.state == "succeeded" and ok.result == {"total": {"episodes": 20}}
+    assert ok.ended_at is not None and bad.ended_at is not None
+    assert bad.state == "failed" and bad.reason.startswith("ValueError: checkpoint")
     assert "evaluations bad failed: ValueError" in caplog.text
 
 

@@ -25,7 +25,7 @@ from services.control.errors import InvalidInput, NotFound
 from services.control.run_files import RunFiles
 from services.control.run_views import clean
 from services.control.settings import ServiceSettings
-from services.control.store import JOBS, Store
+from services.control.store import JOBS, JobRecord, Store
 from services.jobs.crossplay import CrossplayCreate
 from services.jobs.policies import CheckpointPolicySpec, EvaluationCreate
 
@@ -54,12 +54,12 @@ class Jobs:
             for job in jobs:
                 self.store.update_job(
                     table,
-                    job["id"],
+                    job.id,
                     state="failed",
                     reason="the control plane restarted while it ran",
                 )
 
-    def page(self, table: str, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
+    def page(self, table: str, limit: int, offset: int) -> tuple[list[JobRecord], int]:
         """A page of ``table``'s jobs, newest first, and how many there are."""
         return self.store.jobs(table, limit=limit, offset=offset)
 
@@ -68,7 +68,7 @@ class Jobs:
         self._poll_evaluations()
         self._poll_crossplays()
 
-    def submit_evaluation(self, req: EvaluationCreate) -> dict[str, Any]:
+    def submit_evaluation(self, req: EvaluationCreate) -> JobRecord:
         """Store an evaluation as running and start its Ray task; its row."""
         import ray
 
@@ -80,12 +80,12 @@ class Jobs:
         eval_id = uuid.uuid4().hex[:12]
         self.store.insert_job(
             "evaluations",
-            {
-                "id": eval_id,
-                "state": "running",
-                "request": req.model_dump(mode="json"),
-                "created_at": time.time(),
-            },
+            JobRecord(
+                id=eval_id,
+                state="running",
+                request=req.model_dump(mode="json"),
+                created_at=time.time(),
+            ),
         )
         task = ray.remote(evaluate_policies).options(num_cpus=self.settings.eval_cpus)
         ref = task.remote(req.model_dump_json(), paths, scenario.model_dump_json())
@@ -94,7 +94,7 @@ class Jobs:
         self._wake.set()
         return self.evaluation(eval_id)
 
-    def evaluation(self, eval_id: str) -> dict[str, Any]:
+    def evaluation(self, eval_id: str) -> JobRecord:
         """An evaluation's row (404 when unknown)."""
         row = self.store.job("evaluations", eval_id)
         if row is None:
@@ -108,7 +108,7 @@ class Jobs:
         row = self.store.run(spec.run_id)
         if row is None:
             raise InvalidInput((*at, "run_id"), f"run {spec.run_id!r} not found")
-        run = RunConfig.model_validate(row["config"])
+        run = RunConfig.model_validate(row.config)
         team_cfg = run.team(spec.team)
         if team_cfg.kind not in LEARNING_KINDS:
             raise InvalidInput(
@@ -151,7 +151,7 @@ class Jobs:
             )
         return scenario, paths
 
-    def submit_crossplay(self, req: CrossplayCreate) -> dict[str, Any]:
+    def submit_crossplay(self, req: CrossplayCreate) -> JobRecord:
         """Store a cross-play table as running and start its pairs on Ray; its row."""
         from services.jobs.crossplay import launch_pairs
 
@@ -168,13 +168,13 @@ class Jobs:
         total = n * (n - 1) // 2
         self.store.insert_job(
             "crossplays",
-            {
-                "id": job_id,
-                "state": "running",
-                "request": req.model_dump(mode="json"),
-                "result": {"pairs_done": 0, "pairs_total": total},
-                "created_at": time.time(),
-            },
+            JobRecord(
+                id=job_id,
+                state="running",
+                request=req.model_dump(mode="json"),
+                result={"pairs_done": 0, "pairs_total": total},
+                created_at=time.time(),
+            ),
         )
         refs = launch_pairs(
             list(req.policies),
@@ -189,7 +189,7 @@ class Jobs:
         self._wake.set()
         return self.crossplay(job_id)
 
-    def crossplay(self, job_id: str) -> dict[str, Any]:
+    def crossplay(self, job_id: str) -> JobRecord:
         """A cross-play job's row (404 when unknown)."""
         row = self.store.job("crossplays", job_id)
         if row is None:

@@ -42,7 +42,7 @@ from services.control.jobs import Jobs
 from services.control.run_files import RunFiles
 from services.control.run_views import FINAL_STATES, RunViews, clean
 from services.control.settings import ServiceSettings
-from services.control.store import Store
+from services.control.store import RunRecord, Store
 from services.logs import run_extra
 from services.runtime.coordinator import cpus_needed, placeable_workers
 from services.runtime.ray_runtime import NAMESPACE
@@ -82,7 +82,7 @@ class RunManager:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.cluster = ensure_ray(self.settings.resolved_ray_address)
         rows, _ = self.store.runs(states=["running"], limit=1_000_000)
-        for row in sorted(rows, key=lambda r: r["created_at"]):
+        for row in sorted(rows, key=lambda r: r.created_at):
             self._recover(row)
         self.jobs.fail_interrupted()
         self._thread = threading.Thread(target=self._loop, name="run-poller", daemon=True)
@@ -116,71 +116,69 @@ class RunManager:
     def _host_name(self, run_id: str, generation: int) -> str:
         return f"run-{run_id}-{generation}"
 
-    def _recover(self, row: dict[str, Any]) -> None:
+    def _recover(self, row: RunRecord) -> None:
         """A run the store says is running: find its host, or resume it from its checkpoint."""
         import ray
 
         try:
-            host = ray.get_actor(self._host_name(row["id"], row["generation"]), namespace=NAMESPACE)
+            host = ray.get_actor(self._host_name(row.id, row.generation), namespace=NAMESPACE)
             ray.get(host.where.remote(), timeout=30)
         except (ValueError, ray.exceptions.RayError):
             host = None
-        run = RunConfig.model_validate(row["config"])
+        run = RunConfig.model_validate(row.config)
         if host is not None:
-            self._add_log(row["id"], "control plane restarted: reattached to the running run")
+            self._add_log(row.id, "control plane restarted: reattached to the running run")
             with self._lock:
-                self.hosts[row["id"]] = host
-                self.needs[row["id"]] = cpus_needed(
-                    run, row["progress"].get("target_workers", run.distributed.workers)
+                self.hosts[row.id] = host
+                self.needs[row.id] = cpus_needed(
+                    run, row.progress.get("target_workers", run.distributed.workers)
                 )
             return
         self._resume(row, run)
 
-    def _resume(self, row: dict[str, Any], run: RunConfig) -> None:
-        out_dir = Path(row["out_dir"])
+    def _resume(self, row: RunRecord, run: RunConfig) -> None:
+        out_dir = Path(row.out_dir)
         kept = max(run_folder.by_episode(out_dir), default=0)
-        dropped = self.store.drop_episodes_after(row["id"], kept)
-        self.views.forget(row["id"])
+        dropped = self.store.drop_episodes_after(row.id, kept)
+        self.views.forget(row.id)
         text = f"control plane restarted: resumed from the checkpoint at episode {kept}"
         if dropped:
             text += f" ({dropped} later episodes will be played again)"
-        self._add_log(row["id"], text)
-        generation = int(row["generation"]) + 1
-        self.store.update_run(row["id"], generation=generation, host_cursor=0)
-        self._launch(row["id"], run, out_dir, generation, resume=True)
+        self._add_log(row.id, text)
+        generation = int(row.generation) + 1
+        self.store.update_run(row.id, generation=generation, host_cursor=0)
+        self._launch(row.id, run, out_dir, generation, resume=True)
 
     # -- submitting and controlling runs ------------------------------------------------------
-    def submit(self, run: RunConfig, submission_id: str | None = None) -> tuple[dict, bool]:
+    def submit(self, run: RunConfig, submission_id: str | None = None) -> tuple[RunRecord, bool]:
         """Store a new pending run; the same ``submission_id`` again returns the first one."""
         if submission_id is not None:
             old = self.store.run_by_submission(submission_id)
             if old is not None:
-                if old["config"] not in (
+                if old.config not in (
                     run.model_dump(mode="json"),
                     stored_config(run, self.data_dir),
                 ):
                     raise Conflict(
-                        f"submission_id {submission_id!r} was used for run {old['id']} with "
+                        f"submission_id {submission_id!r} was used for run {old.id} with "
                         "another config"
                     )
                 return old, False
         checked = check_run(run, self.data_dir, self.cluster_cpus())
         run_id = uuid.uuid4().hex[:12]
         out_dir = self.data_dir / run_id
-        row = {
-            "id": run_id,
-            "submission_id": submission_id,
-            "name": run.name,
-            "state": "pending",
-            "config": run.model_dump(mode="json"),
-            "out_dir": str(out_dir),
-            "progress": {"episodes": 0, "target_episodes": run.episodes},
-            "created_at": time.time(),
-        }
-        if checked != run:
-            row["config"] = checked.model_dump(mode="json")
+        record = RunRecord(
+            id=run_id,
+            submission_id=submission_id,
+            name=run.name,
+            state="pending",
+            config=checked.model_dump(mode="json"),
+            out_dir=str(out_dir),
+            progress={"episodes": 0, "target_episodes": run.episodes},
+            created_at=time.time(),
+        )
         try:
-            self.store.insert_run(row)
+            self.store.insert_run(record)
         except Exception as exc:  # the same submission_id raced in: return the winner
             if submission_id is not None and (old := self.store.run_by_submission(submission_id)):
                 return old, False
@@ -189,7 +187,7 @@ class RunManager:
         self._wake.set()
         return self.get(run_id), True
 
-    def get(self, run_id: str) -> dict[str, Any]:
+    def get(self, run_id: str) -> RunRecord:
         """A run's stored row (404 when unknown)."""
         row = self.store.run(run_id)
         if row is None:
@@ -198,17 +196,17 @@ class RunManager:
 
     def list_runs(
         self, states: Sequence[str] | None, limit: int, offset: int
-    ) -> tuple[list[dict[str, Any]], int]:
+    ) -> tuple[list[RunRecord], int]:
         """One page of runs, newest first, optionally only some states; with the total count."""
         return self.store.runs(states=states, limit=limit, offset=offset)
 
-    def stop(self, run_id: str) -> dict[str, Any]:
+    def stop(self, run_id: str) -> RunRecord:
         """Ask a run to stop (a queued one ends at once); 409 when it has already ended."""
         import ray
 
         row = self.get(run_id)
-        if row["state"] in FINAL_STATES:
-            raise Conflict(f"run {run_id} has already ended ({row['state']})")
+        if row.state in FINAL_STATES:
+            raise Conflict(f"run {run_id} has already ended ({row.state})")
         with self.views.writes:  # the poller admits runs under the same lock
             with self._lock:
                 host = self.hosts.get(run_id)
@@ -220,7 +218,7 @@ class RunManager:
         self._wake.set()
         return self.get(run_id)
 
-    def scale(self, run_id: str, workers: int) -> dict[str, Any]:
+    def scale(self, run_id: str, workers: int) -> RunRecord:
         """Set a running run's rollout workers; refused beyond what the cluster can place."""
         import ray
 
@@ -228,9 +226,9 @@ class RunManager:
         with self._lock:
             host = self.hosts.get(run_id)
             others = sum(v for k, v in self.needs.items() if k != run_id)
-        if row["state"] != "running" or host is None:
-            raise Conflict(f"run {run_id} is {row['state']}; only a running run can be scaled")
-        run = RunConfig.model_validate(row["config"])
+        if row.state != "running" or host is None:
+            raise Conflict(f"run {run_id} is {row.state}; only a running run can be scaled")
+        run = RunConfig.model_validate(row.config)
         # Room beside the other runs on the cluster (each run's learners and workers).
         most = placeable_workers(run, self.cluster_cpus() - others)
         if not 1 <= workers <= max(1, most):
@@ -287,8 +285,8 @@ class RunManager:
     def _admit(self) -> None:
         """Start pending runs, oldest first, while the cluster has room for them."""
         pending, _ = self.store.runs(states=["pending"], limit=1000)
-        for row in sorted(pending, key=lambda r: r["created_at"]):
-            run = RunConfig.model_validate(row["config"])
+        for row in sorted(pending, key=lambda r: r.created_at):
+            run = RunConfig.model_validate(row.config)
             need = cpus_needed(run)
             with self._lock:
                 busy = sum(self.needs.values())
@@ -296,10 +294,10 @@ class RunManager:
             if full or busy + need > self.cluster_cpus() + 1e-9:
                 return  # first come, first served: later runs wait behind this one
             with self.views.writes:  # a stop request waits, or is seen here
-                now = self.store.run(row["id"])
-                if now is None or now["state"] != "pending":  # stopped meanwhile
+                now = self.store.run(row.id)
+                if now is None or now.state != "pending":  # stopped meanwhile
                     continue
-                self._launch(row["id"], run, Path(row["out_dir"]), int(row["generation"]))
+                self._launch(row.id, run, Path(row.out_dir), int(row.generation))
 
     def _launch(
         self, run_id: str, run: RunConfig, out_dir: Path, generation: int, resume: bool = False
@@ -337,10 +335,10 @@ class RunManager:
         )
         row = self.get(run_id)
         fields: dict[str, Any] = {"state": "running", "reason": None}
-        if row["started_at"] is None:
+        if row.started_at is None:
             fields["started_at"] = time.time()
         self.store.update_run(run_id, **fields)
-        if row["state"] != "running":
+        if row.state != "running":
             self.views.add(run_id, "state", {"state": "running"})
 
     def _poll_run(self, run_id: str, final: bool = False) -> None:
@@ -352,7 +350,7 @@ class RunManager:
             return
         row = self.get(run_id)
         try:
-            out = ray.get(host.poll.remote(row["host_cursor"]), timeout=30)
+            out = ray.get(host.poll.remote(row.host_cursor), timeout=30)
         except ray.exceptions.GetTimeoutError:
             if run_id not in self.poll_errors:
                 logger.warning(
@@ -369,18 +367,18 @@ class RunManager:
         self.poll_errors.pop(run_id, None)
         items = out.items
         progress = clean(out.status.as_dict())
-        cursor = items[-1].seq if items else row["host_cursor"]
+        cursor = items[-1].seq if items else row.host_cursor
         self.views.append_host_items(run_id, items, cursor, progress)
         with self._lock:
             self.needs[run_id] = cpus_needed(
-                RunConfig.model_validate(row["config"]),
+                RunConfig.model_validate(row.config),
                 int(progress.get("target_workers") or 1),
             )
         state = out.state
         if out.done and state in HOST_TERMINAL and not (final and state == "suspended"):
             if state == "suspended":  # suspended without a shutdown: resume it at once
                 self._drop_host(run_id, kill=True)
-                self._resume(self.get(run_id), RunConfig.model_validate(row["config"]))
+                self._resume(self.get(run_id), RunConfig.model_validate(row.config))
                 return
             self._drop_host(run_id, kill=True)
             self._finish(run_id, state, out.reason, out.detail)

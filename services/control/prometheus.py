@@ -33,7 +33,7 @@ class RunsCollector:
         yield states
         families = _run_families()
         for row in m.views.running():
-            _add_run(families, row["id"], row["progress"], m.views.latest(row["id"]))
+            _add_run(families, row.id, row.progress, m.views.latest(row.id))
         yield from families.values()
 
 

@@ -16,7 +16,7 @@ from agents import run_folder
 from agents.run_config import RunConfig
 from services.control.errors import InvalidInput, NotFound
 from services.control.run_views import dumps
-from services.control.store import Store
+from services.control.store import RunRecord, Store
 
 REPLAY_FORMATS = {"acmi": "text/plain", "gif": "image/gif", "json": "application/json"}
 
@@ -27,7 +27,7 @@ class RunFiles:
     def __init__(self, store: Store) -> None:
         self.store = store
 
-    def _row(self, run_id: str) -> dict[str, Any]:
+    def _row(self, run_id: str) -> RunRecord:
         row = self.store.run(run_id)
         if row is None:
             raise NotFound(f"run {run_id!r} not found")
@@ -36,7 +36,7 @@ class RunFiles:
     def checkpoints(self, run_id: str) -> list[dict[str, Any]]:
         """The run's checkpoints, oldest first: name, episode, size."""
         row = self._row(run_id)
-        found = run_folder.by_episode(Path(row["out_dir"]))
+        found = run_folder.by_episode(Path(row.out_dir))
         return [
             {"name": path.name, "episode": episode, "bytes": path.stat().st_size}
             for episode, path in found.items()
@@ -45,7 +45,7 @@ class RunFiles:
     def checkpoint_path(self, run_id: str, name: str) -> Path:
         """The file of checkpoint ``name`` of the run: never a path outside its folder."""
         row = self._row(run_id)
-        folder = (Path(row["out_dir"]) / run_folder.CHECKPOINTS).resolve()
+        folder = (Path(row.out_dir) / run_folder.CHECKPOINTS).resolve()
         if not re.fullmatch(run_folder.NAME_PATTERN[1:-1], name):
             raise NotFound(f"checkpoint names look like ckpt-NNNNNNNN.pt, got {name!r}")
         path = (folder / name).resolve()
@@ -64,11 +64,11 @@ class RunFiles:
             )
         ckpt = self.checkpoint_path(run_id, run_folder.file_name(episode))
         row = self._row(run_id)
-        folder = Path(row["out_dir"]) / run_folder.REPLAYS
+        folder = Path(row.out_dir) / run_folder.REPLAYS
         path = folder / f"replay-{episode:08d}.{fmt}"
         if path.is_file():
             return path
-        run = RunConfig.model_validate(row["config"])
+        run = RunConfig.model_validate(row.config)
         red = run_team_policy(run, "red", ckpt)
         blue = run_team_policy(run, "blue", ckpt)
         rec = rp.record_battle(run.scenario, red, blue, seed=episode)

@@ -25,7 +25,7 @@ from typing import Any
 
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from services.control.errors import InvalidInput, NotFound
-from services.control.store import Store
+from services.control.store import RunRecord, Store
 from services.runtime.messages import FeedItem
 from services.runtime.throughput import THROUGHPUT_COLUMNS
 
@@ -132,7 +132,7 @@ class RunViews:
         """The store's journal mode (``wal`` when readers and the writer do not block)."""
         return self.store.journal_mode
 
-    def running(self) -> list[dict[str, Any]]:
+    def running(self) -> list[RunRecord]:
         """The running runs' rows."""
         return self.store.runs(states=["running"], limit=1_000_000)[0]
 
@@ -156,7 +156,7 @@ class RunViews:
             row = self.store.run(run_id)
             if row is None:
                 raise NotFound(f"run {run_id!r} not found")
-            view = RunView(window=int(row["config"].get("metrics_window", 100)))
+            view = RunView(window=int(row.config.get("metrics_window", 100)))
             for seq, kind, _, data in self.store.items(run_id):
                 view.add(seq, kind, data)
             with self._lock:
@@ -265,16 +265,16 @@ class RunViews:
         row = self.store.run(run_id)
         if row is None:
             raise NotFound(f"run {run_id!r} not found")
-        if row["config"].get("blue", {}).get("kind") != "league":
+        if row.config.get("blue", {}).get("kind") != "league":
             raise NotFound(f"run {run_id!r} has no league: its blue team is not a league")
-        pool = row["progress"].get("league") or {}
+        pool = row.progress.get("league") or {}
         view = self.view(run_id)
         with self._lock:
             events = list(view.league)
         return {
             "run_id": run_id,
             "episode": pool.get("episode", 0),
-            "sampler": pool.get("sampler", row["config"]["blue"].get("sampler")),
+            "sampler": pool.get("sampler", row.config["blue"].get("sampler")),
             "members": pool.get("members", []),
             "departed": pool.get("departed", []),
             "events": events,

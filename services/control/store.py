@@ -1,7 +1,10 @@
 """The control plane's persistence: runs, their metric history and evaluations in SQLite.
 
     store = Store("sqlite:///runs/swarm.db")      # a real file, WAL mode
-    store.insert_run(row); store.append_items(run_id, items); store.items(run_id, after=0)
+    store.insert_run(RunRecord(id=..., name=..., state="pending", config=..., out_dir=...,
+                               created_at=time.time()))
+    store.append_items(run_id, items); store.items(run_id, after=0)
+    store.run(run_id).state                        # rows come back as typed records
 
 Tables (``SCHEMA``):
 
@@ -28,6 +31,8 @@ import logging
 import sqlite3
 import threading
 from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from dataclasses import fields as columns_of
 from pathlib import Path
 from typing import Any
 
@@ -77,23 +82,51 @@ CREATE TABLE IF NOT EXISTS {table} (
 # Columns added after the first release: (table, column, its SQL type), added where missing.
 MIGRATIONS = (("runs", "detail", "TEXT"),)
 
-RUN_COLUMNS = (
-    "id",
-    "submission_id",
-    "name",
-    "state",
-    "reason",
-    "detail",
-    "config",
-    "out_dir",
-    "progress",
-    "created_at",
-    "started_at",
-    "ended_at",
-    "host_cursor",
-    "generation",
-)
-EVAL_COLUMNS = ("id", "state", "reason", "request", "result", "created_at", "ended_at")
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A row of ``runs``: a submitted run, its state, its latest progress and its host's
+    bookkeeping (``config`` and ``progress`` are the JSON objects stored)."""
+
+    id: str
+    name: str
+    state: str
+    config: dict[str, Any]
+    out_dir: str
+    created_at: float
+    submission_id: str | None = None
+    reason: str | None = None
+    detail: str | None = None  # the traceback of a run that failed with an exception
+    progress: dict[str, Any] = field(default_factory=dict)
+    started_at: float | None = None
+    ended_at: float | None = None
+    host_cursor: int = 0  # the last host item stored
+    generation: int = 0  # how many hosts the run has had
+
+    def as_dict(self) -> dict[str, Any]:
+        """The record's columns by name."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """A row of ``evaluations`` or ``crossplays``: a request, its state and its result."""
+
+    id: str
+    state: str
+    request: dict[str, Any]
+    created_at: float
+    reason: str | None = None
+    result: dict[str, Any] | None = None
+    ended_at: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The record's columns by name."""
+        return asdict(self)
+
+
+RUN_COLUMNS = tuple(f.name for f in columns_of(RunRecord))
+EVAL_COLUMNS = tuple(f.name for f in columns_of(JobRecord))
 
 
 def sqlite_path(url: str) -> Path:
@@ -144,13 +177,14 @@ class Store:
             self._db.close()
 
     # -- runs ------------------------------------------------------------------------------
-    def insert_run(self, row: dict[str, Any]) -> None:
+    def insert_run(self, record: RunRecord) -> None:
         """Store a new run's row."""
-        cols = [c for c in RUN_COLUMNS if c in row]
+        row = record.as_dict()
         with self._lock:
             self._db.execute(
-                f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                [_sql(row[c]) for c in cols],
+                f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) "
+                f"VALUES ({', '.join('?' * len(RUN_COLUMNS))})",
+                [_sql(row[c]) for c in RUN_COLUMNS],
             )
 
     def update_run(self, run_id: str, **fields: Any) -> None:
@@ -164,13 +198,13 @@ class Store:
                 f"UPDATE runs SET {sets} WHERE id = ?", [*map(_sql, fields.values()), run_id]
             )
 
-    def run(self, run_id: str) -> dict[str, Any] | None:
+    def run(self, run_id: str) -> RunRecord | None:
         """A run's row, or None."""
         with self._lock:
             row = self._db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return _run_row(row) if row is not None else None
 
-    def run_by_submission(self, submission_id: str) -> dict[str, Any] | None:
+    def run_by_submission(self, submission_id: str) -> RunRecord | None:
         """The run made for a client's submission id, or None."""
         with self._lock:
             row = self._db.execute(
@@ -180,7 +214,7 @@ class Store:
 
     def runs(
         self, *, states: Sequence[str] | None = None, limit: int = 1000, offset: int = 0
-    ) -> tuple[list[dict[str, Any]], int]:
+    ) -> tuple[list[RunRecord], int]:
         """A page of runs, newest first, and how many match in all."""
         where, args = "", []
         if states:
@@ -248,14 +282,14 @@ class Store:
         return int(row[0] or 0)
 
     # -- evaluations and cross-play tables ----------------------------------------------------
-    def insert_job(self, table: str, row: dict[str, Any]) -> None:
+    def insert_job(self, table: str, record: JobRecord) -> None:
         """Store a new evaluation or cross-play job's row in ``table``."""
-        cols = [c for c in EVAL_COLUMNS if c in row]
+        row = record.as_dict()
         with self._lock:
             self._db.execute(
-                f"INSERT INTO {_job(table)} ({', '.join(cols)}) "
-                f"VALUES ({', '.join('?' * len(cols))})",
-                [_sql(row[c]) for c in cols],
+                f"INSERT INTO {_job(table)} ({', '.join(EVAL_COLUMNS)}) "
+                f"VALUES ({', '.join('?' * len(EVAL_COLUMNS))})",
+                [_sql(row[c]) for c in EVAL_COLUMNS],
             )
 
     def update_job(self, table: str, job_id: str, **fields: Any) -> None:
@@ -270,7 +304,7 @@ class Store:
                 [*map(_sql, fields.values()), job_id],
             )
 
-    def job(self, table: str, job_id: str) -> dict[str, Any] | None:
+    def job(self, table: str, job_id: str) -> JobRecord | None:
         """A job's row in ``table``, or None."""
         with self._lock:
             row = self._db.execute(
@@ -285,7 +319,7 @@ class Store:
         limit: int = 1000,
         offset: int = 0,
         states: Sequence[str] | None = None,
-    ) -> tuple[list[dict[str, Any]], int]:
+    ) -> tuple[list[JobRecord], int]:
         """One page of a job table, newest first, with the total count."""
         where, args = "", []
         if states:
@@ -314,15 +348,15 @@ def _sql(value: Any) -> Any:
     return json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
-def _run_row(row: sqlite3.Row) -> dict[str, Any]:
-    out = dict(row)
+def _run_row(row: sqlite3.Row) -> RunRecord:
+    out = {c: row[c] for c in RUN_COLUMNS}
     out["config"] = json.loads(out["config"])
     out["progress"] = json.loads(out["progress"] or "{}")
-    return out
+    return RunRecord(**out)
 
 
-def _eval_row(row: sqlite3.Row) -> dict[str, Any]:
-    out = dict(row)
+def _eval_row(row: sqlite3.Row) -> JobRecord:
+    out = {c: row[c] for c in EVAL_COLUMNS}
     out["request"] = json.loads(out["request"])
     out["result"] = json.loads(out["result"]) if out["result"] else None
-    return out
+    return JobRecord(**out)

@@ -50,7 +50,7 @@ from agents.run_config import RunConfig
 from agents.run_loop import RunBook, RunResult
 from agents.teams import check_league_run
 from services.runtime.fleet import WorkerFleet, WorkerSlot
-from services.runtime.messages import LearnerResult, RolloutResult
+from services.runtime.messages import HostStatus, LearnerResult, RolloutResult
 from services.runtime.rate_limit import team_rates
 from services.runtime.ray_runtime import cluster_cpus, cluster_gpus, ensure_ray
 from services.runtime.run_league import RunLeague
@@ -212,27 +212,23 @@ class RunCoordinator:
         """Each active worker's process id (tests kill them)."""
         return self.fleet.pids()
 
-    def status(self) -> dict[str, Any]:
-        """A snapshot of the run's progress for observers (the run host's poll)."""
+    def status(self, resumed_at: int = 0) -> HostStatus:
+        """The run's progress for observers (the run host's poll); ``resumed_at``: the
+        episodes restored from a checkpoint, which only the host knows."""
         with self._lock:
-            rates = self.log.rates()
-            return {
-                "episodes": self.log.episodes,
-                "target_episodes": self.run_config.episodes,
-                "env_steps": self.env_steps,
-                "workers": self._active_workers(),
-                "target_workers": self.target_workers,
-                "updates": dict(self.updates),
-                "win_rates": rates,
-                "versions": {t: v for t, (v, _) in self.weights.items()},
-                "policy_lag": lag_stats(self.lags),
-                "events": list(self.events),
-                "stopped_reason": self.stopped_reason,
-                "finished": self.finished,
-                "throughput": self.throughput[-1] if self.throughput else None,
-                "segments": {t: dict(c) for t, c in self.segments.counts.items()},
-                "league": None if self.pool is None else self.pool.status(self.log.episodes),
-            }
+            return HostStatus(
+                episodes=self.log.episodes,
+                target_episodes=self.run_config.episodes,
+                env_steps=self.env_steps,
+                workers=self._active_workers(),
+                target_workers=self.target_workers,
+                updates=dict(self.updates),
+                win_rates=self.log.rates(),
+                versions={t: v for t, (v, _) in self.weights.items()},
+                policy_lag=dict(lag_stats(self.lags)),
+                resumed_at=resumed_at,
+                league=None if self.pool is None else self.pool.status(self.log.episodes),
+            )
 
     def since(
         self, episodes: int, throughput: int, events: int, league: int = 0

@@ -33,7 +33,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from agents.run_config import RunConfig
-from services.runtime.messages import FeedItem, HostReport, HostStatus, Placement
+from services.runtime.messages import FeedItem, HostReport, Placement
 
 logger = logging.getLogger(__name__)
 
@@ -116,24 +116,8 @@ class RunHost:
                 detail=self.detail,
                 items=items,
                 done=self.state in TERMINAL and len(items) == len(self._feed),
-                status=self._status(),
+                status=self.coordinator.status(self.resumed_at),
             )
-
-    def _status(self) -> HostStatus:
-        s = self.coordinator.status()
-        return HostStatus(
-            episodes=s["episodes"],
-            target_episodes=s["target_episodes"],
-            env_steps=s["env_steps"],
-            workers=s["workers"],
-            target_workers=s["target_workers"],
-            updates=s["updates"],
-            win_rates=s["win_rates"],
-            versions=s["versions"],
-            policy_lag=s["policy_lag"],
-            resumed_at=self.resumed_at,
-            league=s["league"],
-        )
 
     def _collect(self) -> None:
         episodes, reported, rows, events, league = self.coordinator.since(*self._cursors)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import secrets
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services.control.manager import RunManager
 from services.control.schemas import Progress, RunPublic
+from services.control.store import RunRecord
 
 RunId = Annotated[str, Path(min_length=1, max_length=64, description="The run's id")]
 _bearer = HTTPBearer(auto_error=False)
@@ -41,28 +42,28 @@ def authorized(
 Auth = [Depends(authorized)]
 
 
-def public(m: RunManager, row: dict[str, Any]) -> RunPublic:
+def public(m: RunManager, row: RunRecord) -> RunPublic:
     """A stored run as the API shows it: progress with its fraction, latest records, links."""
-    p = dict(row["progress"])
-    target = int(p.get("target_episodes") or row["config"].get("episodes", 0))
+    p = dict(row.progress)
+    target = int(p.get("target_episodes") or row.config.get("episodes", 0))
     p["target_episodes"] = target
     p["fraction"] = min(1.0, p.get("episodes", 0) / target) if target else 0.0
-    base = f"/runs/{row['id']}"
+    base = f"/runs/{row.id}"
     return RunPublic(
-        id=row["id"],
-        name=row["name"],
-        state=row["state"],
-        reason=row["reason"],
-        detail=row.get("detail"),
-        submission_id=row["submission_id"],
-        config=row["config"],
+        id=row.id,
+        name=row.name,
+        state=row.state,
+        reason=row.reason,
+        detail=row.detail,
+        submission_id=row.submission_id,
+        config=row.config,
         progress=Progress.model_validate(
             {k: v for k, v in p.items() if k in Progress.model_fields}
         ),
-        latest=m.views.latest(row["id"]),
-        created_at=row["created_at"],
-        started_at=row["started_at"],
-        ended_at=row["ended_at"],
+        latest=m.views.latest(row.id),
+        created_at=row.created_at,
+        started_at=row.started_at,
+        ended_at=row.ended_at,
         links={
             "self": base,
             "metrics": f"{base}/metrics",
@@ -71,10 +72,6 @@ def public(m: RunManager, row: dict[str, Any]) -> RunPublic:
             "replays": f"{base}/replays",
             "stop": f"{base}/stop",
             "scale": f"{base}/scale",
-            **(
-                {"league": f"{base}/league"}
-                if row["config"]["blue"].get("kind") == "league"
-                else {}
-            ),
+            **({"league": f"{base}/league"} if row.config["blue"].get("kind") == "league" else {}),
         },
     )

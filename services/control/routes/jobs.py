@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from dataclasses import replace
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response
 
@@ -23,8 +24,8 @@ router = APIRouter()
 def submit_evaluation(body: EvaluationCreate, response: Response, m: Manager) -> EvaluationPublic:
     """Start an evaluation of two policies; 202 with its Location."""
     row = m.jobs.submit_evaluation(body)
-    response.headers["Location"] = f"/evaluations/{row['id']}"
-    return EvaluationPublic(**row)
+    response.headers["Location"] = f"/evaluations/{row.id}"
+    return EvaluationPublic(**row.as_dict())
 
 
 @router.get("/evaluations", response_model=EvaluationsPublic)
@@ -35,7 +36,7 @@ def list_evaluations(
 ) -> EvaluationsPublic:
     """One page of evaluations, newest first."""
     rows, count = m.jobs.page("evaluations", limit, offset)
-    return EvaluationsPublic(data=[EvaluationPublic(**r) for r in rows], count=count)
+    return EvaluationsPublic(data=[EvaluationPublic(**r.as_dict()) for r in rows], count=count)
 
 
 @router.get("/evaluations/{eval_id}", response_model=EvaluationPublic)
@@ -43,15 +44,15 @@ def get_evaluation(
     eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> EvaluationPublic:
     """One evaluation: its request, state and, when done, its result."""
-    return EvaluationPublic(**m.jobs.evaluation(eval_id))
+    return EvaluationPublic(**m.jobs.evaluation(eval_id).as_dict())
 
 
 @router.post("/crossplay", status_code=202, response_model=CrossplayPublic, dependencies=Auth)
 def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
     """Play every pair of the policies (Ray tasks); poll the returned id for the table."""
     row = m.jobs.submit_crossplay(body)
-    response.headers["Location"] = f"/crossplay/{row['id']}"
-    return CrossplayPublic(**row)
+    response.headers["Location"] = f"/crossplay/{row.id}"
+    return CrossplayPublic(**row.as_dict())
 
 
 @router.get("/crossplay", response_model=CrossplaysPublic)
@@ -66,10 +67,12 @@ def list_crossplays(
     """One page of cross-play tables, newest first (``summary``: without the tables)."""
     rows, count = m.jobs.page("crossplays", limit, offset)
     if summary:
-        for r in rows:
-            res = r["result"] or {}
-            r["result"] = {k: res[k] for k in ("pairs_done", "pairs_total") if k in res}
-    return CrossplaysPublic(data=[CrossplayPublic(**r) for r in rows], count=count)
+        rows = [replace(r, result=_progress_only(r.result)) for r in rows]
+    return CrossplaysPublic(data=[CrossplayPublic(**r.as_dict()) for r in rows], count=count)
+
+
+def _progress_only(result: dict[str, Any] | None) -> dict[str, Any]:
+    return {k: v for k, v in (result or {}).items() if k in ("pairs_done", "pairs_total")}
 
 
 @router.get("/crossplay/{job_id}", response_model=CrossplayPublic)
@@ -77,4 +80,4 @@ def get_crossplay(
     job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> CrossplayPublic:
     """One cross-play table: its request, progress and, when done, its result."""
-    return CrossplayPublic(**m.jobs.crossplay(job_id))
+    return CrossplayPublic(**m.jobs.crossplay(job_id).as_dict())

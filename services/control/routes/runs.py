@@ -24,7 +24,7 @@ router = APIRouter()
 def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
     """Admit a run (201), or return the one already made for this submission id (200)."""
     row, created = m.submit(body.run_config(), body.submission_id)
-    response.headers["Location"] = f"/runs/{row['id']}"
+    response.headers["Location"] = f"/runs/{row.id}"
     if not created:
         response.status_code = 200
     return public(m, row)
