@@ -434,14 +434,22 @@ MAPPO_BUDGETS = {
     "tactical": (150_000, 15_000_000),
     "league": (150_000, 15_000_000),
 }
+# mappo-vs-tactical anneals its learning rates to zero, not a tenth: on 3 training seeds that
+# kept each seed's final team at or above the tactical bar, where annealing to a tenth left
+# one seed short (docs/agents.md, "mappo-vs-tactical with the learning rates annealed to 0").
+TACTICAL_LR_FINAL = 0.0
 
 
 def _mappo(
-    blue: TeamConfig, name: str, budget: tuple[int, int], network: dict[str, Any] | None = None
+    blue: TeamConfig,
+    name: str,
+    budget: tuple[int, int],
+    network: dict[str, Any] | None = None,
+    lr_final: float = 0.1,
 ) -> RunConfig:
     episodes, anneal = budget
     recipe = {**MAPPO_RECIPE, **(network or {})}
-    config = MAPPOConfig(**recipe, lr_anneal_steps=anneal, lr_final_fraction=0.1)
+    config = MAPPOConfig(**recipe, lr_anneal_steps=anneal, lr_final_fraction=lr_final)
     return RunConfig(
         name=name,
         scenario=ScenarioConfig(**MAPPO_SCENARIO),
@@ -497,7 +505,10 @@ PRESETS = {
         ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"], MAPPO_SLOTS
     ),
     "mappo-vs-tactical": lambda: _mappo(
-        ScriptedTeam(name="tactical"), "mappo-vs-tactical", MAPPO_BUDGETS["tactical"]
+        ScriptedTeam(name="tactical"),
+        "mappo-vs-tactical",
+        MAPPO_BUDGETS["tactical"],
+        lr_final=TACTICAL_LR_FINAL,
     ),
     "mappo-selfplay": _mappo_selfplay,
     "league-mappo": _league_mappo,
