@@ -179,24 +179,11 @@ class Store:
     # -- runs ------------------------------------------------------------------------------
     def insert_run(self, record: RunRecord) -> None:
         """Store a new run's row."""
-        row = record.as_dict()
-        with self._lock:
-            self._db.execute(
-                f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) "
-                f"VALUES ({', '.join('?' * len(RUN_COLUMNS))})",
-                [_sql(row[c]) for c in RUN_COLUMNS],
-            )
+        self._insert("runs", record.as_dict(), RUN_COLUMNS)
 
     def update_run(self, run_id: str, **fields: Any) -> None:
         """Change some columns of a run's row (unknown columns refused)."""
-        unknown = set(fields) - set(RUN_COLUMNS)
-        if unknown:
-            raise KeyError(f"not run columns: {sorted(unknown)}")
-        sets = ", ".join(f"{k} = ?" for k in fields)
-        with self._lock:
-            self._db.execute(
-                f"UPDATE runs SET {sets} WHERE id = ?", [*map(_sql, fields.values()), run_id]
-            )
+        self._update("runs", RUN_COLUMNS, run_id, fields)
 
     def run(self, run_id: str) -> RunRecord | None:
         """A run's row, or None."""
@@ -216,17 +203,8 @@ class Store:
         self, *, states: Sequence[str] | None = None, limit: int = 1000, offset: int = 0
     ) -> tuple[list[RunRecord], int]:
         """A page of runs, newest first, and how many match in all."""
-        where, args = "", []
-        if states:
-            where = f"WHERE state IN ({', '.join('?' * len(states))})"
-            args = list(states)
-        with self._lock:
-            count = self._db.execute(f"SELECT COUNT(*) FROM runs {where}", args).fetchone()[0]
-            rows = self._db.execute(
-                f"SELECT * FROM runs {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
-                [*args, limit, offset],
-            ).fetchall()
-        return [_run_row(r) for r in rows], int(count)
+        rows, count = self._page("runs", states, limit, offset)
+        return [_run_row(r) for r in rows], count
 
     # -- items (metric history) ------------------------------------------------------------
     def append_items(
@@ -284,25 +262,11 @@ class Store:
     # -- evaluations and cross-play tables ----------------------------------------------------
     def insert_job(self, table: str, record: JobRecord) -> None:
         """Store a new evaluation or cross-play job's row in ``table``."""
-        row = record.as_dict()
-        with self._lock:
-            self._db.execute(
-                f"INSERT INTO {_job(table)} ({', '.join(EVAL_COLUMNS)}) "
-                f"VALUES ({', '.join('?' * len(EVAL_COLUMNS))})",
-                [_sql(row[c]) for c in EVAL_COLUMNS],
-            )
+        self._insert(_job(table), record.as_dict(), EVAL_COLUMNS)
 
     def update_job(self, table: str, job_id: str, **fields: Any) -> None:
         """Change some columns of a job's row (unknown columns refused)."""
-        unknown = set(fields) - set(EVAL_COLUMNS)
-        if unknown:
-            raise KeyError(f"not {table} columns: {sorted(unknown)}")
-        sets = ", ".join(f"{k} = ?" for k in fields)
-        with self._lock:
-            self._db.execute(
-                f"UPDATE {_job(table)} SET {sets} WHERE id = ?",
-                [*map(_sql, fields.values()), job_id],
-            )
+        self._update(_job(table), EVAL_COLUMNS, job_id, fields)
 
     def job(self, table: str, job_id: str) -> JobRecord | None:
         """A job's row in ``table``, or None."""
@@ -321,18 +285,45 @@ class Store:
         states: Sequence[str] | None = None,
     ) -> tuple[list[JobRecord], int]:
         """One page of a job table, newest first, with the total count."""
+        rows, count = self._page(_job(table), states, limit, offset)
+        return [_eval_row(r) for r in rows], count
+
+    # -- what every table shares --------------------------------------------------------------
+    def _insert(self, table: str, row: dict[str, Any], columns: tuple[str, ...]) -> None:
+        with self._lock:
+            self._db.execute(
+                f"INSERT INTO {table} ({', '.join(columns)}) "
+                f"VALUES ({', '.join('?' * len(columns))})",
+                [_sql(row[c]) for c in columns],
+            )
+
+    def _update(
+        self, table: str, columns: tuple[str, ...], row_id: str, fields: dict[str, Any]
+    ) -> None:
+        unknown = set(fields) - set(columns)
+        if unknown:
+            raise KeyError(f"not {table} columns: {sorted(unknown)}")
+        sets = ", ".join(f"{k} = ?" for k in fields)
+        with self._lock:
+            self._db.execute(
+                f"UPDATE {table} SET {sets} WHERE id = ?", [*map(_sql, fields.values()), row_id]
+            )
+
+    def _page(
+        self, table: str, states: Sequence[str] | None, limit: int, offset: int
+    ) -> tuple[list[sqlite3.Row], int]:
+        """Rows newest first (optionally only some states), and how many match in all."""
         where, args = "", []
         if states:
             where = f"WHERE state IN ({', '.join('?' * len(states))})"
             args = list(states)
         with self._lock:
-            count = self._db.execute(f"SELECT COUNT(*) FROM {_job(table)} {where}", args).fetchone()
+            count = self._db.execute(f"SELECT COUNT(*) FROM {table} {where}", args).fetchone()
             rows = self._db.execute(
-                f"SELECT * FROM {_job(table)} {where} ORDER BY created_at DESC, id "
-                "LIMIT ? OFFSET ?",
+                f"SELECT * FROM {table} {where} ORDER BY created_at DESC, id LIMIT ? OFFSET ?",
                 [*args, limit, offset],
             ).fetchall()
-        return [_eval_row(r) for r in rows], int(count[0])
+        return rows, int(count[0])
 
 
 JOBS = ("evaluations", "crossplays")
