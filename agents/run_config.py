@@ -21,30 +21,30 @@ from agents.config import (
 )
 from agents.ppo_config import IPPOConfig, MAPPOConfig
 from envs.config import ScenarioConfig, mixed_5v5
-from envs.validation import FrozenModel
+from envs.validation import FrozenModel, KindModel
 
 
-class MADDPGTeam(FrozenModel):
+class MADDPGTeam(KindModel):
     kind: Literal["maddpg"] = "maddpg"
     config: MADDPGConfig = Field(default_factory=MADDPGConfig, description="Hyperparameters")
 
 
-class MASACTeam(FrozenModel):
+class MASACTeam(KindModel):
     kind: Literal["masac"] = "masac"
     config: MASACConfig = Field(default_factory=MASACConfig, description="Hyperparameters")
 
 
-class MAPPOTeam(FrozenModel):
+class MAPPOTeam(KindModel):
     kind: Literal["mappo"] = "mappo"
     config: MAPPOConfig = Field(default_factory=MAPPOConfig, description="Hyperparameters")
 
 
-class IPPOTeam(FrozenModel):
+class IPPOTeam(KindModel):
     kind: Literal["ippo"] = "ippo"
     config: IPPOConfig = Field(default_factory=IPPOConfig, description="Hyperparameters")
 
 
-class ScriptedTeam(FrozenModel):
+class ScriptedTeam(KindModel):
     kind: Literal["scripted"] = "scripted"
     name: Literal["random", "greedy", "tactical"] = Field(
         "greedy", description="Rung of the scripted ladder"
@@ -77,7 +77,7 @@ class ScriptedTeam(FrozenModel):
         return self.strength_start + frac * (self.strength - self.strength_start)
 
 
-class FrozenTeam(FrozenModel):
+class FrozenTeam(KindModel):
     kind: Literal["frozen"] = "frozen"
     checkpoint: str = Field(..., min_length=1, description="Path of a checkpoint file")
     team: Literal["red", "blue"] = Field(
@@ -96,7 +96,7 @@ class LeagueMember(FrozenModel):
     team: Literal["red", "blue"] = Field("red", description="Which team of the checkpoint plays")
 
 
-class LeagueTeam(FrozenModel):
+class LeagueTeam(KindModel):
     """An opponent pool (``agents.league``, ``docs/league.md``): each battle's opponent is
     drawn from scripted anchors, frozen snapshots of the learning team taken during the run
     (playing through the east-west mirror), frozen checkpoints of other runs, and the

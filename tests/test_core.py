@@ -307,6 +307,24 @@ def test_config_out_of_range_names_the_field_and_range(field, value, message):
         ScenarioConfig(**{field: value})
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("n_red", True, "n_red must be a number, got True"),
+        ("n_red", "5", "n_red must be a number, got '5'"),
+        ("p_hit", False, "p_hit must be a number, got False"),
+        ("zero_sum", 1, "zero_sum must be true or false, got 1"),
+        ("zero_sum", "yes", "zero_sum must be true or false, got 'yes'"),
+    ],
+)
+def test_config_refuses_values_json_schema_calls_another_type(field, value, message):
+    # pydantic's lax mode would take these; the OpenAPI clients read says they are invalid
+    model = RewardConfig if field == "zero_sum" else ScenarioConfig
+    with pytest.raises(ValidationError, match=message):
+        model(**{field: value})
+    assert ScenarioConfig(p_hit=1).p_hit == 1.0  # an integer is a number
+
+
 def test_config_is_frozen_and_refuses_unknown_fields():
     with pytest.raises(ValidationError, match="Extra inputs"):
         ScenarioConfig(n_reds=3)

@@ -1,45 +1,131 @@
-"""Schemathesis fuzzes every operation of the control plane's own OpenAPI: no server error.
+"""Schemathesis holds the control plane to its own OpenAPI, with every check it has.
 
 The server is real (`swarm serve`, embedded Ray, SQLite).  One cheap run holds the only
 active slot (``SWARM_MAX_ACTIVE_RUNS=1``), so the runs the fuzzer manages to submit wait as
 pending instead of training; the server is killed at the end with everything it started.
+
+``schemathesis run --checks all`` runs the four phases (the schema's examples, coverage of
+each field's edges, random fuzzing, and stateful sequences that follow the ``Location`` of
+what a POST made): no server error, and no status, content type, header or body that the
+schema does not declare; schema-valid requests accepted, schema-invalid ones refused (where
+422 may also answer a schema-valid request, ``tests/schemathesis.toml`` says why).  A
+server with a token is fuzzed the same way, with its token: there, the secured routes must
+refuse a request without it (schemathesis' ``ignored_auth``).
+
+The event stream of a run is left out of the CLI's phases: it answers a live run for as long
+as the run goes, which a fuzzer reading whole bodies would wait out; its unknown-run replies
+are fuzzed per case below, with every check too.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import not_a_server_error
 
 from tests.serving import Server, small_run
 
 pytestmark = pytest.mark.slow
 
+TOKEN = "fuzz-token-0123456789"
+EVENTS = "/runs/{run_id}/events"
 
-@pytest.fixture(scope="module")
-def fuzzed_server(tmp_path_factory):
-    srv = Server(
-        tmp_path_factory.mktemp("fuzz") / "runs", env={"SWARM_MAX_ACTIVE_RUNS": "1"}
-    ).start()
+
+def fuzzed_server(folder: Path, token: str | None = None) -> Server:
+    """A server whose one active slot is held by a long cheap run."""
+    srv = Server(folder / "runs", token=token, env={"SWARM_MAX_ACTIVE_RUNS": "1"}).start()
     head = small_run(name="head", episodes=100_000, checkpoint_every=0)
     head["red"] = {"kind": "scripted", "name": "random"}
     head["blue"] = {"kind": "scripted", "name": "greedy"}
     head["n_battles"] = 1
     head["distributed"] = {"workers": 1, "worker_cpus": 0.01, "steps_per_call": 30}
     srv.submit(head)
+    return srv
+
+
+def schemathesis_run(
+    srv: Server, report: Path, max_examples: int
+) -> subprocess.CompletedProcess[str]:
+    """``schemathesis run`` with every check and phase against the server; its JUnit report."""
+    cli = Path(sys.executable).with_name("schemathesis")
+    cmd = [
+        str(cli),
+        "--config-file",
+        str(Path(__file__).with_name("schemathesis.toml")),
+        "run",
+        f"{srv.url}/openapi.json",
+        "--checks",
+        "all",
+        "--phases",
+        "examples,coverage,fuzzing,stateful",
+        "--max-examples",
+        str(max_examples),
+        "--seed",
+        "20261221",
+        "--workers",
+        "1",
+        "--request-timeout",
+        "60",
+        "--suppress-health-check",
+        "all",
+        "--exclude-path",
+        EVENTS,
+        "--report",
+        "junit",
+        "--report-junit-path",
+        str(report),
+    ]
+    for name, value in srv.headers.items():
+        cmd += ["--header", f"{name}: {value}"]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=False)
+
+
+def junit_totals(report: Path) -> tuple[int, int]:
+    """(operations tested, operations failed or errored) from schemathesis' JUnit report."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(report).getroot()
+    cases = root.iter("testcase")
+    tested = failed = 0
+    for case in cases:
+        tested += 1
+        failed += any(child.tag in ("failure", "error") for child in case)
+    return tested, failed
+
+
+@pytest.mark.parametrize("token", [None, TOKEN], ids=["tokenless", "token"])
+def test_every_check_passes_against_the_live_server(tmp_path, token):
+    srv = fuzzed_server(tmp_path, token)
     try:
-        yield srv
+        report = tmp_path / "junit.xml"
+        done = schemathesis_run(srv, report, max_examples=25 if token is None else 10)
+        tested, failed = junit_totals(report)
+        schema = srv.get("/openapi.json").json()
+        operations = sum(len(ops) for ops in schema["paths"].values())
+        secured = [
+            op for ops in schema["paths"].values() for op in ops.values() if "security" in op
+        ]
+        assert (len(secured) == 5) == (token is not None), "secured exactly when a token is set"
+        assert done.returncode == 0 and failed == 0, done.stdout[-20_000:] + done.stderr[-3000:]
+        assert tested >= operations - 1  # every operation but the event stream
+        assert srv.get("/healthz").json()["status"] == "ok"
     finally:
         srv.stop()
 
 
-def test_no_request_makes_a_server_error(fuzzed_server):
-    schema = schemathesis.openapi.from_url(f"{fuzzed_server.url}/openapi.json")
-    operations = [result.ok() for result in schema.get_all_operations()]
-    assert len(operations) >= 14
-    statuses: dict[int, int] = {}
-    for operation in operations:
+def test_the_event_stream_replies_as_documented(tmp_path):
+    srv = fuzzed_server(tmp_path)
+    try:
+        schema = schemathesis.openapi.from_url(f"{srv.url}/openapi.json")
+        (operation,) = [
+            result.ok() for result in schema.get_all_operations() if result.ok().path == EVENTS
+        ]
+        statuses: dict[int, int] = {}
 
         @given(case=operation.as_strategy())
         @settings(
@@ -50,10 +136,11 @@ def test_no_request_makes_a_server_error(fuzzed_server):
             database=None,
         )
         def fuzz(case):
-            response = case.call_and_validate(checks=[not_a_server_error], timeout=60)
+            response = case.call_and_validate(timeout=60)  # every check the schema allows
             statuses[response.status_code] = statuses.get(response.status_code, 0) + 1
 
         fuzz()
-    print("fuzz replies by status:", dict(sorted(statuses.items())))
-    assert sum(statuses.values()) >= 10 * len(operations)
-    assert fuzzed_server.get("/healthz").json()["status"] == "ok"
+        print("event-stream replies by status:", json.dumps(statuses))
+        assert sum(statuses.values()) >= 10
+    finally:
+        srv.stop()

@@ -15,14 +15,19 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Route
 
 from services.control.errors import Conflict, InvalidInput, NotFound
 from services.control.manager import RunManager
 from services.control.routes import files, jobs, pages, runs, streams
+from services.control.routes.common import UNAUTHORIZED
 from services.control.settings import ServiceSettings
 from services.control.store import Store
 
@@ -53,11 +58,49 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
     add_error_handlers(app)
     for module in (pages, runs, streams, files, jobs):
         app.include_router(module.router)
+
+    def openapi() -> dict[str, Any]:
+        """The schema as this server enforces it: bearer security only where a token is set."""
+        if app.openapi_schema is None:
+            app.openapi_schema = guard_schema(FastAPI.openapi(app), settings.token is not None)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 
+def guard_schema(schema: dict[str, Any], guarded: bool) -> dict[str, Any]:
+    """Declare the routes that change something as bearer-secured, with their 401, when the
+    server has a token; without one nothing is guarded, so nothing is declared secured."""
+    for path in schema.get("paths", {}).values():
+        for operation in path.values():
+            if "security" not in operation:
+                continue
+            if guarded:
+                operation["responses"]["401"] = {
+                    "description": UNAUTHORIZED["description"],
+                    "content": {
+                        "application/json": {"schema": {"$ref": "#/components/schemas/Problem"}}
+                    },
+                }
+            else:
+                del operation["security"]
+    if not guarded:
+        schema.get("components", {}).pop("securitySchemes", None)
+    return schema
+
+
 def add_error_handlers(app: FastAPI) -> None:
-    """404 for what is not there, 409 for what the state forbids, 422 naming the field."""
+    """404 for what is not there, 409 for what the state forbids, 422 naming the field, and
+    a 405 whose ``Allow`` names every method of the path."""
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 405:
+            # Starlette names the methods of the first route that matched the path only;
+            # /runs has a GET and a POST route, so both must be named.
+            exc.headers = {**(exc.headers or {}), "Allow": ", ".join(methods_of(app, request))}
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(NotFound)
     async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
@@ -71,3 +114,13 @@ def add_error_handlers(app: FastAPI) -> None:
     async def _invalid(_: Request, exc: InvalidInput) -> JSONResponse:
         detail = [{"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}]
         return JSONResponse({"detail": detail}, status_code=422)
+
+
+def methods_of(app: FastAPI, request: Request) -> list[str]:
+    """Every method some route of the app answers at the request's path."""
+    path = request.scope["path"]
+    found: set[str] = set()
+    for route in app.router.routes:
+        if isinstance(route, Route) and route.methods and route.path_regex.match(path):
+            found |= route.methods
+    return sorted(found)

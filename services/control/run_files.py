@@ -16,9 +16,14 @@ from agents import run_folder
 from agents.run_config import RunConfig
 from services.control.errors import InvalidInput, NotFound
 from services.control.run_views import dumps
+from services.control.schemas import ReplayFormat
 from services.control.store import RunRecord, Store
 
-REPLAY_FORMATS = {"acmi": "text/plain", "gif": "image/gif", "json": "application/json"}
+REPLAY_FORMATS: dict[ReplayFormat, str] = {
+    "acmi": "text/plain",
+    "gif": "image/gif",
+    "json": "application/json",
+}
 
 
 class RunFiles:

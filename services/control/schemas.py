@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from agents.run_config import PRESETS, RunConfig, preset
 from envs.validation import FrozenModel
@@ -17,10 +17,33 @@ from services.jobs.policies import EvaluationCreate
 
 RunState = Literal["pending", "running", "succeeded", "failed", "stopped"]
 EvalState = Literal["running", "succeeded", "failed"]
+# The replay files a run's checkpoint can be flown into (services.control.run_files).
+ReplayFormat = Literal["acmi", "gif", "json"]
+
+
+class Problem(BaseModel):
+    """What a refused request gets back (400, 401, 404, 409): a sentence saying why."""
+
+    detail: str
+
+
+def _one_of_config_and_preset(schema: dict[str, Any]) -> None:
+    """RunCreate's schema as the server reads it: exactly one of ``config`` (a RunConfig) and
+    ``preset`` (a known name) is present, and neither may be null."""
+    props = schema["properties"]
+    for name in ("config", "preset"):
+        field = props[name]
+        (given,) = [s for s in field.pop("anyOf") if s.get("type") != "null"]
+        field.pop("default", None)
+        field.update(given)
+    props["preset"]["enum"] = sorted(PRESETS)
+    schema["oneOf"] = [{"required": ["config"]}, {"required": ["preset"]}]
 
 
 class RunCreate(FrozenModel):
     """A run to start: its whole ``config``, or the name of a ``preset`` (one of the two)."""
+
+    model_config = ConfigDict(json_schema_extra=_one_of_config_and_preset)
 
     config: RunConfig | None = Field(
         None, description="The run: scenario, teams, budget, Ray layout"
@@ -44,7 +67,8 @@ class RunCreate(FrozenModel):
 
     @model_validator(mode="after")
     def _one_of(self) -> RunCreate:
-        if (self.config is None) == (self.preset is None):
+        given = [name for name in ("config", "preset") if name in self.model_fields_set]
+        if len(given) != 1 or getattr(self, given[0]) is None:
             raise ValueError("give exactly one of config (a RunConfig) and preset (a name)")
         return self
 
@@ -152,7 +176,7 @@ class ReplaysPublic(BaseModel):
     """What a run's replays can be made of: checkpoint episodes and formats."""
 
     episodes: list[int] = Field(..., description="Checkpoint episodes a replay can be flown at")
-    formats: list[str]
+    formats: list[ReplayFormat]
 
 
 class EvaluationPublic(BaseModel):

@@ -17,7 +17,7 @@ from pydantic import Discriminator, Field, Tag
 from agents.run_config import FrozenTeam, RunConfig, ScriptedTeam
 from agents.run_folder import NAME_PATTERN as CHECKPOINT_PATTERN
 from envs.config import ScenarioConfig
-from envs.validation import FrozenModel
+from envs.validation import FrozenModel, KindModel
 
 RUN_ID_PATTERN = r"^[a-z0-9]{1,32}$"
 
@@ -26,7 +26,7 @@ RUN_ID_PATTERN = r"^[a-z0-9]{1,32}$"
 ScriptedPolicySpec = ScriptedTeam
 
 
-class CheckpointPolicySpec(FrozenModel):
+class CheckpointPolicySpec(KindModel):
     """A team of a run's checkpoint (the run's latest when no file is named)."""
 
     kind: Literal["checkpoint"] = "checkpoint"

@@ -1,16 +1,30 @@
-"""What every route uses: the manager, the token check, the run id, a run's public shape."""
+"""What every route uses: the manager, the token check, the run id, a run's public shape,
+and the refusals a route documents (``NOT_FOUND``, ``UNPARSABLE``, ``refusal``)."""
 
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services.control.manager import RunManager
-from services.control.schemas import Progress, RunPublic
+from services.control.schemas import Problem, Progress, RunPublic
 from services.control.store import RunRecord
+
+
+def refusal(status: int, description: str) -> dict[int | str, dict[str, Any]]:
+    """One documented refusal: its status, why it happens, and its ``Problem`` body."""
+    return {status: {"model": Problem, "description": description}}
+
+
+NOT_FOUND = refusal(404, "No such run (or evaluation, cross-play, checkpoint, replay)")
+UNPARSABLE = refusal(400, "The body is not a JSON document")
+LOCATION = {
+    "Location": {"description": "Where to read what was made", "schema": {"type": "string"}}
+}
+UNAUTHORIZED = {"model": Problem, "description": "Without the server's bearer token"}
 
 RunId = Annotated[str, Path(min_length=1, max_length=64, description="The run's id")]
 _bearer = HTTPBearer(auto_error=False)

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response
 
-from services.control.routes.common import Auth, Manager
+from services.control.routes.common import LOCATION, NOT_FOUND, UNPARSABLE, Auth, Manager
 from services.control.schemas import (
     CrossplayPublic,
     CrossplaysPublic,
@@ -20,7 +20,13 @@ from services.jobs.policies import EvaluationCreate
 router = APIRouter()
 
 
-@router.post("/evaluations", status_code=202, response_model=EvaluationPublic, dependencies=Auth)
+@router.post(
+    "/evaluations",
+    status_code=202,
+    response_model=EvaluationPublic,
+    dependencies=Auth,
+    responses={202: {"description": "Started", "headers": LOCATION}, **UNPARSABLE},
+)
 def submit_evaluation(body: EvaluationCreate, response: Response, m: Manager) -> EvaluationPublic:
     """Start an evaluation of two policies; 202 with its Location."""
     row = m.jobs.submit_evaluation(body)
@@ -39,7 +45,7 @@ def list_evaluations(
     return EvaluationsPublic(data=[EvaluationPublic(**r.as_dict()) for r in rows], count=count)
 
 
-@router.get("/evaluations/{eval_id}", response_model=EvaluationPublic)
+@router.get("/evaluations/{eval_id}", response_model=EvaluationPublic, responses=NOT_FOUND)
 def get_evaluation(
     eval_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> EvaluationPublic:
@@ -47,7 +53,13 @@ def get_evaluation(
     return EvaluationPublic(**m.jobs.evaluation(eval_id).as_dict())
 
 
-@router.post("/crossplay", status_code=202, response_model=CrossplayPublic, dependencies=Auth)
+@router.post(
+    "/crossplay",
+    status_code=202,
+    response_model=CrossplayPublic,
+    dependencies=Auth,
+    responses={202: {"description": "Started", "headers": LOCATION}, **UNPARSABLE},
+)
 def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
     """Play every pair of the policies (Ray tasks); poll the returned id for the table."""
     row = m.jobs.submit_crossplay(body)
@@ -75,7 +87,7 @@ def _progress_only(result: dict[str, Any] | None) -> dict[str, Any]:
     return {k: v for k, v in (result or {}).items() if k in ("pairs_done", "pairs_total")}
 
 
-@router.get("/crossplay/{job_id}", response_model=CrossplayPublic)
+@router.get("/crossplay/{job_id}", response_model=CrossplayPublic, responses=NOT_FOUND)
 def get_crossplay(
     job_id: Annotated[str, Path(min_length=1, max_length=64)], m: Manager
 ) -> CrossplayPublic:

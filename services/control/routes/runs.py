@@ -7,7 +7,16 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response
 
 from agents.run_config import PRESETS, RunConfig
-from services.control.routes.common import Auth, Manager, RunId, public
+from services.control.routes.common import (
+    LOCATION,
+    NOT_FOUND,
+    UNPARSABLE,
+    Auth,
+    Manager,
+    RunId,
+    public,
+    refusal,
+)
 from services.control.schemas import (
     LeaguePublic,
     RunCreate,
@@ -20,7 +29,22 @@ from services.control.schemas import (
 router = APIRouter()
 
 
-@router.post("/runs", status_code=201, response_model=RunPublic, dependencies=Auth)
+@router.post(
+    "/runs",
+    status_code=201,
+    response_model=RunPublic,
+    dependencies=Auth,
+    responses={
+        200: {
+            "model": RunPublic,
+            "description": "Made before for this submission_id",
+            "headers": LOCATION,
+        },
+        201: {"description": "Admitted", "headers": LOCATION},
+        **UNPARSABLE,
+        **refusal(409, "The submission_id was used for another config"),
+    },
+)
 def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
     """Admit a run (201), or return the one already made for this submission id (200)."""
     row, created = m.submit(body.run_config(), body.submission_id)
@@ -48,25 +72,37 @@ def list_runs(
     return RunsPublic(data=[public(m, r) for r in rows], count=count)
 
 
-@router.get("/runs/{run_id}", response_model=RunPublic)
+@router.get("/runs/{run_id}", response_model=RunPublic, responses=NOT_FOUND)
 def get_run(run_id: RunId, m: Manager) -> RunPublic:
     """One run: its config, state, progress and, for a failed one, its traceback."""
     return public(m, m.get(run_id))
 
 
-@router.post("/runs/{run_id}/stop", status_code=202, response_model=RunPublic, dependencies=Auth)
+@router.post(
+    "/runs/{run_id}/stop",
+    status_code=202,
+    response_model=RunPublic,
+    dependencies=Auth,
+    responses={**NOT_FOUND, **refusal(409, "The run has already ended")},
+)
 def stop_run(run_id: RunId, m: Manager) -> RunPublic:
     """Stop a run; 409 when it has already ended."""
     return public(m, m.stop(run_id))
 
 
-@router.post("/runs/{run_id}/scale", status_code=202, response_model=RunPublic, dependencies=Auth)
+@router.post(
+    "/runs/{run_id}/scale",
+    status_code=202,
+    response_model=RunPublic,
+    dependencies=Auth,
+    responses={**NOT_FOUND, **UNPARSABLE, **refusal(409, "The run is not running")},
+)
 def scale_run(run_id: RunId, body: ScaleRequest, m: Manager) -> RunPublic:
     """Set a running run's number of rollout workers."""
     return public(m, m.scale(run_id, body.workers))
 
 
-@router.get("/runs/{run_id}/league", response_model=LeaguePublic)
+@router.get("/runs/{run_id}/league", response_model=LeaguePublic, responses=NOT_FOUND)
 def get_league(run_id: RunId, m: Manager) -> LeaguePublic:
     """A league run's opponent pool: each member's sampling weight, games and the
     learning team's wins, draws and losses against it; joins and leaves so far."""

@@ -8,9 +8,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
+from pydantic import WithJsonSchema
 from starlette.concurrency import run_in_threadpool
 
-from services.control.routes.common import Manager, RunId
+from services.control.routes.common import NOT_FOUND, Manager, RunId
 from services.control.run_views import METRICS
 
 router = APIRouter()
@@ -22,7 +23,7 @@ SSE_POLL_S = 0.05  # how often a stream looks for new items
 @router.get(
     "/runs/{run_id}/metrics",
     response_class=Response,
-    responses={200: {"content": {"application/json": {}}}},
+    responses={200: {"content": {"application/json": {}}}, **NOT_FOUND},
 )
 async def run_metrics(
     run_id: RunId,
@@ -50,14 +51,17 @@ async def run_metrics(
 @router.get(
     "/runs/{run_id}/events",
     response_class=StreamingResponse,
-    responses={200: {"content": {"text/event-stream": {}}}},
+    responses={200: {"content": {"text/event-stream": {}}}, **NOT_FOUND},
 )
 async def run_events(
     run_id: RunId,
     request: Request,
     m: Manager,
     last_event_id: Annotated[
-        int | None, Header(ge=0, le=2**62, description="Resume after this event id")
+        int | None,
+        Header(ge=0, le=2**62, description="Resume after this event id"),
+        # a header is a string or absent, never null: the schema says integer, not anyOf null
+        WithJsonSchema({"type": "integer", "minimum": 0, "maximum": 2**62}),
     ] = None,
     after: Annotated[
         int | None, Query(ge=0, le=2**62, description="Resume after this event id")
