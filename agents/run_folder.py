@@ -8,6 +8,7 @@ A run (``agents.run_loop``, single-process or on Ray) writes into its folder:
     summary.json        the run's end: episodes, steps, wall time, final win rates
     checkpoints/        ckpt-<episode, 8 digits>.pt (``agents.checkpoint``)
     replays/            battles rendered from checkpoints by the control plane
+    tensorboard/        TensorBoard event files (``agents.tensorboard_log``)
 
 Readers (the trainer's resume, the run host, the control plane's file routes, ``swarm
 train --resume``, the docs scripts) find checkpoints with :func:`by_episode` and
@@ -24,6 +25,7 @@ THROUGHPUT = "throughput.csv"
 SUMMARY = "summary.json"
 CHECKPOINTS = "checkpoints"
 REPLAYS = "replays"
+TENSORBOARD = "tensorboard"  # event files (agents.tensorboard_log)
 NAME_PATTERN = r"^ckpt-[0-9]{8}\.pt$"  # what the HTTP API accepts as a checkpoint's name
 
 

@@ -32,6 +32,7 @@ from agents.metrics import EpisodeLog, EpisodeRecord
 from agents.plots import run_figures
 from agents.rollout import TEAMS, EpisodeResult
 from agents.run_config import RunConfig
+from agents.tensorboard_log import TensorBoardLog
 
 # Fields a resumed run may change: a run can be extended, or resumed with more workers.
 RESUMABLE = ("episodes", "distributed", "keep_checkpoints", "keep_checkpoint_every")
@@ -68,6 +69,7 @@ class RunBook:
         self.run = run
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.log = EpisodeLog(run.episodes, run.metrics_window, self.out_dir)
+        self.board = TensorBoardLog(self.out_dir, run.episodes) if self.out_dir else None
         self.env_steps = 0
         self.last_metrics: dict[str, dict[str, float]] = {t: {} for t in TEAMS}
         self.events: list[str] = []
@@ -101,7 +103,15 @@ class RunBook:
 
     def add_episode(self, episode: EpisodeResult) -> EpisodeRecord | None:
         """Number a finished episode into the log (None once the budget is full)."""
-        return self.log.add(episode, self.env_steps, self.last_metrics)
+        record = self.log.add(episode, self.env_steps, self.last_metrics)
+        if record is not None and self.board is not None:
+            self.board.episode(self.log, self.last_metrics)
+        return record
+
+    def add_throughput(self, row: dict[str, float]) -> None:
+        """A Ray run's throughput row into the TensorBoard files (the CSV is the meter's)."""
+        if self.board is not None:
+            self.board.throughput(row)
 
     def stop(self, reason: str) -> None:
         """Stop at the next chance; the first reason given is the one kept."""
@@ -147,6 +157,8 @@ class RunBook:
         checkpoint.save(payload, path)
         checkpoint.prune(path.parent, self.run.keep_checkpoints, self.run.keep_checkpoint_every)
         self.next_checkpoint = self._next_checkpoint_at()
+        if self.board is not None:
+            self.board.flush()
         return path
 
     def restore(self, payload: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -161,6 +173,8 @@ class RunBook:
                 "episodes: it is damaged"
             )
         self.log.restore(history, (tuple(x) for x in payload["recent"]))
+        if self.board is not None:
+            self.board.resume_after(len(history))
         self.last_metrics = json.loads(payload["last_metrics"])
         legacy = json.loads(payload.get("distributed", "{}")).get("events", [])
         self.events = list(json.loads(payload["events"]) if "events" in payload else legacy)
@@ -184,9 +198,12 @@ class RunBook:
         )
 
     def finish(self, result: RunResult) -> None:
-        """The end-of-run files: the reward and win-rate figures and ``summary.json``."""
+        """The end-of-run files: the reward and win-rate figures, ``summary.json``, and the
+        TensorBoard files closed."""
         if self.out_dir is None:
             return
+        if self.board is not None:
+            self.board.close()
         if self.log.history:
             run_figures(self.out_dir, title=self.run.name)
         summary = asdict(result)

@@ -14,6 +14,7 @@ import time
 import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from services.cli import main as swarm
 from tests.serving import Server, log_texts, small_run, sse_events
@@ -228,6 +229,9 @@ def test_stop_then_files_and_replays(server, trained):
     got = server.get(ckpts[0]["url"])
     on_disk = server.data_dir / trained["id"] / "checkpoints" / ckpts[0]["name"]
     assert got.status_code == 200 and got.content == on_disk.read_bytes()
+    # A run through the server writes its TensorBoard curves into its folder too.
+    curves = EventAccumulator(str(server.data_dir / trained["id"] / "tensorboard")).Reload()
+    assert {"win_rate/red", "throughput/env_steps_per_s"} <= set(curves.Tags()["scalars"])
     # Downloads never leave the run's folder.
     for name in ("..%2F..%2Fswarm.db", "%2E%2E%2Fconfig.json", "ckpt-99999999.pt", "config.json"):
         r = server.get(f"/runs/{trained['id']}/checkpoints/{name}")

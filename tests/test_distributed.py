@@ -14,6 +14,7 @@ import threading
 import time
 
 import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from agents import checkpoint, run_folder
 from agents.config import MADDPGConfig, MASACConfig
@@ -85,6 +86,12 @@ def test_a_run_holds_samples_per_insert_with_any_number_of_workers(tmp_path, wor
         assert (tmp_path / name).exists(), name
     assert (tmp_path / "win_rate.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "checkpoints" / f"ckpt-{run.episodes:08d}.pt").exists()
+    # TensorBoard's reader finds the episode curves and the throughput rows of a Ray run.
+    curves = EventAccumulator(str(tmp_path / "tensorboard")).Reload()
+    tags = set(curves.Tags()["scalars"])
+    assert {"win_rate/red", "learner/red_critic_loss", "policy_lag/p95"} <= tags
+    steps = [e.step for e in curves.Scalars("throughput/env_steps_per_s")]
+    assert steps and steps == sorted(steps) and steps[-1] == run.episodes
     assert result.policy_lag["p50"] >= 0
 
 

@@ -636,6 +636,7 @@ class RunCoordinator:
                 spi=spi,
             )
         self.meter.write(row)
+        self.book.add_throughput(row)
 
     # -- the end -----------------------------------------------------------------------------
     def _finish(self) -> None:
