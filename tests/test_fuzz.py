@@ -82,7 +82,10 @@ def schemathesis_run(
     ]
     for name, value in srv.headers.items():
         cmd += ["--header", f"{name}: {value}"]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=False)
+    # run in the test's folder: schemathesis keeps its cache (.schemathesis/) where it runs
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=900, check=False, cwd=report.parent
+    )
 
 
 def junit_totals(report: Path) -> tuple[int, int]:
