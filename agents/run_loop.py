@@ -158,6 +158,7 @@ class RunBook:
         checkpoint.prune(path.parent, self.run.keep_checkpoints, self.run.keep_checkpoint_every)
         self.next_checkpoint = self._next_checkpoint_at()
         if self.board is not None:
+            self.board.point(self.log, self.last_metrics)
             self.board.flush()
         return path
 
@@ -203,6 +204,7 @@ class RunBook:
         if self.out_dir is None:
             return
         if self.board is not None:
+            self.board.point(self.log, self.last_metrics)  # a run stopped between points
             self.board.close()
         if self.log.history:
             run_figures(self.out_dir, title=self.run.name)

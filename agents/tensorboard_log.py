@@ -3,6 +3,7 @@
     board = TensorBoardLog(out_dir, episodes=run.episodes)
     board.episode(log, last)    # after each episode; a point every ``every`` episodes
     board.throughput(row)       # a Ray run's throughput row (steps/s, updates/s, policy lag)
+    board.point(log, last)      # a point now (a checkpoint, the run's end), if not drawn
     board.close()               # flushes; the next write would open a new file
 
 Everything is drawn against the episode number, the step of ``metrics.csv``.  A point
@@ -89,12 +90,14 @@ class TensorBoardLog:
         self.every = every_for(episodes)
         self.limit = episodes
         self.purge_step: int | None = None
+        self.last_point = 0  # the episode of the latest point written
         self._writer: Any = None
 
     def resume_after(self, episodes: int) -> None:
         """Continue after a checkpoint of ``episodes``: later points of an earlier file go."""
         self.close()
         self.purge_step = episodes + 1
+        self.last_point = 0
 
     def _open(self) -> Any:
         if self._writer is None:
@@ -110,9 +113,17 @@ class TensorBoardLog:
         """A point at the log's latest episode, when it is one of every ``every`` or the last:
         the window's rates and means, and each team's latest learner metrics."""
         n = log.episodes
-        if n % self.every and n < self.limit:
+        if n % self.every == 0 or n >= self.limit:
+            self.point(log, last_metrics)
+
+    def point(self, log: EpisodeLog, last_metrics: Mapping[str, Mapping[str, Any]]) -> None:
+        """A point at the log's latest episode, unless it has one: also where a run stops
+        early or saves a checkpoint, so its last episode is always drawn."""
+        n = log.episodes
+        if n == 0 or n == self.last_point:
             return
         self.scalars({**window_scalars(log), **learner_scalars(last_metrics)}, n)
+        self.last_point = n
 
     def throughput(self, row: Mapping[str, float]) -> None:
         """A Ray run's throughput row, at the episode it was measured at."""

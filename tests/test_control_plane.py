@@ -71,7 +71,7 @@ def test_health_openapi_and_database(server):
     spec = server.get("/openapi.json").json()
     # The request body embeds the trainer's RunConfig: the API schema is the trainer's schema.
     create = spec["components"]["schemas"]["RunCreate"]["properties"]["config"]
-    assert any(c.get("$ref", "").endswith("/RunConfig") for c in create["anyOf"])
+    assert create["$ref"].endswith("/RunConfig")  # one of config and preset, never null
     assert "distributed" in spec["components"]["schemas"]["RunConfig"]["properties"]
 
 
@@ -248,7 +248,9 @@ def test_stop_then_files_and_replays(server, trained):
     assert gif.status_code == 200 and gif.content[:6] in (b"GIF87a", b"GIF89a")
     assert server.get(f"/runs/{trained['id']}/replays/3").status_code == 404
     bad = server.get(f"/runs/{trained['id']}/replays/{n}", params={"format": "exe"})
-    assert bad.status_code == 422 and "acmi, gif, json" in detail_text(bad)
+    # the schema's enum refuses it, naming the field and the values it takes
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "format"]
+    assert "'acmi', 'gif' or 'json'" in detail_text(bad)
 
 
 def test_evaluations(server, trained):

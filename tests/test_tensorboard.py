@@ -81,6 +81,14 @@ def test_a_resumed_run_has_each_episode_once(tmp_path):
         assert event.value == pytest.approx(csv_rows[event.step]["red_win_rate"], abs=1e-6)
 
 
+def test_a_run_stopped_between_points_still_draws_its_last_episode(tmp_path):
+    run = small_run(episodes=5000, checkpoint_every=0)  # a point every 5 episodes
+    done = LocalTrainer(run, tmp_path).train(stop_at=12).episodes  # whole steps of battles
+    assert done % 5
+    steps = [e.step for e in board(tmp_path).Scalars("win_rate/red")]
+    assert steps == [*range(5, done, 5), done]
+
+
 def test_a_long_run_keeps_about_a_thousand_points_a_curve():
     for episodes in (1, 999, 1000, 1001, 6000, 150_000):
         every = every_for(episodes)
