@@ -97,6 +97,18 @@ def field_value(text: str) -> Any:
     return text.split(",") if "," in text else text
 
 
+def typed(value: Any) -> Any:
+    """A flag's text as the JSON value it spells (``true``, ``0.5``, ``3``), since configs
+    refuse text for booleans and numbers; other text (``bfloat16``) stays text."""
+    if isinstance(value, list):
+        return [typed(v) for v in value]
+    try:
+        parsed = json.loads(value)
+    except (TypeError, json.JSONDecodeError):
+        return value
+    return parsed if isinstance(parsed, bool | int | float) else value
+
+
 def name_part(value: Any) -> str:
     return "+".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
 
@@ -120,7 +132,8 @@ def run_config(
     r = RECIPES[recipe]
     team = recipe_team(algorithm, recipe)
     if learner:
-        config = type(team.config).model_validate({**team.config.model_dump(), **learner})
+        fields = {k: typed(v) for k, v in learner.items()}
+        config = type(team.config).model_validate({**team.config.model_dump(), **fields})
         team = team.model_copy(update={"config": config})
     return RunConfig(
         name=run_name(
@@ -134,7 +147,7 @@ def run_config(
             + ("" if seed == 0 else f"-s{seed}")
         ),
         scenario=ScenarioConfig(
-            **(scenario or {}),
+            **{k: typed(v) for k, v in (scenario or {}).items()},
             rewards=RewardConfig(**{"boundary": r["boundary"], **(rewards or {})}),
         ),
         red=team,
