@@ -6,13 +6,14 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 BROWSER_STAMP := $(VENV)/.installed-browser
+POSTGRES_STAMP := $(VENV)/.installed-postgres
 PYTEST_ARGS ?=
 # One process by default. TEST_WORKERS=2 runs two lanes, one per core (tests/conftest.py):
 # 29-31 minutes instead of 45 on two cores, but the Ray tests then share one core and
 # test_an_on_policy_run_consumes_each_segment_once[2] once saw a stale segment.
 TEST_WORKERS ?= 0
 
-.PHONY: install install-bench install-browser run serve test lint bench replay clean
+.PHONY: install install-bench install-browser install-postgres run serve test lint bench replay clean
 
 install: $(STAMP)
 
@@ -44,6 +45,20 @@ $(BROWSER_STAMP): $(STAMP)
 
 install-browser: $(BROWSER_STAMP)
 
+# The store's tests run against a real PostgreSQL server that they start themselves from
+# Debian's postgresql package (tests/postgres.py finds its binaries on PATH or under
+# /usr/lib/postgresql/*/bin); the package's own cluster service is not needed.
+$(POSTGRES_STAMP): $(STAMP)
+	@if ! command -v initdb >/dev/null && ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then \
+		SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+		( $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+			$$SUDO apt-get install -y -qq postgresql >/dev/null ) \
+		|| echo "warning: could not install postgresql: its tests will be skipped (failed in CI)"; \
+	fi
+	touch $(POSTGRES_STAMP)
+
+install-postgres: $(POSTGRES_STAMP)
+
 # The main job on the embedded default: the control plane (HTTP API and dashboard, embedded
 # local Ray, SQLite in runs/swarm.db) with a short 5v5 MASAC-vs-MADDPG demo run submitted
 # through its API; it prints the dashboard's address and stops when the demo run ends.
@@ -58,7 +73,7 @@ serve: install
 replay: install
 	$(VENV)/bin/swarm replay --red tactical --blue greedy --seed 3 --out replays
 
-test: install $(BROWSER_STAMP)
+test: install $(BROWSER_STAMP) $(POSTGRES_STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 lint: install

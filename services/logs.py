@@ -88,3 +88,5 @@ def configure(settings: LogSettings) -> None:
     )
     root.addHandler(handler)
     root.setLevel(settings.level.upper())
+    # Alembic narrates every plugin and context at INFO; the store logs the migration itself.
+    logging.getLogger("alembic").setLevel(max(root.level, logging.WARNING))

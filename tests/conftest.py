@@ -2,6 +2,8 @@ import os
 
 import pytest
 
+from tests.postgres import DATABASES, new_database
+
 # Headless: pygame (render_mode="human") draws into a dummy video driver.
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
@@ -34,3 +36,20 @@ def one_thread_per_lane():
 
         torch.set_num_threads(1)
     yield
+
+
+@pytest.fixture(scope="session")
+def postgres():
+    """One PostgreSQL server for the session (tests.postgres); each test makes its own
+    database on it.  Skipped without PostgreSQL, except in CI, where that fails."""
+    from tests.postgres import PostgresServer, require
+
+    require()
+    with PostgresServer() as server:
+        yield server
+
+
+@pytest.fixture(params=DATABASES)
+def database_url(request, tmp_path):
+    """The URL of a new, empty database of each kind the store supports."""
+    return new_database(request, request.param, tmp_path)

@@ -59,8 +59,10 @@ class Server:
         token: str | None = None,
         ray_address: str | None = None,
         env: dict[str, str] | None = None,
+        database_url: str | None = None,
     ) -> None:
         self.data_dir = data_dir
+        self.database_url = database_url  # None: SQLite in the data folder
         self.token = token
         self.ray_address = ray_address
         self.port = free_port()
@@ -91,6 +93,8 @@ class Server:
             cmd += ["--token", self.token]
         if self.ray_address:
             cmd += ["--ray-address", self.ray_address]
+        if self.database_url:
+            cmd += ["--database-url", self.database_url]
         self.proc = subprocess.Popen(
             cmd, stdout=self.log.open("ab"), stderr=subprocess.STDOUT, env=env
         )

@@ -1,4 +1,5 @@
-"""The control plane end to end on loopback: a real `swarm serve` (embedded Ray, SQLite file).
+"""The control plane end to end on loopback: a real `swarm serve` (embedded Ray), once on a
+SQLite file and once on a PostgreSQL server (tests.postgres).
 
 Submit a run, watch its metrics grow over SSE, scale it, stop it; bad input, the token and
 the path checks; evaluations; Prometheus; the CLI client; and a restart that loses nothing.
@@ -12,22 +13,26 @@ import sqlite3
 import time
 
 import httpx
+import psycopg
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from services.cli import main as swarm
+from tests.postgres import DATABASES, new_database
 from tests.serving import Server, log_texts, small_run, sse_events
 
 pytestmark = pytest.mark.slow
 TOKEN = "test-token-123"
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
+@pytest.fixture(scope="module", params=DATABASES)
+def server(request, tmp_path_factory):
     # The server logs JSON lines (SWARM_LOG_FORMAT), read back by the failed-run test.
     data_dir = tmp_path_factory.mktemp("cp") / "runs"
-    srv = Server(data_dir, token=TOKEN, env={"SWARM_LOG_FORMAT": "json"}).start()
+    url = None if request.param == "sqlite" else new_database(request, "postgresql", data_dir)
+    env = {"SWARM_LOG_FORMAT": "json"}
+    srv = Server(data_dir, token=TOKEN, env=env, database_url=url).start()
     try:
         yield srv
     finally:
@@ -64,10 +69,14 @@ def ended(server):
 def test_health_openapi_and_database(server):
     h = server.get("/healthz").json()
     assert h["status"] == "ok" and h["ray"] is True
-    assert h["database"] == "wal"
     db = server.data_dir / "swarm.db"
-    assert db.is_file()
-    assert sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    if server.database_url is None:  # the default: SQLite in the data folder, WAL
+        assert h["database"] == "wal" and db.is_file()
+        assert sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    else:
+        assert h["database"] == "postgresql" and not db.exists()
+        with psycopg.connect(server.database_url) as conn:
+            assert conn.execute("SELECT version_num FROM alembic_version").fetchone()
     spec = server.get("/openapi.json").json()
     # The request body embeds the trainer's RunConfig: the API schema is the trainer's schema.
     create = spec["components"]["schemas"]["RunCreate"]["properties"]["config"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.postgres import DATABASES, new_database
 from tests.serving import Server, log_texts, ray_env, sigkill, small_run, start_head, stop_ray
 
 pytestmark = pytest.mark.slow
@@ -22,8 +23,10 @@ def cluster():
         stop_ray(address)
 
 
-def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, tmp_path):
-    server = Server(tmp_path / "runs", ray_address=cluster).start()
+@pytest.mark.parametrize("database", DATABASES)
+def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, database, request, tmp_path):
+    url = None if database == "sqlite" else new_database(request, database, tmp_path)
+    server = Server(tmp_path / "runs", ray_address=cluster, database_url=url).start()
     try:
         run = server.submit(small_run(name="outlives", episodes=300, checkpoint_every=0))
         server.wait_for(run["id"], lambda r: r["progress"]["episodes"] >= 20)

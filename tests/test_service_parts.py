@@ -1,18 +1,29 @@
-"""The control plane's parts without a server: settings, the SQLite store, the run view."""
+"""The control plane's parts without a server: settings, the store (SQLite and PostgreSQL),
+its migrations, the run view."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import sqlite3
 from collections import deque
 
 import pytest
+import sqlalchemy
 from pydantic import ValidationError
 
 from services.cli import main as swarm
 from services.control.run_views import RunView, mean_rewards
 from services.control.settings import ServiceSettings, is_loopback
-from services.control.store import JobRecord, RunRecord, Store
+from services.control.store import (
+    MIGRATIONS,
+    DatabaseError,
+    JobRecord,
+    RunRecord,
+    Store,
+    connect,
+    migrate,
+)
 
 
 def test_binding_beyond_loopback_needs_a_token(capsys):
@@ -27,8 +38,17 @@ def test_binding_beyond_loopback_needs_a_token(capsys):
 
 
 def test_settings_refuse_bad_values_by_name(monkeypatch, capsys):
-    with pytest.raises(ValidationError, match="sqlite:///PATH"):
-        ServiceSettings(database_url="postgresql://db/swarm")
+    assert ServiceSettings(database_url="postgresql://u:p@db/swarm").database_url
+    for url, says in [
+        ("mysql://u@db/swarm", "scheme 'mysql' is not supported"),
+        ("sqlite://", "sqlite:///PATH"),
+        ("sqlite:///:memory:", "sqlite:///PATH"),
+        ("postgresql://u@db", "must name a database"),
+        ("postgresql+asyncpg://u@db/x", "driver 'asyncpg'"),
+        ("not a url", "sqlite:///PATH or postgresql://"),
+    ]:
+        with pytest.raises(ValidationError, match=says):
+            ServiceSettings(database_url=url)
     with pytest.raises(ValidationError, match="at least 8"):
         ServiceSettings(token="short")
     monkeypatch.setenv("SWARM_PORT", "70000")
@@ -41,10 +61,9 @@ def test_settings_refuse_bad_values_by_name(monkeypatch, capsys):
     assert "--database-url" in capsys.readouterr().err
 
 
-def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
-    url = f"sqlite:///{tmp_path / 'db' / 'swarm.db'}"
-    store = Store(url)
-    assert store.journal_mode == "wal"
+def test_store_keeps_runs_items_and_evaluations(database_url, tmp_path):
+    store = Store(database_url)
+    assert store.mode == ("wal" if database_url.startswith("sqlite") else "postgresql")
     store.insert_run(
         RunRecord(
             id="abc",
@@ -59,18 +78,130 @@ def test_store_keeps_runs_items_and_evaluations_in_a_wal_file(tmp_path):
     items = [(1, "state", None, '{"state": "pending"}')]
     items += [(i + 2, "episode", i + 1, json.dumps({"episode": i + 1})) for i in range(3)]
     store.append_items("abc", items, state="running", progress={"episodes": 3})
-    with pytest.raises(sqlite3.IntegrityError):  # item numbers are unique per run
+    with pytest.raises(sqlalchemy.exc.IntegrityError):  # item numbers are unique per run
         store.append_items("abc", [(2, "log", None, "{}")], state="failed")
     row = store.run("abc")
     assert row.state == "running" and row.progress == {"episodes": 3}  # rolled back
     assert row.generation == 0 and row.host_cursor == 0 and row.detail is None  # the defaults
-    assert store.run_by_submission("k1").id == "abc"
+    assert store.run_by_submission("k1").id == "abc" and store.run_by_submission("k2") is None
     assert [s for s, *_ in store.items("abc", after=2)] == [3, 4]
     assert store.drop_episodes_after("abc", 1) == 2
     assert [e for _, kind, e, _ in store.items("abc") if kind == "episode"] == [1]
+    with pytest.raises(KeyError, match="not runs columns"):
+        store.update_run("abc", colour="red")
+    for i, state in enumerate(["running", "succeeded", "failed"]):
+        store.insert_job(
+            "evaluations",
+            JobRecord(id=f"e{i}", state=state, request={"battles": i}, created_at=10.0 + i),
+        )
+    store.update_job("evaluations", "e0", state="succeeded", result={"wins": [1, 2]})
+    page, total = store.jobs("evaluations", limit=2, offset=0)
+    assert [j.id for j in page] == ["e2", "e1"] and total == 3  # newest first
+    assert store.jobs("evaluations", states=["succeeded"])[1] == 2
+    assert store.job("evaluations", "e0").result == {"wins": [1, 2]}
+    assert store.job("crossplays", "e0") is None
     store.close()
-    again = Store(url)  # a restart reads the same file
+    again = Store(database_url)  # a restart reads the same database
     assert again.runs(states=["running"])[1] == 1 and again.last_seq("abc") == 2
+    assert again.runs(limit=0) == ([], 1)
+    again.close()
+
+
+def test_the_poller_and_the_readers_share_the_database_across_threads(database_url):
+    """Writers in several threads, readers beside them: every item lands once, in order."""
+    import threading
+
+    store = Store(database_url)
+    for r in range(4):
+        store.insert_run(
+            RunRecord(
+                id=f"r{r}", name="n", state="running", config={}, out_dir="/x", created_at=float(r)
+            )
+        )
+
+    def write(run: str) -> None:
+        for chunk in range(20):
+            batch = [(chunk * 10 + i + 1, "episode", chunk * 10 + i + 1, "{}") for i in range(10)]
+            store.append_items(run, batch, host_cursor=(chunk + 1) * 10)
+
+    seen: list[list[int]] = [[], []]
+
+    def read(counts: list[int]) -> None:
+        for _ in range(50):
+            counts.append(len(store.items("r0")))
+
+    threads = [threading.Thread(target=write, args=(f"r{r}",)) for r in range(4)]
+    threads += [threading.Thread(target=read, args=(counts,)) for counts in seen]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    for r in range(4):
+        assert [s for s, *_ in store.items(f"r{r}")] == list(range(1, 201))
+        assert store.run(f"r{r}").host_cursor == 200
+    for counts in seen:  # each reader saw whole chunks, never fewer items than before
+        assert counts == sorted(counts) and all(n % 10 == 0 for n in counts)
+    store.close()
+
+
+# The runs table and its neighbours as the control plane made them before migrations (the
+# release of 2026-12-21): no alembic_version, ``runs.detail`` added by hand, a row in each.
+TODAYS_SCHEMA = """
+CREATE TABLE runs (
+    id TEXT PRIMARY KEY, submission_id TEXT UNIQUE, name TEXT NOT NULL, state TEXT NOT NULL,
+    reason TEXT, detail TEXT, config TEXT NOT NULL, out_dir TEXT NOT NULL,
+    progress TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL, started_at REAL,
+    ended_at REAL, host_cursor INTEGER NOT NULL DEFAULT 0, generation INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX runs_by_state ON runs (state, created_at);
+CREATE TABLE items (
+    run_id TEXT NOT NULL REFERENCES runs (id), seq INTEGER NOT NULL, kind TEXT NOT NULL,
+    episode INTEGER, data TEXT NOT NULL, PRIMARY KEY (run_id, seq)
+);
+CREATE TABLE evaluations (
+    id TEXT PRIMARY KEY, state TEXT NOT NULL, reason TEXT, request TEXT NOT NULL,
+    result TEXT, created_at REAL NOT NULL, ended_at REAL
+);
+CREATE TABLE crossplays (
+    id TEXT PRIMARY KEY, state TEXT NOT NULL, reason TEXT, request TEXT NOT NULL,
+    result TEXT, created_at REAL NOT NULL, ended_at REAL
+);
+INSERT INTO runs (id, name, state, reason, detail, config, out_dir, progress, created_at,
+                  host_cursor, generation)
+VALUES ('r1', 'n', 'succeeded', NULL, NULL, '{"episodes": 3}', '/tmp/r1', '{"episodes": 3}',
+        1.0, 4, 2);
+INSERT INTO items VALUES ('r1', 1, 'state', NULL, '{"state": "running"}');
+INSERT INTO items VALUES ('r1', 2, 'episode', 1, '{"episode": 1}');
+INSERT INTO evaluations VALUES ('e1', 'succeeded', NULL, '{"battles": 4}', '{"wins": 3}', 2.0, 3.0);
+INSERT INTO crossplays VALUES ('c1', 'failed', 'boom', '{"policies": []}', NULL, 2.0, 3.0);
+"""
+
+
+def test_a_database_made_by_todays_schema_is_migrated_in_place(tmp_path, caplog):
+    path = tmp_path / "swarm.db"
+    old = sqlite3.connect(path)
+    old.executescript(TODAYS_SCHEMA)
+    old.close()
+    with caplog.at_level("INFO", logger="services.control.store"):
+        store = Store(f"sqlite:///{path}")
+    assert "schema revision None -> " in caplog.text
+    row = store.run("r1")
+    assert (row.state, row.config, row.progress, row.host_cursor, row.generation) == (
+        "succeeded",
+        {"episodes": 3},
+        {"episodes": 3},
+        4,
+        2,
+    )
+    assert store.items("r1") == [
+        (1, "state", None, '{"state": "running"}'),
+        (2, "episode", 1, '{"episode": 1}'),
+    ]
+    assert store.job("evaluations", "e1").result == {"wins": 3}
+    assert store.job("crossplays", "c1").reason == "boom"
+    store.close()
+    revision = sqlite3.connect(path).execute("SELECT version_num FROM alembic_version").fetchall()
+    assert revision == [(migrate(connect(f"sqlite:///{path}"))[1],)]  # at the head; again: no-op
 
 
 def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, caplog):
@@ -94,6 +225,7 @@ def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, ca
     with caplog.at_level("INFO", logger="services.control.store"):
         store = Store(f"sqlite:///{path}")
     assert "added column runs.detail" in caplog.text
+    assert "schema revision None -> " in caplog.text
     row = store.run("old1")
     assert row.state == "failed" and row.reason == "ValueError: x" and row.detail is None
     store.update_run("old1", detail="Traceback (most recent call last): ...")
@@ -101,6 +233,71 @@ def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path, ca
     again = Store(f"sqlite:///{path}")  # opening it again changes nothing
     assert again.run("old1").detail.startswith("Traceback")
     assert again.runs()[1] == 1
+
+
+def test_a_database_newer_than_the_code_is_refused_and_left_alone(database_url, capsys):
+    store = Store(database_url)
+    store.insert_run(
+        RunRecord(id="keep", name="n", state="succeeded", config={}, out_dir="/x", created_at=1.0)
+    )
+    with store.engine.begin() as conn:
+        conn.execute(sqlalchemy.text("UPDATE alembic_version SET version_num = '9999'"))
+    store.close()
+    with pytest.raises(DatabaseError, match="revision '9999', newer than this code"):
+        Store(database_url)
+    assert swarm(["serve", "--port", "0", "--database-url", database_url]) == 1
+    assert "newer than this code" in capsys.readouterr().err
+    with connect(database_url).connect() as conn:  # nothing was changed or lost
+        assert conn.execute(sqlalchemy.text("SELECT version_num FROM alembic_version")).all() == [
+            ("9999",)
+        ]
+        assert conn.execute(sqlalchemy.text("SELECT id FROM runs")).all() == [("keep",)]
+
+
+def test_a_migration_that_fails_half_way_leaves_the_database_as_it_was(database_url, tmp_path):
+    store = Store(database_url)
+    store.insert_run(
+        RunRecord(id="keep", name="n", state="running", config={}, out_dir="/x", created_at=1.0)
+    )
+    store.close()
+    scripts = tmp_path / "migrations"
+    shutil.copytree(MIGRATIONS, scripts)
+    head = migrate(connect(database_url))[1]
+    (scripts / "versions" / "9000_breaks.py").write_text(
+        "import sqlalchemy as sa\n"
+        "from alembic import op\n"
+        f"revision, down_revision = '9000', {head!r}\n"
+        "def upgrade():\n"
+        "    op.add_column('runs', sa.Column('owner', sa.Text))\n"
+        "    op.create_table('users', sa.Column('id', sa.Text, primary_key=True))\n"
+        "    op.execute(\"UPDATE runs SET state = 'broken'\")\n"
+        "    raise RuntimeError('half-way')\n"
+    )
+    with pytest.raises(RuntimeError, match="half-way"):
+        migrate(connect(database_url), scripts)
+    engine = connect(database_url)
+    inspector = sqlalchemy.inspect(engine)
+    assert "users" not in inspector.get_table_names()
+    assert "owner" not in {c["name"] for c in inspector.get_columns("runs")}
+    with engine.connect() as conn:
+        assert conn.execute(sqlalchemy.text("SELECT version_num FROM alembic_version")).all() == [
+            (head,)
+        ]
+        assert conn.execute(sqlalchemy.text("SELECT id, state FROM runs")).all() == [
+            ("keep", "running")
+        ]
+
+
+def test_an_unreachable_database_is_a_clear_exit(capsys):
+    from tests.serving import free_port
+
+    url = f"postgresql://swarm:secret-pw@127.0.0.1:{free_port()}/swarm"
+    with pytest.raises(DatabaseError, match="cannot use the database") as caught:
+        Store(url)
+    assert "secret-pw" not in str(caught.value)  # the password is never printed
+    assert swarm(["serve", "--port", "0", "--database-url", url]) == 1
+    err = capsys.readouterr().err
+    assert "cannot use the database postgresql+psycopg://swarm:***@127.0.0.1" in err
 
 
 def test_run_view_columns_and_window_mean_rewards():

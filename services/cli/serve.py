@@ -11,7 +11,9 @@ Options override the ``SWARM_*`` environment (``services.control.settings.Servic
 from __future__ import annotations
 
 import argparse
+import logging
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -23,13 +25,19 @@ from services.cli.registry import UsageError, _error_text, _int_between, command
 
 DEMO_EPISODES = 200
 
+logger = logging.getLogger(__name__)
+
 
 def _serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", metavar="ADDR", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=_int_between(0, 65535), metavar="N", help="port (default 8000)")
     p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster (default: embedded Ray)")
     p.add_argument("--data-dir", type=Path, metavar="DIR", help="runs folder (default runs)")
-    p.add_argument("--database-url", metavar="URL", help="sqlite:///PATH (default DIR/swarm.db)")
+    p.add_argument(
+        "--database-url",
+        metavar="URL",
+        help="sqlite:///PATH or postgresql://USER:PASSWORD@HOST/DB (default DIR/swarm.db)",
+    )
     p.add_argument("--token", metavar="TOKEN", help="bearer token for changes (or SWARM_TOKEN)")
     p.add_argument(
         "--demo",
@@ -64,12 +72,21 @@ def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from services.control.app import create_app
+    from services.control.manager import RunManager
+    from services.control.store import DatabaseError, Store
 
     settings = settings_from(args)
     try:
-        app = create_app(settings)
+        settings.check_exposure()
     except ValueError as exc:
         raise UsageError("--host", str(exc)) from None
+    try:  # before the server starts: a database it cannot use is an exit, not a 500
+        store = Store(settings.database)
+    except DatabaseError as exc:
+        logger.error("cannot start: %s", exc)
+        print(f"swarm serve: {exc}", file=sys.stderr)
+        return 1
+    app = create_app(settings, RunManager(settings, store))
     # log_config=None: uvicorn's loggers go through the handler `swarm` installed (services.logs).
     config = uvicorn.Config(
         app, host=settings.host, port=settings.port, log_config=None, access_log=False

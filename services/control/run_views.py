@@ -129,8 +129,9 @@ class RunViews:
 
     # -- the runs as the store lists them ---------------------------------------------------
     def database_mode(self) -> str:
-        """The store's journal mode (``wal`` when readers and the writer do not block)."""
-        return self.store.journal_mode
+        """How the store keeps its data: ``wal`` (SQLite, readers never wait for the writer)
+        or ``postgresql``."""
+        return self.store.mode
 
     def running(self) -> list[RunRecord]:
         """The running runs' rows."""

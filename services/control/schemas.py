@@ -226,5 +226,7 @@ class Health(BaseModel):
 
     status: Literal["ok", "degraded"]
     ray: bool
-    database: str
+    database: str = Field(
+        description="How runs are stored: wal (SQLite's journal mode) or postgresql"
+    )
     runs: dict[str, int]

@@ -2,6 +2,7 @@
 
     SWARM_HOST=0.0.0.0 SWARM_TOKEN=s3cret swarm serve      # a cluster head, token required
     SWARM_RAY_ADDRESS=auto swarm serve                     # join the local `ray start` cluster
+    SWARM_DATABASE_URL=postgresql://swarm:pw@db/swarm swarm serve   # a shared database
 
 With no Ray address (and no ``RAY_ADDRESS``) the control plane starts an embedded local Ray in
 its own process: runs then live as long as it does, and are suspended with a final checkpoint
@@ -18,7 +19,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from services.control.store import sqlite_path
+from services.control.store import URL_FORMS, parse_database_url
 
 LOOPBACK_NAMES = ("localhost",)
 
@@ -47,7 +48,8 @@ class ServiceSettings(BaseSettings):
     )
     data_dir: Path = Field(Path("runs"), description="Folder holding one sub-folder per run")
     database_url: str | None = Field(
-        None, description="sqlite:///PATH of the database; None: DATA_DIR/swarm.db"
+        None,
+        description=f"The database: {URL_FORMS}; None: SQLite in DATA_DIR/swarm.db",
     )
     token: str | None = Field(
         None,
@@ -66,9 +68,9 @@ class ServiceSettings(BaseSettings):
 
     @field_validator("database_url")
     @classmethod
-    def _sqlite(cls, url: str | None) -> str | None:
+    def _supported(cls, url: str | None) -> str | None:
         if url is not None:
-            sqlite_path(url)  # raises with the allowed form
+            parse_database_url(url)  # raises with the allowed forms
         return url
 
     @property
