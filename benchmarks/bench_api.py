@@ -1,7 +1,9 @@
-"""The control plane under load while a run trains: metrics latency and SSE delivery delay.
+"""The control plane under load while a run trains: metrics latency and SSE delivery delay,
+on SQLite and on PostgreSQL in the same run.
 
-A real ``swarm serve`` (embedded Ray, SQLite) trains a 5v5 MASAC-vs-MADDPG run with two
-rollout workers on this machine while:
+For each database (``--databases``, in turn: the default SQLite file, then a real PostgreSQL
+server started by the benchmark, tests.postgres), a real ``swarm serve`` (embedded Ray)
+trains a 5v5 MASAC-vs-MADDPG run with two rollout workers on this machine while:
 
 * ``poll_*``: ``clients`` concurrent HTTP clients (keep-alive connections) each fetch
   ``GET /runs/{id}/metrics`` once a second, ``rounds`` times, as open dashboards do: the
@@ -14,16 +16,23 @@ rollout workers on this machine while:
   client read it.
 
 The naive peer, measured in the same run: building the same metrics reply by reading the
-run's items from SQLite and parsing them for every request (what a handler without the
+run's items from the database and parsing them for every request (what a handler without the
 in-memory view would do), against the view's build, per reply.
 
+And the poller's store rate: the run's own episode items written again into the database as
+the poller writes them (one transaction per poll round, with the run's cursor and progress,
+a round holding the episodes the run made in one poll interval), in episodes per second,
+against the rate the run made them.
+
     python -m benchmarks.bench_api [--clients 100] [--rounds 10] [--seconds 20]
+                                   [--databases sqlite postgresql]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import random
@@ -157,12 +166,12 @@ def _sse_delays(url: str, seconds: float) -> dict[str, Any]:
     return {"episodes": len(delays), "delay_ms": _percentiles(delays)}
 
 
-def _naive_vs_view(db: Path, run_id: str, repeats: int) -> dict[str, Any]:
-    """Per reply: rebuild from SQLite (naive) against the in-memory view (ours)."""
+def _naive_vs_view(url: str, run_id: str, repeats: int) -> dict[str, Any]:
+    """Per reply: rebuild from the database (naive) against the in-memory view (ours)."""
     from services.control.run_views import RunView, _columns, dumps
     from services.control.store import Store
 
-    store = Store(f"sqlite:///{db}")
+    store = Store(url)
     wanted = {"red_win_rate", "blue_win_rate", "draw_rate", "red_mean_reward", "blue_mean_reward"}
 
     def naive() -> bytes:
@@ -192,6 +201,36 @@ def _naive_vs_view(db: Path, run_id: str, repeats: int) -> dict[str, Any]:
     return out
 
 
+def _store_rate(url: str, run_id: str, produced_per_s: float, poll_s: float) -> dict[str, Any]:
+    """The run's episode items stored again under a new run id as the poller stores them:
+    rounds of the episodes made in one poll interval, each with the cursor and progress."""
+    import dataclasses
+
+    from services.control.store import Store
+
+    store = Store(url)
+    row = store.run(run_id)
+    assert row is not None
+    episodes = [it for it in store.items(run_id) if it[1] == "episode"]
+    copy = f"{run_id}-rate"
+    store.insert_run(dataclasses.replace(row, id=copy, submission_id=None))
+    per_round = max(1, round(produced_per_s * poll_s))
+    t0 = time.perf_counter()
+    for start in range(0, len(episodes), per_round):
+        batch = episodes[start : start + per_round]
+        store.append_items(copy, batch, host_cursor=batch[-1][0], progress=row.progress)
+    wall = time.perf_counter() - t0
+    store.close()
+    stored_per_s = len(episodes) / wall
+    return {
+        "episodes": len(episodes),
+        "per_round": per_round,
+        "stored_per_s": stored_per_s,
+        "produced_per_s": produced_per_s,
+        "ratio": stored_per_s / produced_per_s,
+    }
+
+
 def run(
     seconds: float = 20.0,
     warmup: float = 10.0,
@@ -201,13 +240,16 @@ def run(
     min_episodes: int = 32,
     torch_threads: int | None = None,
     progress: Callable[[str], None] | None = None,
+    database_url: str | None = None,
 ) -> dict[str, Any]:
+    """One database's measurements (``database_url`` None: SQLite in the data folder)."""
     from agents.run_config import preset
     from tests.serving import Server
 
     say = progress or (lambda _m: None)
     tmp = Path(tempfile.mkdtemp(prefix="bench-api-"))
-    server = Server(tmp / "runs").start()
+    server = Server(tmp / "runs", database_url=database_url).start()
+    url = database_url or f"sqlite:///{server.data_dir / 'swarm.db'}"
     try:
         run_cfg = preset("masac-vs-maddpg").model_dump(mode="json")
         run_cfg.update(episodes=1_000_000, name="bench-api")
@@ -223,6 +265,7 @@ def run(
         sse = threading.Thread(target=lambda: holder.update(_sse_delays(events_url, seconds)))
         sse.start()
         n = server.run(run_id)["progress"]["episodes"]
+        t_start = time.monotonic()
 
         def some_range() -> str:
             a = random.randint(1, max(1, n))
@@ -239,24 +282,51 @@ def run(
             loads[key] = asyncio.run(_load(f"{base}/metrics", clients, rounds, params, interval))
         sse.join()
         progress_now = server.run(run_id)["progress"]
-        peer = _naive_vs_view(server.data_dir / "swarm.db", run_id, repeats=20)
+        produced = (progress_now["episodes"] - n) / (time.monotonic() - t_start)
         server.post(f"{base[len(server.url) :]}/stop")
+        server.wait_for(run_id, lambda r: r["state"] == "stopped", timeout=120)
+        peer = _naive_vs_view(url, run_id, repeats=20)
+        say("the poller's store rate")
+        rate = _store_rate(url, run_id, produced, poll_s=0.2)
     finally:
         server.stop()
     return {
         "machine": machine(),
         "cpus": os.cpu_count(),
+        "database": "sqlite" if database_url is None else "postgresql",
         "run": {"preset": "masac-vs-maddpg", "workers": 2, "episodes_at_end": progress_now},
         "loads": loads,
         "sse": holder,
         "reply_build": peer,
+        "store_rate": rate,
     }
+
+
+def run_databases(
+    databases: Sequence[str], progress: Callable[[str], None] | None = None, **kw: Any
+) -> dict[str, Any]:
+    """``run`` on each database in turn, PostgreSQL on a server started for it."""
+    from tests.postgres import PostgresServer
+
+    say = progress or (lambda _m: None)
+    out: dict[str, Any] = {}
+    with contextlib.ExitStack() as stack:
+        for i, name in enumerate(databases):
+            url = None
+            if name == "postgresql":
+                if "pg" not in out:
+                    out["pg"] = stack.enter_context(PostgresServer())
+                url = out["pg"].database(f"bench_{i}")
+            say(f"database {name}")
+            out[f"{i}:{name}"] = run(progress=progress, database_url=url, **kw)
+    out.pop("pg", None)
+    return {"runs": list(out.values())}
 
 
 def format_report(r: dict[str, Any]) -> str:
     lines = [
-        f"control plane under load while a 5v5 run trains ({r['cpus']} CPUs, "
-        f"{r['run']['episodes_at_end']['episodes']} episodes so far)",
+        f"control plane on {r.get('database', 'sqlite')} under load while a 5v5 run trains "
+        f"({r['cpus']} CPUs, {r['run']['episodes_at_end']['episodes']} episodes so far)",
         "| load | requests | errors | p50 ms | p90 ms | p99 ms | max ms | req/s | reply bytes |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -282,10 +352,30 @@ def format_report(r: dict[str, Any]) -> str:
     )
     b = r["reply_build"]
     lines.append(
-        f"reply build ({b['items']} items): naive from SQLite {b['naive_ms']:.2f} ms, "
+        f"reply build ({b['items']} items): naive from the database {b['naive_ms']:.2f} ms, "
         f"in-memory view {b['ours_ms']:.3f} ms: {b['ratio']:.1f}x"
     )
+    w = r["store_rate"]
+    lines.append(
+        f"poller store rate: {w['stored_per_s']:.0f} episodes/s in rounds of {w['per_round']} "
+        f"against {w['produced_per_s']:.1f} made/s by the run: {w['ratio']:.0f}x"
+    )
     return "\n".join(lines)
+
+
+def format_comparison(report: dict[str, Any]) -> str:
+    """Every database's report, then PostgreSQL's polling p99 over SQLite's (same run)."""
+    runs = report["runs"]
+    out = [format_report(r) for r in runs]
+    sqlite = [r for r in runs if r["database"] == "sqlite"]
+    postgres = [r for r in runs if r["database"] == "postgresql"]
+    for i, (lite, pg) in enumerate(zip(sqlite, postgres, strict=False), start=1):
+        for key in ("poll_whole", "poll_ranges"):
+            a, b = (r["loads"][key]["latency_ms"]["p99"] for r in (pg, lite))
+            out.append(
+                f"pair {i}, {key} p99: postgresql {a:.1f} ms, sqlite {b:.1f} ms: {a / b:.2f}x"
+            )
+    return "\n\n".join(out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -294,16 +384,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--seconds", type=float, default=20.0, help="SSE listening time")
     ap.add_argument("--warmup", type=float, default=10.0, help="training before the load (s)")
+    ap.add_argument(
+        "--databases",
+        nargs="+",
+        choices=("sqlite", "postgresql"),
+        default=["sqlite", "postgresql"],
+        help="the databases to measure, in this order (a name again measures it again)",
+    )
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    report = run(
-        args.seconds,
-        args.warmup,
+    report = run_databases(
+        args.databases,
+        seconds=args.seconds,
+        warmup=args.warmup,
         clients=args.clients,
         rounds=args.rounds,
         progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True),
     )
-    print(format_report(report))
+    print(format_comparison(report))
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2))
     return 0

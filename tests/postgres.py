@@ -15,6 +15,7 @@ import glob
 import os
 import pwd
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -172,7 +173,8 @@ class PostgresServer:
     def stop(self) -> None:
         """Stop the server (fast shutdown) and remove its folder."""
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()  # SIGTERM: PostgreSQL's smart shutdown; SIGINT is fast
+            # SIGINT: PostgreSQL's fast shutdown (SIGTERM waits for every client to leave).
+            self.proc.send_signal(signal.SIGINT)
             try:
                 self.proc.wait(timeout=30)
             except subprocess.TimeoutExpired:

@@ -63,6 +63,7 @@ class Server:
     ) -> None:
         self.data_dir = data_dir
         self.database_url = database_url  # None: SQLite in the data folder
+        self.read_token: str | None = None  # sent by get() (a server with accounts)
         self.token = token
         self.ray_address = ray_address
         self.port = free_port()
@@ -126,6 +127,8 @@ class Server:
 
     # -- HTTP --------------------------------------------------------------------------------
     def get(self, path: str, **kw: Any) -> httpx.Response:
+        if self.read_token:
+            kw["headers"] = {"Authorization": f"Bearer {self.read_token}", **kw.get("headers", {})}
         return httpx.get(self.url + path, timeout=60, **kw)
 
     def post(self, path: str, *, auth: bool = True, **kw: Any) -> httpx.Response:

@@ -67,16 +67,26 @@ def test_missing_peers_message(monkeypatch, capsys, tmp_path) -> None:
 
 @pytest.mark.slow
 def test_api_benchmark_report() -> None:
+    """On PostgreSQL (the server the benchmark starts; SQLite differs only in the URL)."""
     from benchmarks import bench_api
+    from tests.postgres import require
 
-    report = bench_api.run(2.0, 0.0, clients=4, rounds=2, min_episodes=1)
+    require()
+    both = bench_api.run_databases(
+        ["postgresql"], seconds=2.0, warmup=0.0, clients=4, rounds=2, min_episodes=1
+    )
+    (report,) = both["runs"]
+    assert report["database"] == "postgresql"
     assert set(report["loads"]) == {"poll_whole", "poll_ranges", "flood_whole", "flood_ranges"}
     for load in report["loads"].values():
         assert load["requests"] == 8 and load["errors"] == 0
         assert load["latency_ms"]["p50"] > 0 and load["reply_bytes"] > 0
     assert report["reply_build"]["items"] > 0 and report["reply_build"]["ratio"] > 0
-    text = bench_api.format_report(report)
-    assert "SSE" in text and "reply build" in text
+    rate = report["store_rate"]
+    assert rate["episodes"] > 0 and rate["stored_per_s"] > 0 and rate["ratio"] > 0
+    text = bench_api.format_comparison(both)
+    assert "on postgresql" in text and "SSE" in text and "reply build" in text
+    assert "poller store rate" in text
 
 
 @pytest.mark.slow

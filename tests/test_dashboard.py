@@ -231,3 +231,52 @@ def test_dashboard_shows_a_league_pool_as_it_trains(server: Server, browser: Any
     server.post(f"/runs/{run_id}/stop")
     server.wait_for(run_id, lambda r: r["state"] in ("stopped", "succeeded"), timeout=60)
     assert js_errors(browser) == []
+
+
+def test_dashboard_reads_and_follows_a_run_with_an_accounts_token(
+    tmp_path: Path, browser: Any
+) -> None:
+    """On a server with accounts the page sends the token it is given on every read, and
+    follows the run's event stream with it (EventSource cannot send one)."""
+    import httpx
+
+    from services.control.accounts import create_user
+    from services.control.store import Store
+
+    data_dir = tmp_path / "runs"
+    store = Store(f"sqlite:///{data_dir / 'swarm.db'}")
+    member = create_user(store, "ana", "member")[1]
+    viewer = create_user(store, "vic", "viewer")[1]
+    store.close()
+    server = Server(data_dir, env={"SWARM_ACCOUNTS": "true"}).start()
+    try:
+        reply = httpx.post(
+            f"{server.url}/runs",
+            json={"config": small_run(name="guarded", episodes=3000)},
+            headers={"Authorization": f"Bearer {member}"},
+            timeout=60,
+        )
+        assert reply.status_code == 201, reply.text
+        run_id = reply.json()["id"]
+        browser.get(f"{server.url}/")
+        browser.execute_script("localStorage.setItem('swarm-token', arguments[0])", viewer)
+        browser.get(f"{server.url}/#run={run_id}")
+        browser.refresh()  # a new hash alone does not reload: the page reads the token on load
+        browser.get_log("browser")  # drop the first load's 401s, from before it had the token
+        wait_until(lambda: "running" in (row_text(browser, run_id) or ""), 90, "the run running")
+        first = wait_until(lambda: points(browser, "plot-win"), 60, "win-rate points")
+        wait_until(lambda: points(browser, "plot-win") > first, 60, "the plot to grow (events)")
+        # A viewer may not stop it: the page shows the API's reason.
+        browser.find_element("id", "stop-button").click()
+        message = browser.find_element("id", "message")
+        wait_until(lambda: "may only read" in message.text, 10, "the 403 detail")
+        severe = [e for e in js_errors(browser) if "403" not in e]
+        assert severe == []
+        stop = httpx.post(
+            f"{server.url}/runs/{run_id}/stop",
+            headers={"Authorization": f"Bearer {member}"},
+            timeout=60,
+        )
+        assert stop.status_code == 202
+    finally:
+        server.stop()

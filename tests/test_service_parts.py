@@ -13,17 +13,10 @@ import sqlalchemy
 from pydantic import ValidationError
 
 from services.cli import main as swarm
+from services.control.database import MIGRATIONS, DatabaseError, connect, migrate
 from services.control.run_views import RunView, mean_rewards
 from services.control.settings import ServiceSettings, is_loopback
-from services.control.store import (
-    MIGRATIONS,
-    DatabaseError,
-    JobRecord,
-    RunRecord,
-    Store,
-    connect,
-    migrate,
-)
+from services.control.store import JobRecord, RunRecord, Store
 
 
 def test_binding_beyond_loopback_needs_a_token(capsys):
@@ -268,8 +261,8 @@ def test_a_migration_that_fails_half_way_leaves_the_database_as_it_was(database_
         "from alembic import op\n"
         f"revision, down_revision = '9000', {head!r}\n"
         "def upgrade():\n"
-        "    op.add_column('runs', sa.Column('owner', sa.Text))\n"
-        "    op.create_table('users', sa.Column('id', sa.Text, primary_key=True))\n"
+        "    op.add_column('runs', sa.Column('colour', sa.Text))\n"
+        "    op.create_table('teams', sa.Column('id', sa.Text, primary_key=True))\n"
         "    op.execute(\"UPDATE runs SET state = 'broken'\")\n"
         "    raise RuntimeError('half-way')\n"
     )
@@ -277,8 +270,8 @@ def test_a_migration_that_fails_half_way_leaves_the_database_as_it_was(database_
         migrate(connect(database_url), scripts)
     engine = connect(database_url)
     inspector = sqlalchemy.inspect(engine)
-    assert "users" not in inspector.get_table_names()
-    assert "owner" not in {c["name"] for c in inspector.get_columns("runs")}
+    assert "teams" not in inspector.get_table_names()
+    assert "colour" not in {c["name"] for c in inspector.get_columns("runs")}
     with engine.connect() as conn:
         assert conn.execute(sqlalchemy.text("SELECT version_num FROM alembic_version")).all() == [
             (head,)

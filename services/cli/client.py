@@ -225,6 +225,8 @@ def events(args: argparse.Namespace, run_id: str, after: int = 0) -> Iterator[tu
     import httpx
 
     headers = {"Last-Event-ID": str(after)} if after else {}
+    if args.token:  # a server with accounts guards reads too
+        headers["Authorization"] = f"Bearer {args.token}"
     url = f"{args.server.rstrip('/')}/runs/{run_id}/events"
     try:
         with httpx.stream("GET", url, headers=headers, timeout=None) as reply:

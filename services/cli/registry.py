@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``swarm`` parser with every registered subcommand and the logging options."""
     # Importing the command modules registers their subcommands (submit, runs, status, watch,
     # ..., serve, train).
-    from services.cli import battle, client, serve, train  # noqa: F401
+    from services.cli import admin, battle, client, serve, train  # noqa: F401
 
     parser = argparse.ArgumentParser(
         prog=PROG,

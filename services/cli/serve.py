@@ -40,6 +40,12 @@ def _serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--token", metavar="TOKEN", help="bearer token for changes (or SWARM_TOKEN)")
     p.add_argument(
+        "--accounts",
+        action="store_true",
+        default=None,
+        help="accounts with roles (swarm admin): every route needs a token (or SWARM_ACCOUNTS)",
+    )
+    p.add_argument(
         "--demo",
         action="store_true",
         help=f"submit a {DEMO_EPISODES}-episode 5v5 run (MASAC red vs MADDPG blue) once up",
@@ -55,7 +61,7 @@ def settings_from(args: argparse.Namespace) -> Any:
 
     given = {
         k: getattr(args, k)
-        for k in ("host", "port", "ray_address", "data_dir", "database_url", "token")
+        for k in ("host", "port", "ray_address", "data_dir", "database_url", "token", "accounts")
         if getattr(args, k) is not None
     }
     try:

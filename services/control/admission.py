@@ -16,7 +16,8 @@ from typing import Any
 from agents import run_folder
 from agents.run_config import FrozenTeam, RunConfig
 from agents.teams import check_league_run
-from services.control.errors import InvalidInput
+from services.control.errors import Conflict, InvalidInput
+from services.control.store import RunRecord
 from services.runtime.coordinator import placeable_workers
 
 
@@ -62,6 +63,16 @@ def stored_config(run: RunConfig, data_dir: Path) -> dict[str, Any]:
             path = (data_dir / member.checkpoint).resolve()
             values["blue"]["frozen"][k]["checkpoint"] = str(path)
     return values
+
+
+def same_submission(old: RunRecord, run: RunConfig, data_dir: Path) -> RunRecord:
+    """``old``, the run made before for this submission id, if ``run`` is its config; a
+    Conflict (409) if the id was used for another config."""
+    if old.config not in (run.model_dump(mode="json"), stored_config(run, data_dir)):
+        raise Conflict(
+            f"submission_id {old.submission_id!r} was used for run {old.id} with another config"
+        )
+    return old
 
 
 def frozen_path(data_dir: Path, where: tuple[str | int, ...], given: str) -> Path:

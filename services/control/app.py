@@ -27,7 +27,7 @@ from starlette.routing import Route
 from services.control.errors import Conflict, InvalidInput, NotFound
 from services.control.manager import RunManager
 from services.control.routes import files, jobs, pages, runs, streams
-from services.control.routes.common import UNAUTHORIZED
+from services.control.routes.common import UNAUTHORIZED, Reader
 from services.control.settings import ServiceSettings
 from services.control.store import Store
 
@@ -56,13 +56,18 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
     )
     app.state.settings = settings  # the token check reads it (services.control.routes.common)
     add_error_handlers(app)
+    # With accounts every route reads only with a token, but the health check (probes) and
+    # the dashboard's page (static: it asks for the token itself).
+    reading = Reader if settings.accounts else []
+    app.include_router(pages.open_router)
     for module in (pages, runs, streams, files, jobs):
-        app.include_router(module.router)
+        app.include_router(module.router, dependencies=reading)
 
     def openapi() -> dict[str, Any]:
         """The schema as this server enforces it: bearer security only where a token is set."""
         if app.openapi_schema is None:
-            app.openapi_schema = guard_schema(FastAPI.openapi(app), settings.token is not None)
+            guarded = settings.token is not None or settings.accounts
+            app.openapi_schema = guard_schema(FastAPI.openapi(app), guarded)
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
@@ -70,8 +75,9 @@ def create_app(settings: ServiceSettings, manager: RunManager | None = None) -> 
 
 
 def guard_schema(schema: dict[str, Any], guarded: bool) -> dict[str, Any]:
-    """Declare the routes that change something as bearer-secured, with their 401, when the
-    server has a token; without one nothing is guarded, so nothing is declared secured."""
+    """Declare the guarded routes as bearer-secured, with their 401, when the server has a
+    token (the routes that change something) or accounts (every route but the health check
+    and the dashboard page); without either nothing is guarded, so nothing is declared."""
     for path in schema.get("paths", {}).values():
         for operation in path.values():
             if "security" not in operation:

@@ -36,7 +36,7 @@ from typing import Any
 
 from agents import run_folder
 from agents.run_config import RunConfig
-from services.control.admission import check_run, stored_config
+from services.control.admission import check_run, same_submission
 from services.control.errors import Conflict, InvalidInput, NotFound
 from services.control.jobs import Jobs
 from services.control.run_files import RunFiles
@@ -150,20 +150,14 @@ class RunManager:
         self._launch(row.id, run, out_dir, generation, resume=True)
 
     # -- submitting and controlling runs ------------------------------------------------------
-    def submit(self, run: RunConfig, submission_id: str | None = None) -> tuple[RunRecord, bool]:
-        """Store a new pending run; the same ``submission_id`` again returns the first one."""
+    def submit(
+        self, run: RunConfig, submission_id: str | None = None, owner: str | None = None
+    ) -> tuple[RunRecord, bool]:
+        """Store a new pending run of ``owner``; a ``submission_id`` again returns the first."""
         if submission_id is not None:
             old = self.store.run_by_submission(submission_id)
             if old is not None:
-                if old.config not in (
-                    run.model_dump(mode="json"),
-                    stored_config(run, self.data_dir),
-                ):
-                    raise Conflict(
-                        f"submission_id {submission_id!r} was used for run {old.id} with "
-                        "another config"
-                    )
-                return old, False
+                return same_submission(old, run, self.data_dir), False
         checked = check_run(run, self.data_dir, self.cluster_cpus())
         run_id = uuid.uuid4().hex[:12]
         out_dir = self.data_dir / run_id
@@ -176,6 +170,7 @@ class RunManager:
             out_dir=str(out_dir),
             progress={"episodes": 0, "target_episodes": run.episodes},
             created_at=time.time(),
+            owner=owner,
         )
         try:
             self.store.insert_run(record)

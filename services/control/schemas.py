@@ -108,6 +108,9 @@ class RunPublic(BaseModel):
         None, description="The traceback of a run that failed with an exception"
     )
     submission_id: str | None = None
+    owner: str | None = Field(
+        None, description="The account that submitted it (None on a server without accounts)"
+    )
     config: RunConfig
     progress: Progress
     latest: dict[str, Any] | None = Field(

@@ -19,7 +19,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from services.control.store import URL_FORMS, parse_database_url
+from services.control.database import URL_FORMS, parse_database_url
 
 LOOPBACK_NAMES = ("localhost",)
 
@@ -56,6 +56,11 @@ class ServiceSettings(BaseSettings):
         min_length=8,
         description="Bearer token required by every request that changes something",
     )
+    accounts: bool = Field(
+        False,
+        description="Accounts with roles (swarm admin users ...): every route but /healthz and "
+        "the dashboard page needs an account's token",
+    )
     max_active_runs: int = Field(
         4, ge=1, le=1000, description="Runs training at once (more wait as pending)"
     )
@@ -84,9 +89,15 @@ class ServiceSettings(BaseSettings):
         return self.ray_address or os.environ.get("RAY_ADDRESS") or None
 
     def check_exposure(self) -> None:
-        """Refuse to listen beyond loopback without a token (anyone could start runs)."""
-        if not is_loopback(self.host) and not self.token:
+        """Refuse to listen beyond loopback without a token or accounts (anyone could start
+        runs), and refuse the shared token beside accounts (one way to say who may)."""
+        if self.accounts and self.token:
+            raise ValueError(
+                "set either a token (one shared secret) or accounts (a token per user), not both"
+            )
+        if not is_loopback(self.host) and not self.token and not self.accounts:
             raise ValueError(
                 f"host {self.host!r} is not a loopback address: set a token (SWARM_TOKEN) "
-                "before exposing the control plane, or bind to 127.0.0.1"
+                "or enable accounts (SWARM_ACCOUNTS=true) before exposing the control plane, "
+                "or bind to 127.0.0.1"
             )

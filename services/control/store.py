@@ -19,6 +19,8 @@ Tables (``TABLES``; their history is ``services/control/migrations/versions``):
   them per run; Server-Sent Event ids are these numbers): episodes, throughput rows, logs.
 * ``evaluations`` and ``crossplays``: requests (head-to-head evaluations, cross-play tables)
   and their results, in tables of the same shape (``JOBS``).
+* ``users``: accounts (name, role, the hash of their API token, when revoked), for a server
+  with accounts enabled (``services.control.accounts``); a run's ``owner`` names one.
 
 Opening a database applies the migrations it lacks, all in one transaction under a lock (a
 PostgreSQL advisory lock, so two control planes starting together migrate once): a database
@@ -35,204 +37,34 @@ import json
 import logging
 import threading
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, field
-from dataclasses import fields as columns_of
-from pathlib import Path
 from typing import Any
 
 import sqlalchemy as sa
-from sqlalchemy.engine import URL, Connection, Engine, make_url
+
+from services.control.database import (
+    DatabaseError,
+    connect,
+    migrate,
+    parse_database_url,
+    sqlite_path,
+)
+from services.control.tables import (
+    EVAL_COLUMNS,
+    JOBS,
+    RUN_COLUMNS,
+    TABLES,
+    USER_COLUMNS,
+    JobRecord,
+    RunRecord,
+    UserRecord,
+    items_table,
+    runs_table,
+    users_table,
+)
+
+__all__ = ["JOBS", "DatabaseError", "JobRecord", "RunRecord", "Store", "UserRecord"]
 
 logger = logging.getLogger(__name__)
-
-MIGRATIONS = Path(__file__).with_name("migrations")
-# Taken (pg_advisory_xact_lock) by a control plane while it migrates a PostgreSQL database.
-MIGRATION_LOCK = 0x5A52_4D01
-SCHEMES = ("sqlite", "postgresql")
-URL_FORMS = "sqlite:///PATH or postgresql://USER:PASSWORD@HOST[:PORT]/DATABASE"
-
-metadata = sa.MetaData()
-runs_table = sa.Table(
-    "runs",
-    metadata,
-    sa.Column("id", sa.Text, primary_key=True),
-    sa.Column("submission_id", sa.Text, unique=True),
-    sa.Column("name", sa.Text, nullable=False),
-    sa.Column("state", sa.Text, nullable=False),
-    sa.Column("reason", sa.Text),
-    sa.Column("detail", sa.Text),
-    sa.Column("config", sa.Text, nullable=False),
-    sa.Column("out_dir", sa.Text, nullable=False),
-    sa.Column("progress", sa.Text, nullable=False, server_default="{}"),
-    sa.Column("created_at", sa.Double, nullable=False),
-    sa.Column("started_at", sa.Double),
-    sa.Column("ended_at", sa.Double),
-    sa.Column("host_cursor", sa.BigInteger, nullable=False, server_default="0"),
-    sa.Column("generation", sa.Integer, nullable=False, server_default="0"),
-)
-items_table = sa.Table(
-    "items",
-    metadata,
-    sa.Column("run_id", sa.Text, sa.ForeignKey("runs.id"), primary_key=True),
-    sa.Column("seq", sa.BigInteger, primary_key=True),
-    sa.Column("kind", sa.Text, nullable=False),
-    sa.Column("episode", sa.BigInteger),
-    sa.Column("data", sa.Text, nullable=False),
-)
-
-
-def _job_table(name: str) -> sa.Table:
-    return sa.Table(
-        name,
-        metadata,
-        sa.Column("id", sa.Text, primary_key=True),
-        sa.Column("state", sa.Text, nullable=False),
-        sa.Column("reason", sa.Text),
-        sa.Column("request", sa.Text, nullable=False),
-        sa.Column("result", sa.Text),
-        sa.Column("created_at", sa.Double, nullable=False),
-        sa.Column("ended_at", sa.Double),
-    )
-
-
-JOBS = ("evaluations", "crossplays")
-TABLES = {"runs": runs_table, "items": items_table, **{t: _job_table(t) for t in JOBS}}
-
-
-class DatabaseError(RuntimeError):
-    """The database cannot be used: unreachable, newer than this code, or a failed migration
-    (``swarm serve`` prints it and exits non-zero)."""
-
-
-@dataclass(frozen=True)
-class RunRecord:
-    """A row of ``runs``: a submitted run, its state, its latest progress and its host's
-    bookkeeping (``config`` and ``progress`` are the JSON objects stored)."""
-
-    id: str
-    name: str
-    state: str
-    config: dict[str, Any]
-    out_dir: str
-    created_at: float
-    submission_id: str | None = None
-    reason: str | None = None
-    detail: str | None = None  # the traceback of a run that failed with an exception
-    progress: dict[str, Any] = field(default_factory=dict)
-    started_at: float | None = None
-    ended_at: float | None = None
-    host_cursor: int = 0  # the last host item stored
-    generation: int = 0  # how many hosts the run has had
-
-    def as_dict(self) -> dict[str, Any]:
-        """The record's columns by name."""
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class JobRecord:
-    """A row of ``evaluations`` or ``crossplays``: a request, its state and its result."""
-
-    id: str
-    state: str
-    request: dict[str, Any]
-    created_at: float
-    reason: str | None = None
-    result: dict[str, Any] | None = None
-    ended_at: float | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        """The record's columns by name."""
-        return asdict(self)
-
-
-RUN_COLUMNS = tuple(f.name for f in columns_of(RunRecord))
-EVAL_COLUMNS = tuple(f.name for f in columns_of(JobRecord))
-
-
-def parse_database_url(url: str) -> URL:
-    """The SQLAlchemy URL of a ``database_url`` setting: ``sqlite:///PATH`` (relative paths
-    from the working directory) or ``postgresql://...`` (driven by psycopg 3)."""
-    try:
-        parsed = make_url(url)
-    except sa.exc.ArgumentError:
-        raise ValueError(f"database_url must be {URL_FORMS}, got {url!r}") from None
-    backend, _, driver = parsed.drivername.partition("+")
-    if backend not in SCHEMES:
-        raise ValueError(
-            f"database_url scheme {parsed.drivername!r} is not supported: use {URL_FORMS}"
-        )
-    if backend == "sqlite":
-        if driver not in ("", "pysqlite") or not parsed.database or parsed.database == ":memory:":
-            raise ValueError(f"database_url must be a sqlite:///PATH file URL, got {url!r}")
-        return parsed.set(drivername="sqlite")
-    if driver not in ("", "psycopg"):
-        raise ValueError(f"database_url driver {driver!r} is not supported: use postgresql://")
-    if not parsed.database:
-        raise ValueError(f"database_url must name a database: postgresql://.../NAME, got {url!r}")
-    return parsed.set(drivername="postgresql+psycopg")
-
-
-def sqlite_path(url: str) -> Path | None:
-    """The file of a ``sqlite:///path`` URL; None for a server database."""
-    parsed = parse_database_url(url)
-    return Path(str(parsed.database)) if parsed.drivername == "sqlite" else None
-
-
-def connect(url: str) -> Engine:
-    """An engine for ``url``; SQLite in WAL mode, with transactions SQLite really opens (so
-    that schema changes roll back like rows)."""
-    parsed = parse_database_url(url)
-    if parsed.drivername != "sqlite":
-        return sa.create_engine(
-            parsed, pool_pre_ping=True, connect_args={"connect_timeout": 10}, future=True
-        )
-    path = Path(str(parsed.database))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    engine = sa.create_engine(
-        parsed, connect_args={"check_same_thread": False, "timeout": 30.0}, future=True
-    )
-
-    @sa.event.listens_for(engine, "connect")
-    def _pragmas(dbapi: Any, _: Any) -> None:
-        dbapi.isolation_level = None  # the driver's implicit BEGIN skips DDL: ours does not
-        for pragma in ("journal_mode=WAL", "synchronous=NORMAL", "foreign_keys=ON"):
-            dbapi.execute(f"PRAGMA {pragma}")
-
-    @sa.event.listens_for(engine, "begin")
-    def _begin(conn: Connection) -> None:
-        conn.exec_driver_sql("BEGIN")
-
-    return engine
-
-
-def migrate(engine: Engine, scripts: Path = MIGRATIONS) -> tuple[str | None, str]:
-    """Bring the database to the newest revision of ``scripts`` in one transaction; the
-    revisions before and after.  Refuses a database whose revision this code does not know."""
-    from alembic import command
-    from alembic.config import Config
-    from alembic.runtime.migration import MigrationContext
-    from alembic.script import ScriptDirectory
-
-    config = Config()
-    config.set_main_option("script_location", str(scripts))
-    directory = ScriptDirectory.from_config(config)
-    head = directory.get_current_head()
-    assert head is not None, f"no revisions in {scripts}"
-    known = {r.revision for r in directory.walk_revisions()}
-    with engine.begin() as conn:
-        if conn.dialect.name == "postgresql":
-            conn.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
-        current = MigrationContext.configure(conn).get_current_revision()
-        if current is not None and current not in known:
-            raise DatabaseError(
-                f"the database's schema is at revision {current!r}, newer than this code "
-                f"(which knows up to {head!r}): run a newer uav-swarm against it"
-            )
-        if current != head:
-            config.attributes["connection"] = conn
-            command.upgrade(config, "head")
-    return current, head
 
 
 class Store:
@@ -383,6 +215,36 @@ class Store:
         """One page of a job table, newest first, with the total count."""
         rows, count = self._page(_job(table), states, limit, offset)
         return [_eval_row(r) for r in rows], count
+
+    # -- accounts ---------------------------------------------------------------------------
+    def insert_user(self, record: UserRecord) -> None:
+        """Store a new account (its name must be new)."""
+        self._insert(users_table, record.as_dict(), USER_COLUMNS)
+
+    def update_user(self, user_id: str, **fields: Any) -> None:
+        """Change some columns of an account (unknown columns refused)."""
+        self._update(users_table, USER_COLUMNS, user_id, fields)
+
+    def delete_user(self, user_id: str) -> None:
+        """Remove an account (its runs keep their owner's name)."""
+        with self._writes, self.engine.begin() as conn:
+            conn.execute(sa.delete(users_table).where(users_table.c.id == user_id))
+
+    def user(self, user_id: str) -> UserRecord | None:
+        """An account by id, or None."""
+        row = self._one(sa.select(users_table).where(users_table.c.id == user_id))
+        return UserRecord(**row) if row is not None else None
+
+    def user_named(self, name: str) -> UserRecord | None:
+        """An account by name, or None."""
+        row = self._one(sa.select(users_table).where(users_table.c.name == name))
+        return UserRecord(**row) if row is not None else None
+
+    def users(self) -> list[UserRecord]:
+        """Every account, by name."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(users_table).order_by(users_table.c.name)).mappings()
+            return [UserRecord(**r) for r in rows]
 
     # -- what every table shares --------------------------------------------------------------
     def _one(self, query: sa.Select[Any]) -> sa.RowMapping | None:

@@ -1,14 +1,23 @@
-"""What every route uses: the manager, the token check, the run id, a run's public shape,
-and the refusals a route documents (``NOT_FOUND``, ``UNPARSABLE``, ``refusal``)."""
+"""What every route uses: the manager, who may do what (the shared token, or accounts), the
+run id, a run's public shape, and the refusals a route documents (``NOT_FOUND``,
+``UNPARSABLE``, ``refusal``).
+
+Three modes, from the settings: no token (everything open, loopback only); one shared
+token (``token``: it guards every request that changes something, reads stay open); and
+accounts (``accounts``: every route but ``/healthz`` and the dashboard page needs an
+account's token, and its role decides what it may change; ``services.control.accounts``).
+"""
 
 from __future__ import annotations
 
+import logging
 import secrets
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from services.control.accounts import AuthError, Principal, allowed, authenticate
 from services.control.manager import RunManager
 from services.control.schemas import Problem, Progress, RunPublic
 from services.control.store import RunRecord
@@ -25,6 +34,9 @@ LOCATION = {
     "Location": {"description": "Where to read what was made", "schema": {"type": "string"}}
 }
 UNAUTHORIZED = {"model": Problem, "description": "Without the server's bearer token"}
+FORBIDDEN = {"model": Problem, "description": "The account's role does not allow it"}
+
+logger = logging.getLogger(__name__)
 
 RunId = Annotated[str, Path(min_length=1, max_length=64, description="The run's id")]
 _bearer = HTTPBearer(auto_error=False)
@@ -37,23 +49,63 @@ def _manager(request: Request) -> RunManager:
 Manager = Annotated[RunManager, Depends(_manager)]
 
 
-def authorized(
-    request: Request,
-    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> None:
-    """Where the server has a token, a request that changes something must carry it."""
-    token = request.app.state.settings.token
-    if token is None:
+def _refuse(message: str) -> HTTPException:
+    return HTTPException(401, message, headers={"WWW-Authenticate": "Bearer"})
+
+
+def _account(request: Request, creds: HTTPAuthorizationCredentials | None) -> Principal:
+    """The account whose token the request carries (401 without a live one)."""
+    if creds is None:
+        raise _refuse("this server has accounts: send Authorization: Bearer <your token>")
+    try:
+        return authenticate(_manager(request).store, creds.credentials)
+    except AuthError as exc:
+        logger.info("refused a token on %s %s: %s", request.method, request.url.path, exc)
+        raise _refuse(f"{exc}: send Authorization: Bearer <your token>") from None
+
+
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+
+
+def may_read(request: Request, creds: Credentials) -> None:
+    """With accounts, any account may read; otherwise reads are open."""
+    if request.app.state.settings.accounts:
+        _account(request, creds)
+
+
+def may_submit(request: Request, creds: Credentials) -> Principal | None:
+    """Who submits (a member or an admin with accounts; None without accounts), after the
+    shared token's check where the server has one."""
+    settings = request.app.state.settings
+    if settings.accounts:
+        who = _account(request, creds)
+        if not allowed(who, "submit", owner=None):
+            raise HTTPException(403, f"a {who.role} may only read: submitting needs a member")
+        return who
+    token = settings.token
+    if token is not None and (
+        creds is None or not secrets.compare_digest(creds.credentials.encode(), token.encode())
+    ):
+        raise _refuse("this request changes something: send Authorization: Bearer <token>")
+    return None
+
+
+def may_change(run_id: RunId, request: Request, creds: Credentials) -> None:
+    """Stop or scale ``run_id``: a member its own runs, an admin any (404 when unknown)."""
+    who = may_submit(request, creds)
+    if who is None:
         return
-    if creds is None or not secrets.compare_digest(creds.credentials.encode(), token.encode()):
+    row = _manager(request).get(run_id)
+    if not allowed(who, "change", owner=row.owner):
         raise HTTPException(
-            401,
-            "this request changes something: send Authorization: Bearer <token>",
-            headers={"WWW-Authenticate": "Bearer"},
+            403, f"run {run_id} was submitted by {row.owner or 'nobody'}: only they or an admin"
         )
 
 
-Auth = [Depends(authorized)]
+Auth = [Depends(may_submit)]
+Change = [Depends(may_change)]
+Submitter = Annotated[Principal | None, Depends(may_submit)]
+Reader = [Depends(may_read)]
 
 
 def public(m: RunManager, row: RunRecord) -> RunPublic:
@@ -70,6 +122,7 @@ def public(m: RunManager, row: RunRecord) -> RunPublic:
         reason=row.reason,
         detail=row.detail,
         submission_id=row.submission_id,
+        owner=row.owner,
         config=row.config,
         progress=Progress.model_validate(
             {k: v for k, v in p.items() if k in Progress.model_fields}

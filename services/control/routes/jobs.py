@@ -7,7 +7,14 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response
 
-from services.control.routes.common import LOCATION, NOT_FOUND, UNPARSABLE, Auth, Manager
+from services.control.routes.common import (
+    FORBIDDEN,
+    LOCATION,
+    NOT_FOUND,
+    UNPARSABLE,
+    Auth,
+    Manager,
+)
 from services.control.schemas import (
     CrossplayPublic,
     CrossplaysPublic,
@@ -25,7 +32,7 @@ router = APIRouter()
     status_code=202,
     response_model=EvaluationPublic,
     dependencies=Auth,
-    responses={202: {"description": "Started", "headers": LOCATION}, **UNPARSABLE},
+    responses={202: {"description": "Started", "headers": LOCATION}, 403: FORBIDDEN, **UNPARSABLE},
 )
 def submit_evaluation(body: EvaluationCreate, response: Response, m: Manager) -> EvaluationPublic:
     """Start an evaluation of two policies; 202 with its Location."""
@@ -58,7 +65,7 @@ def get_evaluation(
     status_code=202,
     response_model=CrossplayPublic,
     dependencies=Auth,
-    responses={202: {"description": "Started", "headers": LOCATION}, **UNPARSABLE},
+    responses={202: {"description": "Started", "headers": LOCATION}, 403: FORBIDDEN, **UNPARSABLE},
 )
 def submit_crossplay(body: CrossplayCreate, response: Response, m: Manager) -> CrossplayPublic:
     """Play every pair of the policies (Ray tasks); poll the returned id for the table."""

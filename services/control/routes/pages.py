@@ -13,16 +13,18 @@ from services.control.schemas import (
 )
 
 router = APIRouter()
+# Open even on a server with accounts: the page (it asks for a token) and the health check.
+open_router = APIRouter()
 
 
-@router.get("/", response_class=HTMLResponse, include_in_schema=False)
+@open_router.get("/", response_class=HTMLResponse, include_in_schema=False)
 def dashboard() -> HTMLResponse:
     """The dashboard page (static HTML; it reads the API for its plots)."""
     page = resources.files("services.control").joinpath("static/dashboard.html").read_text("utf-8")
     return HTMLResponse(page)
 
 
-@router.get("/healthz", response_model=Health)
+@open_router.get("/healthz", response_model=Health)
 def healthz(m: Manager) -> Health:
     """Whether Ray and the database answer now, and how many runs are in each state."""
     import ray

@@ -8,12 +8,14 @@ from fastapi import APIRouter, Query, Response
 
 from agents.run_config import PRESETS, RunConfig
 from services.control.routes.common import (
+    FORBIDDEN,
     LOCATION,
     NOT_FOUND,
     UNPARSABLE,
-    Auth,
+    Change,
     Manager,
     RunId,
+    Submitter,
     public,
     refusal,
 )
@@ -33,7 +35,6 @@ router = APIRouter()
     "/runs",
     status_code=201,
     response_model=RunPublic,
-    dependencies=Auth,
     responses={
         200: {
             "model": RunPublic,
@@ -41,13 +42,15 @@ router = APIRouter()
             "headers": LOCATION,
         },
         201: {"description": "Admitted", "headers": LOCATION},
+        403: FORBIDDEN,
         **UNPARSABLE,
         **refusal(409, "The submission_id was used for another config"),
     },
 )
-def submit_run(body: RunCreate, response: Response, m: Manager) -> RunPublic:
+def submit_run(body: RunCreate, response: Response, m: Manager, who: Submitter) -> RunPublic:
     """Admit a run (201), or return the one already made for this submission id (200)."""
-    row, created = m.submit(body.run_config(), body.submission_id)
+    owner = who.name if who is not None else None
+    row, created = m.submit(body.run_config(), body.submission_id, owner=owner)
     response.headers["Location"] = f"/runs/{row.id}"
     if not created:
         response.status_code = 200
@@ -82,8 +85,8 @@ def get_run(run_id: RunId, m: Manager) -> RunPublic:
     "/runs/{run_id}/stop",
     status_code=202,
     response_model=RunPublic,
-    dependencies=Auth,
-    responses={**NOT_FOUND, **refusal(409, "The run has already ended")},
+    dependencies=Change,
+    responses={**NOT_FOUND, 403: FORBIDDEN, **refusal(409, "The run has already ended")},
 )
 def stop_run(run_id: RunId, m: Manager) -> RunPublic:
     """Stop a run; 409 when it has already ended."""
@@ -94,8 +97,13 @@ def stop_run(run_id: RunId, m: Manager) -> RunPublic:
     "/runs/{run_id}/scale",
     status_code=202,
     response_model=RunPublic,
-    dependencies=Auth,
-    responses={**NOT_FOUND, **UNPARSABLE, **refusal(409, "The run is not running")},
+    dependencies=Change,
+    responses={
+        **NOT_FOUND,
+        403: FORBIDDEN,
+        **UNPARSABLE,
+        **refusal(409, "The run is not running"),
+    },
 )
 def scale_run(run_id: RunId, body: ScaleRequest, m: Manager) -> RunPublic:
     """Set a running run's number of rollout workers."""

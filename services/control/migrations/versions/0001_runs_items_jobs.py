@@ -71,6 +71,7 @@ def _job(table: str) -> None:
 
 
 def upgrade() -> None:
+    """Create the missing tables; add ``runs.detail`` to a runs table without it."""
     inspector = sa.inspect(op.get_bind())
     have = set(inspector.get_table_names())
     if "runs" not in have:
