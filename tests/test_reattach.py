@@ -3,6 +3,8 @@ kept training on Ray, is reattached, keeps reporting, and ends with an exact his
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from tests.postgres import DATABASES, new_database
@@ -47,3 +49,46 @@ def test_a_run_outlives_its_control_plane_and_is_reattached(cluster, database, r
         assert not any("resumed" in t for t in logs), logs
     finally:
         server.stop()
+
+
+def test_two_replicas_on_one_database_and_the_poller_killed_mid_run(cluster, request, tmp_path):
+    """Two `swarm serve` on one PostgreSQL database and one Ray cluster: both answer reads,
+    exactly one polls the hosts; SIGKILL it mid-run and the other polls within 10 s, and the
+    stored history is exactly 1..N."""
+    url = new_database(request, "postgresql", tmp_path)
+    data_dir = tmp_path / "runs"
+    first = Server(data_dir, ray_address=cluster, database_url=url).start()
+    second = Server(data_dir, ray_address=cluster, database_url=url).start()
+    try:
+        assert first.get("/healthz").json()["polls"] is True
+        assert second.get("/healthz").json()["polls"] is False
+        # Submitted through the replica that does not poll; the poller admits it.
+        run = second.submit(small_run(name="replicas", episodes=400, checkpoint_every=0))
+        rid = run["id"]
+        second.wait_for(rid, lambda r: r["progress"]["episodes"] >= 20, timeout=240)
+        # Both answer reads, the follower from what the poller stored.
+        seen = second.get(f"/runs/{rid}/metrics", params={"name": "env_steps"}).json()
+        assert seen["episodes"]["episode"] == list(range(1, len(seen["episodes"]["episode"]) + 1))
+        assert first.get(f"/runs/{rid}").json()["state"] == "running"
+        # The follower finds the host by name to scale it.
+        assert second.post(f"/runs/{rid}/scale", json={"workers": 1}).status_code == 202
+        sigkill(first)
+        killed = time.monotonic()
+        while not second.get("/healthz").json()["polls"]:
+            assert time.monotonic() - killed < 10, "the second replica did not take over in 10 s"
+            time.sleep(0.1)
+        took = time.monotonic() - killed
+        before = second.run(rid)["progress"]["episodes"]
+        later = second.wait_for(rid, lambda r: r["progress"]["episodes"] > before, timeout=60)
+        assert later["state"] == "running"
+        done = second.wait_for(rid, lambda r: r["state"] == "succeeded", timeout=300)
+        assert done["progress"]["episodes"] == 400
+        m = second.get(f"/runs/{rid}/metrics", params={"name": "env_steps"}).json()
+        assert m["episodes"]["episode"] == list(range(1, 401))  # none lost, none twice
+        logs = log_texts(second, rid)
+        assert any("reattached" in t for t in logs), logs
+        assert not any("resumed" in t for t in logs), logs
+        print(f"the second replica polled {took:.1f} s after the first was killed")
+    finally:
+        first.stop()
+        second.stop()

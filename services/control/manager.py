@@ -38,14 +38,15 @@ from agents import run_folder
 from agents.run_config import RunConfig
 from services.control.admission import check_run, same_submission
 from services.control.errors import Conflict, InvalidInput, NotFound
+from services.control.hosts import find_host, host_name, launch_host, suspend_all
 from services.control.jobs import Jobs
+from services.control.lease import PollLease
 from services.control.run_files import RunFiles
 from services.control.run_views import FINAL_STATES, RunViews, clean
 from services.control.settings import ServiceSettings
 from services.control.store import RunRecord, Store
 from services.logs import run_extra
 from services.runtime.coordinator import cpus_needed, placeable_workers
-from services.runtime.ray_runtime import NAMESPACE
 from services.runtime.run_host import TERMINAL as HOST_TERMINAL
 
 logger = logging.getLogger(__name__)
@@ -72,6 +73,7 @@ class RunManager:
         self.views = RunViews(store)
         self.files = RunFiles(store)
         self.jobs = Jobs(settings, store, self.files, self._wake)
+        self.lease = PollLease(store)  # held: this replica polls the hosts (services.control.lease)
         self._lock = threading.RLock()
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -81,17 +83,15 @@ class RunManager:
 
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.cluster = ensure_ray(self.settings.resolved_ray_address)
-        rows, _ = self.store.runs(states=["running"], limit=1_000_000)
-        for row in sorted(rows, key=lambda r: r.created_at):
-            self._recover(row)
-        self.jobs.fail_interrupted()
+        if self.lease.renew():  # no other replica polls: this one takes the runs over
+            self._take_over()
+            self.jobs.fail_interrupted()
         self._thread = threading.Thread(target=self._loop, name="run-poller", daemon=True)
         self._thread.start()
         self.started = True
 
     def shutdown(self, timeout: float = 120.0) -> None:
         """Stop polling; with the embedded Ray, suspend every run with a final checkpoint."""
-        import ray
 
         self._stopping.set()
         self._wake.set()
@@ -100,31 +100,24 @@ class RunManager:
         if self.embedded and self.hosts:
             with self._lock:
                 hosts = dict(self.hosts)
-            try:
-                ray.get([h.suspend.remote() for h in hosts.values()], timeout=30)
-                ray.get([h.wait.remote(timeout) for h in hosts.values()], timeout=timeout + 30)
-            except ray.exceptions.RayError as exc:  # what it left is resumed from its checkpoint
-                logger.warning(
-                    "shutdown: not every run confirmed its final checkpoint (%s: %s)",
-                    type(exc).__name__,
-                    exc,
-                )
+            suspend_all(hosts, timeout)
             for run_id in hosts:
                 self._poll_run(run_id, final=True)
+        self.lease.release()
         self.started = False
 
-    def _host_name(self, run_id: str, generation: int) -> str:
-        return f"run-{run_id}-{generation}"
+    def _take_over(self) -> None:
+        """Now the poller: reattach to (or resume) every run the store says is running."""
+        with self._lock:
+            self.hosts.clear()
+            self.needs.clear()
+        rows, _ = self.store.runs(states=["running"], limit=1_000_000)
+        for row in sorted(rows, key=lambda r: r.created_at):
+            self._recover(row)
 
     def _recover(self, row: RunRecord) -> None:
         """A run the store says is running: find its host, or resume it from its checkpoint."""
-        import ray
-
-        try:
-            host = ray.get_actor(self._host_name(row.id, row.generation), namespace=NAMESPACE)
-            ray.get(host.where.remote(), timeout=30)
-        except (ValueError, ray.exceptions.RayError):
-            host = None
+        host = find_host(row.id, row.generation)
         run = RunConfig.model_validate(row.config)
         if host is not None:
             self._add_log(row.id, "control plane restarted: reattached to the running run")
@@ -203,8 +196,7 @@ class RunManager:
         if row.state in FINAL_STATES:
             raise Conflict(f"run {run_id} has already ended ({row.state})")
         with self.views.writes:  # the poller admits runs under the same lock
-            with self._lock:
-                host = self.hosts.get(run_id)
+            host = self._host_of(row)
             if host is None:  # pending: it never starts
                 self._finish(run_id, "stopped", "stopped before it started")
         if host is not None:
@@ -218,8 +210,8 @@ class RunManager:
         import ray
 
         row = self.get(run_id)
+        host = self._host_of(row)
         with self._lock:
-            host = self.hosts.get(run_id)
             others = sum(v for k, v in self.needs.items() if k != run_id)
         if row.state != "running" or host is None:
             raise Conflict(f"run {run_id} is {row.state}; only a running run can be scaled")
@@ -252,11 +244,34 @@ class RunManager:
         return float(self.cluster.get("CPU", 0.0))
 
     # -- the poller ---------------------------------------------------------------------------
+    def _host_of(self, row: RunRecord) -> Any | None:
+        """A run's host: this poller's handle, else (a replica that does not poll) by name."""
+        with self._lock:
+            host = self.hosts.get(row.id)
+        if host is None and row.state == "running" and not self.lease.held:
+            host = find_host(row.id, row.generation)
+        return host
+
     def _loop(self) -> None:
         while not self._stopping.is_set():
-            self._poll_once()
+            held = self.lease.held
+            if self.lease.renew():
+                if not held:  # the polling replica is gone: this one takes over
+                    self._take_over()
+                self._poll_once()
+            else:  # another replica polls: keep the views and this replica's jobs current
+                self._follow()
             self._wake.wait(self.settings.poll_interval_s)
             self._wake.clear()
+
+    def _follow(self) -> None:
+        with self._lock:
+            self.hosts.clear()  # a poller that lost its lease lets go of the hosts
+        try:
+            self.views.follow()
+            self.jobs.poll()
+        except Exception:  # a replica that does not poll retries next round (logged)
+            logger.exception("following the store failed")
 
     def _poll_once(self) -> None:
         """One round of the poller: admit, poll every host, the evaluations and cross-plays.
@@ -297,25 +312,7 @@ class RunManager:
     def _launch(
         self, run_id: str, run: RunConfig, out_dir: Path, generation: int, resume: bool = False
     ) -> None:
-        import ray
-        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
-        from services.runtime.run_host import RunHost
-
-        # The host writes the run folder: keep it on this node, where downloads read it.
-        here = ray.get_runtime_context().get_node_id()
-        host = (
-            ray.remote(RunHost)
-            .options(
-                name=self._host_name(run_id, generation),
-                namespace=NAMESPACE,
-                lifetime="detached",
-                num_cpus=0,
-                max_concurrency=16,
-                scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False),
-            )
-            .remote(run.model_dump_json(), str(out_dir), resume)
-        )
+        host = launch_host(run_id, generation, run.model_dump_json(), out_dir, resume)
         with self._lock:
             self.hosts[run_id] = host
             self.needs[run_id] = cpus_needed(run)
@@ -324,7 +321,7 @@ class RunManager:
             run_id,
             run.name,
             "resumed" if resume else "admitted",
-            self._host_name(run_id, generation),
+            host_name(run_id, generation),
             cpus_needed(run),
             extra=run_extra(run_id),
         )

@@ -23,6 +23,8 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import sqlalchemy as sa
+
 from agents.metrics import COLUMNS as EPISODE_COLUMNS
 from services.control.errors import InvalidInput, NotFound
 from services.control.store import RunRecord, Store
@@ -171,15 +173,38 @@ class RunViews:
         with self._lock:
             self._views.pop(run_id, None)
 
-    def add(self, run_id: str, kind: str, payload: dict[str, Any]) -> None:
-        """Store one item of the run (numbered after its last) and add it to the view."""
-        with self.writes:
-            view = self.view(run_id)
-            seq = view.last_seq + 1
-            data = dumps(payload)
-            self.store.append_items(run_id, [(seq, kind, None, data)])
+    def _catch_up(self, run_id: str, view: RunView) -> None:
+        """Add what another replica stored after the view's last item (the caller holds
+        ``writes``): items are numbered after the store's last, not this process's."""
+        for seq, kind, _, data in self.store.items(run_id, after=view.last_seq):
             with self._lock:
                 view.add(seq, kind, data)
+
+    def follow(self) -> None:
+        """Bring every view in memory up to the store (a replica that does not poll)."""
+        with self._lock:
+            views = list(self._views.items())
+        with self.writes:
+            for run_id, view in views:
+                self._catch_up(run_id, view)
+
+    def add(self, run_id: str, kind: str, payload: dict[str, Any]) -> None:
+        """Store one item of the run (numbered after its last) and add it to the view."""
+        data = dumps(payload)
+        for attempt in (1, 2):  # another replica may number the same item at the same time
+            with self.writes:
+                view = self.view(run_id)
+                self._catch_up(run_id, view)
+                seq = view.last_seq + 1
+                try:
+                    self.store.append_items(run_id, [(seq, kind, None, data)])
+                except sa.exc.IntegrityError:
+                    if attempt == 2:
+                        raise
+                    continue
+                with self._lock:
+                    view.add(seq, kind, data)
+                return
 
     def append_host_items(
         self, run_id: str, items: list[FeedItem], host_cursor: int, progress: dict[str, Any]
@@ -188,6 +213,7 @@ class RunViews:
         in one transaction; episodes get each team's reward averaged over the window."""
         with self.writes:
             view = self.view(run_id)
+            self._catch_up(run_id, view)
             with self._lock:
                 seq = view.last_seq
                 recent = {t: deque(q, maxlen=view.window) for t, q in view.recent.items()}

@@ -232,4 +232,8 @@ class Health(BaseModel):
     database: str = Field(
         description="How runs are stored: wal (SQLite's journal mode) or postgresql"
     )
+    polls: bool = Field(
+        description="Whether this replica polls the runs' hosts (it holds the poll lease); "
+        "a replica that does not answers reads from the shared database"
+    )
     runs: dict[str, int]

@@ -34,6 +34,7 @@ def healthz(m: Manager) -> Health:
         status="ok" if ok and not m.poll_errors else "degraded",
         ray=ok,
         database=m.views.database_mode(),
+        polls=m.lease.held,
         runs=m.views.counts(),
     )
 
