@@ -6,6 +6,7 @@ import re
 import shlex
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 import ray
@@ -27,16 +28,22 @@ def package_version() -> str:
     return tomllib.loads((DEPLOY.parent / "pyproject.toml").read_text())["project"]["version"]
 
 
-def check_swarm_command(words: list[str]) -> None:
-    """The command line must parse with the real CLI (run nothing)."""
+def check_swarm_command(words: list[str], commands: frozenset[str] = frozenset({"train"})) -> Any:
+    """The command line must parse with the real CLI (run nothing); its parsed arguments."""
     assert words[0] == "swarm", words
     args = build_parser().parse_args(words[1:])
-    assert args.command in {"train"}, words
+    assert args.command in commands, words
+    return args
 
 
 def test_there_are_manifests_for_ray_up_and_kuberay():
     names = {p.relative_to(DEPLOY).as_posix() for p in MANIFESTS}
-    assert {"cluster.yaml", "kuberay/raycluster.yaml", "kuberay/rayjob.yaml"} <= names
+    assert {
+        "cluster.yaml",
+        "kuberay/raycluster.yaml",
+        "kuberay/rayjob.yaml",
+        "kubernetes/control-plane.yaml",
+    } <= names
     assert (DEPLOY / "Dockerfile").exists()
 
 
@@ -46,7 +53,10 @@ def test_each_manifest_parses_and_pins_our_image_and_ray(path):
     assert docs
     text = path.read_text()
     images = re.findall(r"image: (\S+)", text)
-    assert images and all(i.startswith(f"uav-swarm:{package_version()}") for i in images)
+    ours = [i for i in images if i.startswith("uav-swarm:")]
+    assert ours and all(i.startswith(f"uav-swarm:{package_version()}") for i in ours)
+    for other in set(images) - set(ours):  # a third party's, pinned to a release
+        assert re.fullmatch(r"postgres:\d+\.\d+", other), other
     for version in re.findall(r'rayVersion: "([^"]+)"', text):
         assert version == pinned_ray() == ray.__version__
 
@@ -91,3 +101,66 @@ def test_every_job_submit_line_in_the_docs_is_a_real_command():
     assert len(lines) >= 3
     for words in lines:
         check_swarm_command(words)
+
+
+def by_kind(path: Path) -> dict[tuple[str, str], dict[str, Any]]:
+    docs = [d for d in yaml.safe_load_all(path.read_text()) if d is not None]
+    return {(d["kind"], d["metadata"]["name"]): d for d in docs}
+
+
+def test_the_control_plane_manifests_run_two_replicas_on_postgres_beside_the_raycluster():
+    from services.control.database import parse_database_url
+
+    objects = by_kind(DEPLOY / "kubernetes" / "control-plane.yaml")
+    ray_objects = by_kind(DEPLOY / "kuberay" / "raycluster.yaml")
+    deployment = objects[("Deployment", "uav-swarm-control")]
+    assert deployment["spec"]["replicas"] == 2
+    pod = deployment["spec"]["template"]
+    assert (
+        deployment["spec"]["selector"]["matchLabels"].items() <= pod["metadata"]["labels"].items()
+    )
+    (container,) = pod["spec"]["containers"]
+    args = check_swarm_command(container["command"], frozenset({"serve"}))
+    # It joins the RayCluster's head through its client port, and serves on its container port.
+    (cluster_name,) = [name for kind, name in ray_objects if kind == "RayCluster"]
+    head = ray_objects[("RayCluster", cluster_name)]["spec"]["headGroupSpec"]["template"]
+    client_ports = {p["containerPort"] for p in head["spec"]["containers"][0]["ports"]}
+    assert args.ray_address == f"ray://{cluster_name}-head-svc:10001" and 10001 in client_ports
+    ports = {p["name"]: p["containerPort"] for p in container["ports"]}
+    assert ports["http"] == args.port and args.host == "0.0.0.0"
+    for probe in ("readinessProbe", "livenessProbe"):
+        assert container[probe]["httpGet"] == {"path": "/healthz", "port": "http"}
+    # The Service selects these pods and forwards to that port.
+    service = objects[("Service", "uav-swarm-control")]
+    assert service["spec"]["selector"].items() <= pod["metadata"]["labels"].items()
+    assert service["spec"]["ports"][0]["targetPort"] == "http"
+    # The database URL and the token come from the Secret, which holds both.
+    env = {e["name"]: e for e in container["env"]}
+    secret = objects[("Secret", "uav-swarm-control")]["stringData"]
+    for name, key in (("SWARM_DATABASE_URL", "database-url"), ("SWARM_TOKEN", "token")):
+        ref = env[name]["valueFrom"]["secretKeyRef"]
+        assert ref == {"name": "uav-swarm-control", "key": key} and secret[key]
+    assert len(secret["token"]) >= 8  # what the settings ask of a token
+    url = parse_database_url(secret["database-url"])
+    assert url.drivername == "postgresql+psycopg"
+    # ... naming the PostgreSQL Service of the StatefulSet, with the StatefulSet's password.
+    postgres = objects[("StatefulSet", "uav-swarm-postgres")]
+    db_service = objects[("Service", postgres["spec"]["serviceName"])]
+    assert url.host == db_service["metadata"]["name"] and url.port == 5432
+    db_pod = postgres["spec"]["template"]
+    assert db_service["spec"]["selector"].items() <= db_pod["metadata"]["labels"].items()
+    db_env = {e["name"]: e for e in db_pod["spec"]["containers"][0]["env"]}
+    assert (db_env["POSTGRES_USER"]["value"], db_env["POSTGRES_DB"]["value"]) == (
+        url.username,
+        url.database,
+    )
+    ref = db_env["POSTGRES_PASSWORD"]["valueFrom"]["secretKeyRef"]
+    assert objects[("Secret", ref["name"])]["stringData"][ref["key"]] == url.password
+    # The replicas read the run folders the head writes: one claim, shared.
+    claim = pod["spec"]["volumes"][0]["persistentVolumeClaim"]["claimName"]
+    pvc = ray_objects[("PersistentVolumeClaim", claim)]
+    assert "ReadWriteMany" in pvc["spec"]["accessModes"]
+    head_claims = {v["persistentVolumeClaim"]["claimName"] for v in head["spec"]["volumes"]}
+    assert claim in head_claims
+    mount = container["volumeMounts"][0]["mountPath"]
+    assert str(args.data_dir) == mount

@@ -55,7 +55,10 @@ kind: PersistentVolumeClaim
 metadata:
   name: uav-swarm-runs
 spec:
-  accessModes: [ReadWriteOnce]
+  # ReadWriteMany: the head writes the run folders, the control plane's replicas
+  # (deploy/kubernetes/control-plane.yaml) read them for downloads. Use a class that offers
+  # it (NFS, EFS, Filestore, CephFS).
+  accessModes: [ReadWriteMany]
   resources:
     requests:
       storage: 20Gi
