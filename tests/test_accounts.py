@@ -189,6 +189,17 @@ def test_every_route_family_needs_an_accounts_token(served):
         "GET", f"{server.url}/runs/{rid}/events", headers=_as(tokens["viewer"]), timeout=60
     ) as r:
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/event-stream")
+    # Downloads too: a checkpoint file and a replay of the finished run.
+    server.wait_for(rid, lambda r: r["state"] == "succeeded", timeout=240)
+    listed = httpx.get(
+        f"{server.url}/runs/{rid}/checkpoints", headers=_as(tokens["viewer"]), timeout=60
+    ).json()["data"]
+    assert listed
+    episode = listed[-1]["episode"]
+    for path in (listed[-1]["url"], f"/runs/{rid}/replays/{episode}?format=json"):
+        assert httpx.get(server.url + path, timeout=60).status_code == 401
+        got = httpx.get(server.url + path, headers=_as(tokens["viewer"]), timeout=120)
+        assert got.status_code == 200 and got.content, path
     for path in ("/healthz", "/"):  # probes and the dashboard's page stay open
         assert httpx.get(server.url + path, timeout=60).status_code == 200
     spec = httpx.get(f"{server.url}/openapi.json", headers=_as(tokens["viewer"]), timeout=60)
