@@ -202,6 +202,10 @@ def test_every_route_family_needs_an_accounts_token(served):
         assert got.status_code == 200 and got.content, path
     for path in ("/healthz", "/"):  # probes and the dashboard's page stay open
         assert httpx.get(server.url + path, timeout=60).status_code == 200
+    # ... but the health check shows how many runs there are only to an account.
+    assert httpx.get(f"{server.url}/healthz", timeout=60).json()["runs"] == {}
+    seen = httpx.get(f"{server.url}/healthz", headers=_as(tokens["viewer"]), timeout=60)
+    assert seen.json()["runs"]["succeeded"] >= 1
     spec = httpx.get(f"{server.url}/openapi.json", headers=_as(tokens["viewer"]), timeout=60)
     runs_get = spec.json()["paths"]["/runs"]["get"]
     assert runs_get["security"] and "401" in runs_get["responses"]

@@ -73,6 +73,21 @@ def may_read(request: Request, creds: Credentials) -> None:
         _account(request, creds)
 
 
+def may_see(request: Request) -> bool:
+    """Whether an open route may show what reads guard (the runs' counts): always without
+    accounts; with them, for a request that carries a live token."""
+    if not request.app.state.settings.accounts:
+        return True
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not token:
+        return False
+    try:
+        authenticate(_manager(request).store, token.strip())
+    except AuthError:
+        return False
+    return True
+
+
 def may_submit(request: Request, creds: Credentials) -> Principal | None:
     """Who submits (a member or an admin with accounts; None without accounts), after the
     shared token's check where the server has one."""
@@ -80,7 +95,7 @@ def may_submit(request: Request, creds: Credentials) -> Principal | None:
     if settings.accounts:
         who = _account(request, creds)
         if not allowed(who, "submit", owner=None):
-            raise HTTPException(403, f"a {who.role} may only read: submitting needs a member")
+            raise HTTPException(403, f"a {who.role} may only read: this needs a member or an admin")
         return who
     token = settings.token
     if token is not None and (

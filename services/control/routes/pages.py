@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from importlib import resources
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import HTMLResponse
 
-from services.control.routes.common import Manager
+from services.control.routes.common import Manager, may_see
 from services.control.schemas import (
     Health,
 )
@@ -25,8 +25,9 @@ def dashboard() -> HTMLResponse:
 
 
 @open_router.get("/healthz", response_model=Health)
-def healthz(m: Manager) -> Health:
-    """Whether Ray and the database answer now, and how many runs are in each state."""
+def healthz(request: Request, m: Manager) -> Health:
+    """Whether Ray and the database answer now, and how many runs are in each state (on a
+    server with accounts, the counts only for a request with an account's token)."""
     import ray
 
     ok = ray.is_initialized()
@@ -35,7 +36,7 @@ def healthz(m: Manager) -> Health:
         ray=ok,
         database=m.views.database_mode(),
         polls=m.lease.held,
-        runs=m.views.counts(),
+        runs=m.views.counts() if may_see(request) else {},
     )
 
 
