@@ -92,7 +92,6 @@ class RunManager:
 
     def shutdown(self, timeout: float = 120.0) -> None:
         """Stop polling; with the embedded Ray, suspend every run with a final checkpoint."""
-
         self._stopping.set()
         self._wake.set()
         if self._thread is not None:

@@ -46,7 +46,6 @@ from services.control.database import (
     connect,
     migrate,
     parse_database_url,
-    sqlite_path,
 )
 from services.control.tables import (
     EVAL_COLUMNS,
@@ -72,7 +71,6 @@ class Store:
 
     def __init__(self, url: str) -> None:
         self.url = parse_database_url(url)
-        self.path = sqlite_path(url)
         self.engine = connect(url)
         shown = self.url.render_as_string(hide_password=True)
         try:
@@ -101,11 +99,6 @@ class Store:
             return self.engine.dialect.name
         with self.engine.connect() as conn:
             return str(conn.exec_driver_sql("PRAGMA journal_mode").scalar())
-
-    @property
-    def journal_mode(self) -> str:
-        """SQLite's journal mode (``wal`` for a file database)."""
-        return self.mode
 
     def close(self) -> None:
         """Close the database's connections."""
