@@ -393,6 +393,9 @@ class PPOLearner(TeamLearner):
         metrics["actor_grad_norm"] = self._step(
             policy_loss - c.entropy_coef * entropy, self.actor_opt, self.actor, "actor"
         )
+        if c.max_log_std is not None:  # projected: the cap holds and the std may still fall
+            with torch.no_grad():
+                self.actor.log_std.clamp_(max=c.max_log_std)
         with self._autocast():
             v = self.critic.forward_ids(data["value_in"][idx], ids).float()
         value_seen[idx] = v.detach()

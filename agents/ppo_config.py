@@ -120,6 +120,17 @@ class PPOConfig(FrozenModel):
     init_log_std: float = Field(
         -0.5, ge=-5.0, le=2.0, description="Initial log std of the turn and thrust Gaussians"
     )
+    max_log_std: float | None = Field(
+        None,
+        ge=-5.0,
+        le=2.0,
+        description=(
+            "Cap on the log std of the turn and thrust Gaussians, kept by projecting the "
+            "parameter after each actor step (None: no cap). The actions are clipped to "
+            "[-1, 1], so past a std of about 1 a wider Gaussian costs the return almost "
+            "nothing and the entropy bonus alone widens it"
+        ),
+    )
     precision: Literal["float32", "bfloat16"] = Field(
         "float32",
         description=(
@@ -144,6 +155,15 @@ class PPOConfig(FrozenModel):
         bad = [h for h in self.hidden if not 1 <= h <= 8192]
         if bad:
             raise ValueError(f"hidden widths must be between 1 and 8192, got {list(self.hidden)}")
+        return self
+
+    @model_validator(mode="after")
+    def _check_log_std(self) -> PPOConfig:
+        cap = self.max_log_std
+        if cap is not None and self.init_log_std > cap:
+            raise ValueError(
+                f"init_log_std ({self.init_log_std:g}) must be at most max_log_std ({cap:g})"
+            )
         return self
 
 

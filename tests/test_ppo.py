@@ -348,3 +348,28 @@ def test_a_segment_of_another_team_size_is_refused():
     other = MAPPO(MAPPOConfig(**SMALL), TeamSpec("red", 0, 2, 3, OBS, S), device="cpu")
     with pytest.raises(ValueError, match="segment of team red holds observations"):
         learner.learn([bandit_segment(other, np.random.default_rng(0))])
+
+
+def test_max_log_std_caps_the_noise_that_the_entropy_bonus_widens():
+    # A large entropy bonus on a payoff that ignores the continuous actions widens the
+    # Gaussians every step; the cap holds them at max_log_std, uncapped they pass it.
+    config = {**SMALL, "entropy_coef": 1.0, "actor_lr": 0.05}
+    capped = MAPPO(MAPPOConfig(**config, max_log_std=-0.2), SPEC, device="cpu", seed=0)
+    free = MAPPO(MAPPOConfig(**config), SPEC, device="cpu", seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        capped.learn([bandit_segment(capped, rng)])
+        free.learn([bandit_segment(free, rng)])
+    assert capped.actor.log_std.detach().tolist() == pytest.approx([-0.2, -0.2])
+    assert free.actor.log_std.detach().min().item() > 0.0
+    # Projected, not frozen: with a negative bonus (a pull towards less noise) it falls again.
+    capped.config = capped.config.model_copy(update={"entropy_coef": -1.0})
+    capped.learn([bandit_segment(capped, rng)])
+    assert capped.actor.log_std.detach().max().item() < -0.25
+
+
+def test_max_log_std_below_the_initial_std_is_refused():
+    with pytest.raises(ValueError, match=r"init_log_std \(-0.5\) must be at most max_log_std"):
+        MAPPOConfig(max_log_std=-1.0)
+    with pytest.raises(ValueError, match="max_log_std"):
+        MAPPOConfig(max_log_std=3.0)
