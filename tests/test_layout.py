@@ -14,13 +14,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMITS = {"module": 400, "class": 300, "function": 60}
-# What is over its limit now, with its size as the ceiling (lines, docstrings included).
-OVER = {
-    "services/runtime/coordinator.py": 706,
-    "services/runtime/coordinator.py::RunCoordinator": 619,
-    "services/control/manager.py": 419,
-    "services/control/manager.py::RunManager": 366,
-}
+# What is over its limit now, with its size as the ceiling (lines, docstrings included):
+# nothing since 2026-12-22 (the coordinator and the run manager were split by job).
+OVER: dict[str, int] = {}
 
 
 def _sizes() -> dict[str, tuple[str, int]]:

@@ -86,7 +86,9 @@ def test_two_replicas_on_one_database_and_the_poller_killed_mid_run(cluster, req
         m = second.get(f"/runs/{rid}/metrics", params={"name": "env_steps"}).json()
         assert m["episodes"]["episode"] == list(range(1, 401))  # none lost, none twice
         logs = log_texts(second, rid)
-        assert any("reattached" in t for t in logs), logs
+        took_over = "the polling replica is gone, another took over: reattached to the running run"
+        assert took_over in logs, logs
+        assert not any("restarted" in t for t in logs), logs  # a takeover, not a restart
         assert not any("resumed" in t for t in logs), logs
         print(f"the second replica polled {took:.1f} s after the first was killed")
     finally:

@@ -341,13 +341,13 @@ def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkey
             raise OSError("disk I/O error")
 
     monkeypatch.setattr(manager, "_admit", admit)
-    with caplog.at_level("INFO", logger="services.control.manager"):
-        manager._poll_once()
-        manager._poll_once()
+    with caplog.at_level("INFO", logger="services.control.poller"):
+        manager.poller.round()
+        manager.poller.round()
         assert manager.poll_errors == {"loop": "OSError: disk I/O error"}
         failed = [r for r in caplog.records if r.levelname == "ERROR"]
         assert len(failed) == 1 and "disk I/O error" in failed[0].getMessage()
-        manager._poll_once()
+        manager.poller.round()
     assert manager.poll_errors == {}
     assert any("succeed again" in r.getMessage() for r in caplog.records)
 

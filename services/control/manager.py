@@ -13,9 +13,11 @@ transaction and appends them to the run's in-memory view that the HTTP handlers 
 and weights go between workers, replay and learners only.
 
 The manager does the runs' life cycle (admission, hosts, polling, stops, scaling, restarts);
-its parts in this package do the rest: ``views`` (``run_views``: items, metrics, event feeds),
-``files`` (``run_files``: checkpoints, replays) and ``jobs`` (``jobs``: evaluations, cross-play
-tables).  The routes call these, never the store.
+its parts in this package do the rest: ``poller`` (``poller``: the thread and its rounds),
+``hosts`` (``hosts.HostTable``: the hosts this replica drives and the CPUs they reserve),
+``views`` (``run_views``: run rows, items, metrics, event feeds), ``files`` (``run_files``:
+checkpoints, replays) and ``jobs`` (``jobs``: evaluations, cross-play tables).  The routes
+call these, never the store.
 
 Restarts: with a Ray address, hosts outlive the control plane and are found again by name
 (``run-<id>-<generation>``), resuming the feed after the last stored item.  With the embedded
@@ -27,10 +29,8 @@ control plane died without suspending, are dropped: the resumed run plays them a
 from __future__ import annotations
 
 import logging
-import threading
 import time
 import uuid
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +38,10 @@ from agents import run_folder
 from agents.run_config import RunConfig
 from services.control.admission import check_run, same_submission
 from services.control.errors import Conflict, InvalidInput, NotFound
-from services.control.hosts import find_host, host_name, launch_host, suspend_all
+from services.control.hosts import HostTable, find_host, host_name, launch_host, suspend_all
 from services.control.jobs import Jobs
 from services.control.lease import PollLease
+from services.control.poller import PollLoop
 from services.control.run_files import RunFiles
 from services.control.run_views import FINAL_STATES, RunViews, clean
 from services.control.settings import ServiceSettings
@@ -50,6 +51,9 @@ from services.runtime.coordinator import cpus_needed, placeable_workers
 from services.runtime.run_host import TERMINAL as HOST_TERMINAL
 
 logger = logging.getLogger(__name__)
+# Why this replica drives the running runs now, as their log says.
+RESTARTED = "control plane restarted"
+TAKEN_OVER = "the polling replica is gone, another took over"
 
 
 class RunManager:
@@ -60,21 +64,22 @@ class RunManager:
         self.store = store
         self.data_dir = settings.data_dir.resolve()
         self.embedded = settings.resolved_ray_address is None
-        self.hosts: dict[str, Any] = {}  # run id -> host actor handle (running runs)
-        self.needs: dict[str, float] = {}  # run id -> Ray CPUs it reserves
+        self.hosts = HostTable()  # the running runs' hosts this replica drives
         self.cluster: dict[str, float] = {}
-        self.poll_errors: dict[str, str] = {}
-        self._wake = threading.Event()
-        self._stopping = threading.Event()
-        self._thread: threading.Thread | None = None
+        self.lease = PollLease(store)  # held: this replica polls the hosts (services.control.lease)
+        self.poller = PollLoop(
+            settings.poll_interval_s,
+            self.lease,
+            poll_round=self._poll_round,
+            take_over=lambda: self._take_over(TAKEN_OVER),
+            follow=self._follow,
+        )
+        self.poll_errors = self.poller.errors  # what /healthz reports
         self.started = False
-        # The parts: items and views (whose ``writes`` lock also orders admission against
-        # stops), files, jobs.  ``_lock`` guards the maps above only and is taken last.
+        # The parts (the views' ``writes`` lock also orders admission against stops):
         self.views = RunViews(store)
         self.files = RunFiles(store)
-        self.jobs = Jobs(settings, store, self.files, self._wake)
-        self.lease = PollLease(store)  # held: this replica polls the hosts (services.control.lease)
-        self._lock = threading.RLock()
+        self.jobs = Jobs(settings, store, self.files, self.poller.wake)
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -86,54 +91,44 @@ class RunManager:
         if self.lease.renew():  # no other replica polls: this one takes the runs over
             self._take_over()
             self.jobs.fail_interrupted()
-        self._thread = threading.Thread(target=self._loop, name="run-poller", daemon=True)
-        self._thread.start()
+        self.poller.start()
         self.started = True
 
     def shutdown(self, timeout: float = 120.0) -> None:
         """Stop polling; with the embedded Ray, suspend every run with a final checkpoint."""
-        self._stopping.set()
-        self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
-        if self.embedded and self.hosts:
-            with self._lock:
-                hosts = dict(self.hosts)
+        self.poller.stop()
+        hosts = self.hosts.all()
+        if self.embedded and hosts:
             suspend_all(hosts, timeout)
             for run_id in hosts:
                 self._poll_run(run_id, final=True)
         self.lease.release()
         self.started = False
 
-    def _take_over(self) -> None:
+    def _take_over(self, why: str = RESTARTED) -> None:
         """Now the poller: reattach to (or resume) every run the store says is running."""
-        with self._lock:
-            self.hosts.clear()
-            self.needs.clear()
+        self.hosts.clear()
         rows, _ = self.store.runs(states=["running"], limit=1_000_000)
         for row in sorted(rows, key=lambda r: r.created_at):
-            self._recover(row)
+            self._recover(row, why)
 
-    def _recover(self, row: RunRecord) -> None:
+    def _recover(self, row: RunRecord, why: str) -> None:
         """A run the store says is running: find its host, or resume it from its checkpoint."""
         host = find_host(row.id, row.generation)
         run = RunConfig.model_validate(row.config)
         if host is not None:
-            self._add_log(row.id, "control plane restarted: reattached to the running run")
-            with self._lock:
-                self.hosts[row.id] = host
-                self.needs[row.id] = cpus_needed(
-                    run, row.progress.get("target_workers", run.distributed.workers)
-                )
+            self._add_log(row.id, f"{why}: reattached to the running run")
+            workers = row.progress.get("target_workers", run.distributed.workers)
+            self.hosts.add(row.id, host, cpus_needed(run, workers))
             return
-        self._resume(row, run)
+        self._resume(row, run, why)
 
-    def _resume(self, row: RunRecord, run: RunConfig) -> None:
+    def _resume(self, row: RunRecord, run: RunConfig, why: str) -> None:
         out_dir = Path(row.out_dir)
         kept = max(run_folder.by_episode(out_dir), default=0)
         dropped = self.store.drop_episodes_after(row.id, kept)
         self.views.forget(row.id)
-        text = f"control plane restarted: resumed from the checkpoint at episode {kept}"
+        text = f"{why}: resumed from the checkpoint at episode {kept}"
         if dropped:
             text += f" ({dropped} later episodes will be played again)"
         self._add_log(row.id, text)
@@ -171,7 +166,7 @@ class RunManager:
                 return old, False
             raise exc
         self.views.add(run_id, "state", {"state": "pending"})
-        self._wake.set()
+        self.poller.wake.set()
         return self.get(run_id), True
 
     def get(self, run_id: str) -> RunRecord:
@@ -180,12 +175,6 @@ class RunManager:
         if row is None:
             raise NotFound(f"run {run_id!r} not found")
         return row
-
-    def list_runs(
-        self, states: Sequence[str] | None, limit: int, offset: int
-    ) -> tuple[list[RunRecord], int]:
-        """One page of runs, newest first, optionally only some states; with the total count."""
-        return self.store.runs(states=states, limit=limit, offset=offset)
 
     def stop(self, run_id: str) -> RunRecord:
         """Ask a run to stop (a queued one ends at once); 409 when it has already ended."""
@@ -201,7 +190,7 @@ class RunManager:
         if host is not None:
             ray.get(host.stop.remote(), timeout=30)
             self._add_log(run_id, "stop requested")
-        self._wake.set()
+        self.poller.wake.set()
         return self.get(run_id)
 
     def scale(self, run_id: str, workers: int) -> RunRecord:
@@ -210,8 +199,7 @@ class RunManager:
 
         row = self.get(run_id)
         host = self._host_of(row)
-        with self._lock:
-            others = sum(v for k, v in self.needs.items() if k != run_id)
+        others = self.hosts.reserved(besides=run_id)
         if row.state != "running" or host is None:
             raise Conflict(f"run {run_id} is {row.state}; only a running run can be scaled")
         run = RunConfig.model_validate(row.config)
@@ -227,8 +215,7 @@ class RunManager:
         out = ray.get(host.scale.remote(workers), timeout=30)
         if isinstance(out, str):  # why the run cannot have them
             raise InvalidInput(("body", "workers"), out)
-        with self._lock:
-            self.needs[run_id] = cpus_needed(run, workers)
+        self.hosts.reserve(run_id, cpus_needed(run, workers))
         self._add_log(run_id, f"scale to {workers} workers requested")
         return self.get(run_id)
 
@@ -245,51 +232,23 @@ class RunManager:
     # -- the poller ---------------------------------------------------------------------------
     def _host_of(self, row: RunRecord) -> Any | None:
         """A run's host: this poller's handle, else (a replica that does not poll) by name."""
-        with self._lock:
-            host = self.hosts.get(row.id)
+        host = self.hosts.get(row.id)
         if host is None and row.state == "running" and not self.lease.held:
             host = find_host(row.id, row.generation)
         return host
 
-    def _loop(self) -> None:
-        while not self._stopping.is_set():
-            held = self.lease.held
-            if self.lease.renew():
-                if not held:  # the polling replica is gone: this one takes over
-                    self._take_over()
-                self._poll_once()
-            else:  # another replica polls: keep the views and this replica's jobs current
-                self._follow()
-            self._wake.wait(self.settings.poll_interval_s)
-            self._wake.clear()
-
     def _follow(self) -> None:
-        with self._lock:
-            self.hosts.clear()  # a poller that lost its lease lets go of the hosts
-        try:
-            self.views.follow()
-            self.jobs.poll()
-        except Exception:  # a replica that does not poll retries next round (logged)
-            logger.exception("following the store failed")
+        """A replica without the poll lease: the views and its own jobs, from the store."""
+        self.hosts.clear()  # a poller that lost its lease lets go of the hosts
+        self.views.follow()
+        self.jobs.poll()
 
-    def _poll_once(self) -> None:
-        """One round of the poller: admit, poll every host, the evaluations and cross-plays.
-        A failed round's error is what ``/healthz`` reports until a round succeeds."""
-        try:
-            self._admit()
-            with self._lock:
-                running = list(self.hosts)
-            for run_id in running:
-                self._poll_run(run_id)
-            self.jobs.poll()
-        except Exception as exc:  # never let the poller die (logged below)
-            text = f"{type(exc).__name__}: {exc}"
-            if self.poll_errors.get("loop") != text:  # once per new error, not every 0.2 s
-                logger.exception("a poll round of the control plane failed: %s", text)
-            self.poll_errors["loop"] = text
-        else:
-            if self.poll_errors.pop("loop", None) is not None:
-                logger.info("the control plane's poll rounds succeed again")
+    def _poll_round(self) -> None:
+        """One round of the poller: admit, poll every host, the evaluations and cross-plays."""
+        self._admit()
+        for run_id in self.hosts.all():
+            self._poll_run(run_id)
+        self.jobs.poll()
 
     def _admit(self) -> None:
         """Start pending runs, oldest first, while the cluster has room for them."""
@@ -297,9 +256,8 @@ class RunManager:
         for row in sorted(pending, key=lambda r: r.created_at):
             run = RunConfig.model_validate(row.config)
             need = cpus_needed(run)
-            with self._lock:
-                busy = sum(self.needs.values())
-                full = len(self.hosts) >= self.settings.max_active_runs
+            busy = self.hosts.reserved()
+            full = len(self.hosts) >= self.settings.max_active_runs
             if full or busy + need > self.cluster_cpus() + 1e-9:
                 return  # first come, first served: later runs wait behind this one
             with self.views.writes:  # a stop request waits, or is seen here
@@ -312,9 +270,7 @@ class RunManager:
         self, run_id: str, run: RunConfig, out_dir: Path, generation: int, resume: bool = False
     ) -> None:
         host = launch_host(run_id, generation, run.model_dump_json(), out_dir, resume)
-        with self._lock:
-            self.hosts[run_id] = host
-            self.needs[run_id] = cpus_needed(run)
+        self.hosts.add(run_id, host, cpus_needed(run))
         logger.info(
             "run %s (%s) %s: host %s, %g Ray CPUs",
             run_id,
@@ -335,8 +291,7 @@ class RunManager:
     def _poll_run(self, run_id: str, final: bool = False) -> None:
         import ray
 
-        with self._lock:
-            host = self.hosts.get(run_id)
+        host = self.hosts.get(run_id)
         if host is None:
             return
         row = self.get(run_id)
@@ -360,32 +315,21 @@ class RunManager:
         progress = clean(out.status.as_dict())
         cursor = items[-1].seq if items else row.host_cursor
         self.views.append_host_items(run_id, items, cursor, progress)
-        with self._lock:
-            self.needs[run_id] = cpus_needed(
-                RunConfig.model_validate(row.config),
-                int(progress.get("target_workers") or 1),
-            )
+        workers = int(progress.get("target_workers") or 1)
+        self.hosts.reserve(run_id, cpus_needed(RunConfig.model_validate(row.config), workers))
         state = out.state
         if out.done and state in HOST_TERMINAL and not (final and state == "suspended"):
             if state == "suspended":  # suspended without a shutdown: resume it at once
                 self._drop_host(run_id, kill=True)
-                self._resume(self.get(run_id), RunConfig.model_validate(row.config))
+                again = "its host suspended without a shutdown"
+                self._resume(self.get(run_id), RunConfig.model_validate(row.config), again)
                 return
             self._drop_host(run_id, kill=True)
             self._finish(run_id, state, out.reason, out.detail)
 
     def _drop_host(self, run_id: str, kill: bool = False) -> None:
-        import ray
-
-        with self._lock:
-            host = self.hosts.pop(run_id, None)
-            self.needs.pop(run_id, None)
-            self.poll_errors.pop(run_id, None)  # a run without a host has no poll to fail
-        if kill and host is not None:
-            try:
-                ray.kill(host)
-            except Exception:  # noqa: BLE001 - already gone
-                pass
+        self.hosts.drop(run_id, kill)
+        self.poll_errors.pop(run_id, None)  # a run without a host has no poll to fail
 
     def _finish(
         self, run_id: str, state: str, reason: str | None, detail: str | None = None

@@ -20,6 +20,7 @@ import json
 import math
 import threading
 from collections import OrderedDict, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -134,6 +135,12 @@ class RunViews:
         """How the store keeps its data: ``wal`` (SQLite, readers never wait for the writer)
         or ``postgresql``."""
         return self.store.mode
+
+    def runs(
+        self, states: Sequence[str] | None, limit: int, offset: int
+    ) -> tuple[list[RunRecord], int]:
+        """One page of runs, newest first, optionally only some states; with the total count."""
+        return self.store.runs(states=states, limit=limit, offset=offset)
 
     def running(self) -> list[RunRecord]:
         """The running runs' rows."""

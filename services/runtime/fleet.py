@@ -8,7 +8,8 @@
 Worker ids are never reused within a run (they seed each worker's random streams, and a
 resumed run continues from ``next_id``); ``episodes_by_worker`` and ``nodes_seen`` keep
 every worker the run had, also those that retired or died.  Calling a worker (what it is
-handed) is the coordinator's: it depends on the learners and the segment queue.
+handed) is the router's (``services.runtime.router``): it depends on the learners and the
+segment queue.
 """
 
 from __future__ import annotations

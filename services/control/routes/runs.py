@@ -71,7 +71,7 @@ def list_runs(
     offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip")] = 0,
 ) -> RunsPublic:
     """One page of runs, newest first, optionally only some states."""
-    rows, count = m.list_runs(state, limit, offset)
+    rows, count = m.views.runs(state, limit, offset)
     return RunsPublic(data=[public(m, r) for r in rows], count=count)
 
 
