@@ -434,10 +434,12 @@ MAPPO_BUDGETS = {
     "tactical": (150_000, 15_000_000),
     "league": (150_000, 15_000_000),
 }
-# mappo-vs-tactical anneals its learning rates to zero, not a tenth: on 3 training seeds that
-# kept each seed's final team at or above the tactical bar, where annealing to a tenth left
-# one seed short (docs/agents.md, "mappo-vs-tactical with the learning rates annealed to 0").
-TACTICAL_LR_FINAL = 0.0
+# mappo-vs-tactical anneals its learning rates to zero, not a tenth (annealing to a tenth
+# left one seed of three short of the tactical bar), and caps the Gaussians' std at 1: the
+# actions are clipped to [-1, 1], and uncapped the entropy bonus widened the turn and thrust
+# stds to 1.8-3.1 by the end of every run (docs/agents.md, "mappo-vs-tactical with the noise
+# capped").
+TACTICAL_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
 
 
 def _mappo(
@@ -445,11 +447,10 @@ def _mappo(
     name: str,
     budget: tuple[int, int],
     network: dict[str, Any] | None = None,
-    lr_final: float = 0.1,
 ) -> RunConfig:
     episodes, anneal = budget
-    recipe = {**MAPPO_RECIPE, **(network or {})}
-    config = MAPPOConfig(**recipe, lr_anneal_steps=anneal, lr_final_fraction=lr_final)
+    recipe = {"lr_final_fraction": 0.1, **MAPPO_RECIPE, **(network or {})}
+    config = MAPPOConfig(**recipe, lr_anneal_steps=anneal)
     return RunConfig(
         name=name,
         scenario=ScenarioConfig(**MAPPO_SCENARIO),
@@ -508,7 +509,7 @@ PRESETS = {
         ScriptedTeam(name="tactical"),
         "mappo-vs-tactical",
         MAPPO_BUDGETS["tactical"],
-        lr_final=TACTICAL_LR_FINAL,
+        TACTICAL_RECIPE,
     ),
     "mappo-selfplay": _mappo_selfplay,
     "league-mappo": _league_mappo,

@@ -4,8 +4,9 @@ The rows run the real presets through the real Ray pipeline in the same process,
 the other, on the same machine (actor start-up is not timed): ``paper-maddpg`` (the paper's
 Table 1 MADDPG in self-play, 16 battles per rollout loop, learner-bound),
 ``mappo-vs-greedy`` (MAPPO red with its set encoder against the greedy rung, 256 battles per
-loop, one update per 32-step segment) and the same preset with the MLP in place of the set
-encoder.  Each is given an episode budget that takes about ``seconds`` of wall time.
+loop, one update per 32-step segment), the same preset with the MLP in place of the set
+encoder, and ``mappo-vs-tactical`` (the MLP with its noise capped, against the tactical
+rung).  Each is given an episode budget that takes about ``seconds`` of wall time.
 
 For each pipeline the report gives environment steps per second, the ratio of MAPPO's to
 paper-maddpg's, and where the time goes, measured inside the actors:
@@ -18,7 +19,7 @@ paper-maddpg's, and where the time goes, measured inside the actors:
   the run's wall time.
 
 The busier side limits the pipeline (a side near 100% busy is the bottleneck); the single-
-process trainer on the same preset is the third row, for the cost of the distribution.
+process trainer on ``mappo-vs-greedy`` is the last row, for the cost of the distribution.
 
     python -m benchmarks.bench_onpolicy [--seconds S] [--json PATH]
 """
@@ -40,6 +41,7 @@ ROWS = {
     "paper-maddpg": {"steps_per_s": 1_200.0, "episode_steps": 95.0},
     "mappo-vs-greedy": {"steps_per_s": 4_500.0, "episode_steps": 75.0},  # the set encoder
     "mappo-vs-greedy, network=mlp": {"steps_per_s": 12_000.0, "episode_steps": 75.0},
+    "mappo-vs-tactical": {"steps_per_s": 12_000.0, "episode_steps": 100.0},  # the MLP, capped
 }
 MLP = {"network": "mlp"}  # the preset's MAPPO with the MLP in place of its set encoder
 
@@ -133,6 +135,7 @@ def run(
         ("paper-maddpg", False, None),
         ("mappo-vs-greedy", False, None),
         ("mappo-vs-greedy", False, MLP),
+        ("mappo-vs-tactical", False, None),
         ("mappo-vs-greedy", True, None),
     ):
         rows.append(_run(name, seconds, local=local, battles=battles, red=red))
@@ -143,6 +146,7 @@ def run(
         "rows": rows,
         "mappo_vs_paper_maddpg": rows[1]["env_steps_per_s"] / base,
         "mappo_mlp_vs_paper_maddpg": rows[2]["env_steps_per_s"] / base,
+        "mappo_tactical_vs_paper_maddpg": rows[3]["env_steps_per_s"] / base,
     }
 
 
@@ -162,7 +166,8 @@ def format_report(r: dict[str, Any]) -> str:
     lines = [
         f"On {r['cpus']:g} CPUs; MAPPO pipeline / paper-maddpg pipeline: "
         f"{r['mappo_vs_paper_maddpg']:.2f}x (the preset's set encoder), "
-        f"{r['mappo_mlp_vs_paper_maddpg']:.2f}x (the MLP)",
+        f"{r['mappo_mlp_vs_paper_maddpg']:.2f}x (the MLP), "
+        f"{r['mappo_tactical_vs_paper_maddpg']:.2f}x (mappo-vs-tactical, the MLP)",
         "",
         "| pipeline | env steps/s | vs paper-maddpg | worker time: inference / scripted / "
         "simulation / transfer | learner update / wait | limited by |",

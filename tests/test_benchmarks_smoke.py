@@ -125,6 +125,7 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
         "paper-maddpg",
         "mappo-vs-greedy",
         "mappo-vs-greedy, network=mlp",
+        "mappo-vs-tactical",
         "mappo-vs-greedy, single process",
     ]
     for row in report["rows"]:
@@ -138,6 +139,9 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     )
     assert report["mappo_mlp_vs_paper_maddpg"] == pytest.approx(
         report["rows"][2]["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
+    )
+    assert report["mappo_tactical_vs_paper_maddpg"] == pytest.approx(
+        report["rows"][3]["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
     )
     json.dumps(report)
     assert "limited by" in bench_onpolicy.format_report(report)

@@ -98,6 +98,15 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     assert best["margin"] == max(r["margin"] for r in scored)
     assert Path(best["best"]).is_file() and Path(best["best"]).name == best["checkpoint"]
 
+    # The checkpoints nearest given episodes, with the Gaussians' stds they had grown to.
+    kept = onpolicy.checkpoints(folder)
+    near = onpolicy.nearest_checkpoints(folder, [0, 10_000])
+    assert near == [kept[0], kept[-1]]
+    row = onpolicy.validation_row(near[-1], "tactical", 8)
+    std = onpolicy.checkpoint.load(near[-1])  # the checkpoint's own log-stds
+    log_std = std["teams"]["red"]["modules"]["actor"]["log_std"]
+    assert row["std"] == pytest.approx(log_std.exp().tolist())
+
 
 def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
     torch.set_num_threads(1)

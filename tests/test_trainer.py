@@ -172,6 +172,16 @@ def test_presets_reproduce_table_1():
         preset("paper-ppo")
 
 
+def test_the_mappo_presets_are_the_recipes_docs_agents_md_measured():
+    tactical = preset("mappo-vs-tactical").red.config
+    assert (tactical.network, tactical.lr_final_fraction, tactical.max_log_std) == ("mlp", 0, 0)
+    assert preset("mappo-vs-tactical").episodes == 150_000
+    assert tactical.lr_anneal_steps == 15_000_000
+    greedy = preset("mappo-vs-greedy").red.config
+    assert (greedy.network, greedy.lr_final_fraction, greedy.max_log_std) == ("slots", 0.1, None)
+    assert preset("mappo-vs-greedy").episodes == 60_000
+
+
 def test_prioritized_replay_gets_td_error_priorities(tmp_path):
     run = small_run(replay={"capacity": 5000, "prioritized": True}, episodes=8, checkpoint_every=0)
     trainer = LocalTrainer(run)

@@ -4,6 +4,7 @@
     python docs/scripts/onpolicy.py evaluate runs/onpolicy/mappo-vs-greedy-s0 --battles 1000
     python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
     python docs/scripts/onpolicy.py select runs/onpolicy/mappo-vs-tactical-s2 --rung tactical
+    python docs/scripts/onpolicy.py noise RUN... --episodes 60000 120000 --jsonl F
     python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
@@ -20,7 +21,9 @@ checkpoint), and greedy itself on the same battles; ``figure`` draws those curve
 colour per algorithm, one line per training seed.  ``select`` picks a run's checkpoint by
 validation: its last ``--last`` checkpoints against a rung on validation battles (evaluation
 seeds 9100-9101, both sides, apart from the held-out seeds), one JSON line each, and the best
-by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.
+by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.  ``noise``
+plays the checkpoints nearest the given episodes on the same validation battles and records
+the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).
 """
 
 from __future__ import annotations
@@ -196,33 +199,48 @@ def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
         }
 
 
+VALIDATION_SEEDS = (EVAL_SEED + 100, EVAL_SEED + 101)  # apart from the held-out ones
+
+
+def validation_row(path: Path, rung: str, battles: int) -> dict:
+    """One checkpoint against ``rung`` on validation battles (``battles`` per side over
+    seeds 9100-9101), with an on-policy team's turn and thrust Gaussians' stds then."""
+    policy, run, meta = team_policy(path)
+    seeds = VALIDATION_SEEDS
+    total = evaluate(policy, make_policy(rung), run.scenario, battles // 2, seeds).total
+    n = total.episodes
+    log_std = getattr(getattr(policy.learner, "actor", None), "log_std", None)
+    return {
+        "run": run.name,
+        "checkpoint": path.name,
+        "opponent": rung,
+        "seed": run.seed,
+        "validation_seeds": list(seeds),
+        **meta,
+        "wins": total.wins,
+        "draws": total.draws,
+        "losses": total.losses,
+        "battles": n,
+        "margin": (total.wins - total.losses) / max(n, 1),
+        **({} if log_std is None else {"std": log_std.detach().exp().tolist()}),
+    }
+
+
 def validation_points(run_dir: Path, rung: str, battles: int, last: int) -> Iterator[dict]:
-    """The run's last ``last`` checkpoints against ``rung`` on validation battles
-    (``battles`` per side over seeds 9100-9101), then the best by wins minus losses."""
-    seeds = (EVAL_SEED + 100, EVAL_SEED + 101)
+    """The run's last ``last`` checkpoints against ``rung`` on validation battles, then the
+    best by wins minus losses."""
     rows = []
     for path in checkpoints(run_dir)[-last:]:
-        policy, run, meta = team_policy(path)
-        total = evaluate(policy, make_policy(rung), run.scenario, battles // 2, seeds).total
-        n = total.episodes
-        rows.append(
-            {
-                "run": run.name,
-                "checkpoint": path.name,
-                "opponent": rung,
-                "seed": run.seed,
-                "validation_seeds": list(seeds),
-                **meta,
-                "wins": total.wins,
-                "draws": total.draws,
-                "losses": total.losses,
-                "battles": n,
-                "margin": (total.wins - total.losses) / max(n, 1),
-            }
-        )
+        rows.append(validation_row(path, rung, battles))
         yield rows[-1]
     best = max(rows, key=lambda r: r["margin"])
     yield {"best": str(run_dir / "checkpoints" / best["checkpoint"]), **best}
+
+
+def nearest_checkpoints(run_dir: Path, episodes: list[int]) -> list[Path]:
+    """The run's checkpoint nearest each of ``episodes``."""
+    kept = run_folder.by_episode(run_dir)
+    return [kept[min(kept, key=lambda e: abs(e - want))] for want in episodes]
 
 
 def figure(points: list[dict], out: Path) -> Path:
@@ -372,6 +390,12 @@ def league_table(run_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _noise(args: argparse.Namespace) -> None:
+    for run_dir in args.runs:
+        paths = nearest_checkpoints(run_dir, args.episodes)
+        _append(args.jsonl, (validation_row(p, args.rung, args.battles) for p in paths))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -429,6 +453,14 @@ def main(argv: list[str] | None = None) -> int:
     sel.add_argument("--battles", type=int, default=400, help="validation battles per side")
     sel.add_argument("--last", type=int, default=6, help="how many of the last checkpoints")
     sel.add_argument("--jsonl", type=Path, default=None, help="also append the rows here")
+    ns = sub.add_parser(
+        "noise", help="checkpoints near given episodes on validation battles, with their stds"
+    )
+    ns.add_argument("runs", type=Path, nargs="+", help="run folders")
+    ns.add_argument("--episodes", type=int, nargs="+", required=True)
+    ns.add_argument("--rung", default="tactical", choices=RUNGS)
+    ns.add_argument("--battles", type=int, default=400, help="validation battles per side")
+    ns.add_argument("--jsonl", type=Path, required=True, help="append the rows here")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
     tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
@@ -469,6 +501,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for row in rows:
                 print(json.dumps(row), flush=True)
+    elif args.what == "noise":
+        _noise(args)
     elif args.what == "league":
         print(league_table(args.run))
     else:
