@@ -437,8 +437,8 @@ MAPPO_BUDGETS = {
 # mappo-vs-tactical anneals its learning rates to zero, not a tenth (annealing to a tenth
 # left one seed of three short of the tactical bar), and caps the Gaussians' std at 1: the
 # actions are clipped to [-1, 1], and uncapped the entropy bonus widened the turn and thrust
-# stds to 1.8-3.1 by the end of every run (docs/agents.md, "mappo-vs-tactical with the noise
-# capped").
+# stds to 1.75-3.1 by the end of the runs measured (docs/agents.md, "mappo-vs-tactical with
+# the noise capped").
 TACTICAL_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
 
 
