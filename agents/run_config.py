@@ -418,38 +418,27 @@ MAPPO_RECIPE = {
     "value_clip": 0.0,
 }
 MAPPO_SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}
-# mappo-vs-greedy's network: the set encoder over the observation slots (agents/slots.py).
-# Against greedy its three seeds met issue 17's bar where the MLP's did not (docs/agents.md);
-# it costs about three times the MLP's update, so the 150k-episode presets keep the MLP to
-# stay inside 30 minutes on two cores.
+# The set encoder over the observation slots (agents/slots.py): it learns more per step than
+# the MLP but costs about three times its update, so no preset flies it; its three seeds
+# against greedy are in docs/agents.md ("mappo-vs-greedy with the set encoder").
 MAPPO_SLOTS = {"network": "slots", "slot_width": 32}
-# Budgets in episodes, as for every run (about 98 steps each once the team fights), with the
-# learning rates annealed to a tenth over about the budget's steps. One rollout worker and
-# one learner on a 2-core machine train 60k episodes in about 10 minutes with the MLP (21
-# with the set encoder) and 150k in about 25 with the MLP (benchmarks/RESULTS.md,
-# docs/agents.md); against greedy the set encoder's held-out win rate still rises at 60k
-# episodes, against tactical the MLP's still rises at 150k.
-MAPPO_BUDGETS = {
-    "greedy": (60_000, 6_000_000),
-    "tactical": (150_000, 15_000_000),
-    "league": (150_000, 15_000_000),
-}
-# mappo-vs-tactical anneals its learning rates to zero, not a tenth (annealing to a tenth
-# left one seed of three short of the tactical bar), and caps the Gaussians' std at 1: the
-# actions are clipped to [-1, 1], and uncapped the entropy bonus widened the turn and thrust
-# stds to 1.75-3.1 by the end of the runs measured (docs/agents.md, "mappo-vs-tactical with
-# the noise capped").
-TACTICAL_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
+# The budget in episodes, as for every run (about 98 steps each once the team fights), and the
+# environment steps the learning rates anneal over.  One rollout worker and one learner on a
+# 2-core machine train 150k episodes in 15-25 minutes with the MLP (benchmarks/RESULTS.md,
+# docs/agents.md); against tactical the held-out win rate still rises at 150k.
+MAPPO_BUDGET = (150_000, 15_000_000)
+# mappo-vs-greedy and mappo-vs-tactical anneal their learning rates to zero, not a tenth
+# (annealing to a tenth left one seed of three short of the tactical bar, and the MLP's seeds
+# against greedy at 60k episodes short of the greedy bar), and cap the Gaussians' std at 1:
+# the actions are clipped to [-1, 1], and uncapped the entropy bonus widened the turn and
+# thrust stds to 1.75-3.1 by the end of the runs measured (docs/agents.md, "mappo-vs-tactical
+# with the noise capped" and "mappo-vs-greedy: the MLP with the noise capped").
+CAPPED_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
 
 
-def _mappo(
-    blue: TeamConfig,
-    name: str,
-    budget: tuple[int, int],
-    network: dict[str, Any] | None = None,
-) -> RunConfig:
-    episodes, anneal = budget
-    recipe = {"lr_final_fraction": 0.1, **MAPPO_RECIPE, **(network or {})}
+def _mappo(blue: TeamConfig, name: str, fields: dict[str, Any] | None = None) -> RunConfig:
+    episodes, anneal = MAPPO_BUDGET
+    recipe = {"lr_final_fraction": 0.1, **MAPPO_RECIPE, **(fields or {})}
     config = MAPPOConfig(**recipe, lr_anneal_steps=anneal)
     return RunConfig(
         name=name,
@@ -468,7 +457,7 @@ def _mappo(
 
 
 def _mappo_selfplay() -> RunConfig:
-    run = _mappo(ScriptedTeam(name="greedy"), "mappo-selfplay", MAPPO_BUDGETS["tactical"])
+    run = _mappo(ScriptedTeam(name="greedy"), "mappo-selfplay")
     # Two learners and a worker: half a CPU each learner, so that it fits two cores.
     return run.model_copy(
         update={
@@ -479,7 +468,7 @@ def _mappo_selfplay() -> RunConfig:
 
 
 def _league_mappo() -> RunConfig:
-    run = _mappo(ScriptedTeam(name="greedy"), "league-mappo", MAPPO_BUDGETS["league"])
+    run = _mappo(ScriptedTeam(name="greedy"), "league-mappo")
     # Half the battles against the scripted ladder (PFSP leans on the rung red beats least),
     # a fifth against red itself, the rest against its past snapshots.
     league = LeagueTeam(
@@ -497,19 +486,16 @@ def _league_mappo() -> RunConfig:
 def _mixed_5v5() -> RunConfig:
     # issue 19's heterogeneous swarm: 3 fighters, an electronic-warfare aircraft and a scout
     # a side (envs.config.MIXED_TYPES), MAPPO against the tactical rung flying the same mix.
-    run = _mappo(ScriptedTeam(name="tactical"), "mixed-5v5", MAPPO_BUDGETS["tactical"])
+    run = _mappo(ScriptedTeam(name="tactical"), "mixed-5v5")
     return run.model_copy(update={"scenario": mixed_5v5(**MAPPO_SCENARIO)})
 
 
 PRESETS = {
     "mappo-vs-greedy": lambda: _mappo(
-        ScriptedTeam(name="greedy"), "mappo-vs-greedy", MAPPO_BUDGETS["greedy"], MAPPO_SLOTS
+        ScriptedTeam(name="greedy"), "mappo-vs-greedy", CAPPED_RECIPE
     ),
     "mappo-vs-tactical": lambda: _mappo(
-        ScriptedTeam(name="tactical"),
-        "mappo-vs-tactical",
-        MAPPO_BUDGETS["tactical"],
-        TACTICAL_RECIPE,
+        ScriptedTeam(name="tactical"), "mappo-vs-tactical", CAPPED_RECIPE
     ),
     "mappo-selfplay": _mappo_selfplay,
     "league-mappo": _league_mappo,

@@ -3,10 +3,10 @@
 The rows run the real presets through the real Ray pipeline in the same process, one after
 the other, on the same machine (actor start-up is not timed): ``paper-maddpg`` (the paper's
 Table 1 MADDPG in self-play, 16 battles per rollout loop, learner-bound),
-``mappo-vs-greedy`` (MAPPO red with its set encoder against the greedy rung, 256 battles per
-loop, one update per 32-step segment), the same preset with the MLP in place of the set
-encoder, and ``mappo-vs-tactical`` (the MLP with its noise capped, against the tactical
-rung).  Each is given an episode budget that takes about ``seconds`` of wall time.
+``mappo-vs-greedy`` (MAPPO red, the MLP with its noise capped, against the greedy rung, 256
+battles per loop, one update per 32-step segment), the same preset with the set encoder in
+place of the MLP, and ``mappo-vs-tactical`` (the same MLP against the tactical rung).  Each
+is given an episode budget that takes about ``seconds`` of wall time.
 
 For each pipeline the report gives environment steps per second, the ratio of MAPPO's to
 paper-maddpg's, and where the time goes, measured inside the actors:
@@ -18,7 +18,9 @@ paper-maddpg's, and where the time goes, measured inside the actors:
 * learners: updating (``update``) and waiting for or fetching data (``wait``), as shares of
   the run's wall time.
 
-The busier side limits the pipeline (a side near 100% busy is the bottleneck); the single-
+The busier side limits the pipeline (a side near 100% busy is the bottleneck; a worker's
+``transfer`` does not count as busy, since for the off-policy pipelines it is mostly time
+blocked in the replay's rate limiter, waiting for the learners); the single-
 process trainer on ``mappo-vs-greedy`` is the last row, for the cost of the distribution.
 
     python -m benchmarks.bench_onpolicy [--seconds S] [--json PATH]
@@ -39,11 +41,15 @@ from agents.run_config import RunConfig, preset
 # and steps/s, to size each row's episode budget to about ``seconds``.
 ROWS = {
     "paper-maddpg": {"steps_per_s": 1_200.0, "episode_steps": 95.0},
-    "mappo-vs-greedy": {"steps_per_s": 4_500.0, "episode_steps": 75.0},  # the set encoder
-    "mappo-vs-greedy, network=mlp": {"steps_per_s": 12_000.0, "episode_steps": 75.0},
+    "mappo-vs-greedy": {"steps_per_s": 14_000.0, "episode_steps": 75.0},  # the MLP, capped
+    "mappo-vs-greedy, network=slots, slot_width=32": {
+        "steps_per_s": 4_500.0,
+        "episode_steps": 75.0,
+    },
     "mappo-vs-tactical": {"steps_per_s": 12_000.0, "episode_steps": 100.0},  # the MLP, capped
 }
-MLP = {"network": "mlp"}  # the preset's MAPPO with the MLP in place of its set encoder
+# The preset's MAPPO with the set encoder in place of its MLP.
+SLOTS = {"network": "slots", "slot_width": 32}
 
 
 def _budget(name: str, seconds: float, battles: int) -> int:
@@ -134,7 +140,7 @@ def run(
     for name, local, red in (
         ("paper-maddpg", False, None),
         ("mappo-vs-greedy", False, None),
-        ("mappo-vs-greedy", False, MLP),
+        ("mappo-vs-greedy", False, SLOTS),
         ("mappo-vs-tactical", False, None),
         ("mappo-vs-greedy", True, None),
     ):
@@ -145,28 +151,28 @@ def run(
         "cpus": resources.get("CPU", 0.0),
         "rows": rows,
         "mappo_vs_paper_maddpg": rows[1]["env_steps_per_s"] / base,
-        "mappo_mlp_vs_paper_maddpg": rows[2]["env_steps_per_s"] / base,
+        "mappo_slots_vs_paper_maddpg": rows[2]["env_steps_per_s"] / base,
         "mappo_tactical_vs_paper_maddpg": rows[3]["env_steps_per_s"] / base,
     }
 
 
 def _limit(row: dict[str, Any]) -> str:
+    """The busier side: the learners' update share against the workers' working share (their
+    calls less ``transfer``, which is mostly waiting on the replay's rate limiter)."""
     learner = max((t["update"] for t in row["learner_shares"].values()), default=0.0)
-    worker = row["worker_busy"]
+    worker = row["worker_busy"] * (1.0 - row["worker_shares"].get("transfer", 0.0))
     if not row["learner_shares"]:
         return "one process (all in series)"
-    return (
-        f"learner update ({learner:.0%} busy)"
-        if learner >= worker
-        else (f"rollout workers ({worker:.0%} busy)")
-    )
+    if learner >= worker:
+        return f"learner update ({learner:.0%} busy)"
+    return f"rollout workers ({worker:.0%} working, less transfer)"
 
 
 def format_report(r: dict[str, Any]) -> str:
     lines = [
         f"On {r['cpus']:g} CPUs; MAPPO pipeline / paper-maddpg pipeline: "
-        f"{r['mappo_vs_paper_maddpg']:.2f}x (the preset's set encoder), "
-        f"{r['mappo_mlp_vs_paper_maddpg']:.2f}x (the MLP), "
+        f"{r['mappo_vs_paper_maddpg']:.2f}x (mappo-vs-greedy, the MLP), "
+        f"{r['mappo_slots_vs_paper_maddpg']:.2f}x (the set encoder), "
         f"{r['mappo_tactical_vs_paper_maddpg']:.2f}x (mappo-vs-tactical, the MLP)",
         "",
         "| pipeline | env steps/s | vs paper-maddpg | worker time: inference / scripted / "

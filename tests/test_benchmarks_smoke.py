@@ -124,7 +124,7 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     assert names == [
         "paper-maddpg",
         "mappo-vs-greedy",
-        "mappo-vs-greedy, network=mlp",
+        "mappo-vs-greedy, network=slots, slot_width=32",
         "mappo-vs-tactical",
         "mappo-vs-greedy, single process",
     ]
@@ -137,7 +137,7 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     assert report["mappo_vs_paper_maddpg"] == pytest.approx(
         ray_row["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
     )
-    assert report["mappo_mlp_vs_paper_maddpg"] == pytest.approx(
+    assert report["mappo_slots_vs_paper_maddpg"] == pytest.approx(
         report["rows"][2]["env_steps_per_s"] / report["rows"][0]["env_steps_per_s"]
     )
     assert report["mappo_tactical_vs_paper_maddpg"] == pytest.approx(
@@ -145,6 +145,17 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     )
     json.dumps(report)
     assert "limited by" in bench_onpolicy.format_report(report)
+
+
+def test_the_limit_counts_a_worker_blocked_in_the_rate_limiter_as_waiting() -> None:
+    from benchmarks.bench_onpolicy import _limit
+
+    shares = {"inference": 0.09, "scripted": 0.0, "simulation": 0.14, "transfer": 0.76}
+    row = {"worker_busy": 0.98, "worker_shares": shares, "learner_shares": {"red": {"update": 0.9}}}
+    assert _limit(row) == "learner update (90% busy)"  # paper-maddpg's: its learners bind it
+    row["worker_shares"] = {**shares, "transfer": 0.01}
+    assert _limit(row).startswith("rollout workers (97% working")
+    assert _limit({**row, "learner_shares": {}}) == "one process (all in series)"
 
 
 def test_league_rollout_report_beside_one_fixed_opponent() -> None:

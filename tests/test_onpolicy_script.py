@@ -69,8 +69,19 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
         assert row["result"]["as_blue"] is not None  # both sides
         assert row["rung_against_itself"]["total"]["episodes"] == 40
         assert row["wall_s"] > 0 and row["env_steps"] > 0
-    # The preset's set encoder plays a battle of other sizes than it trained at.
-    (other,) = onpolicy.evaluate_run(folder, 4, 1, ("greedy",), {"n_red": 3, "n_blue": 3})
+    # The preset's MLP is refused a battle of another size; a set encoder plays one.
+    with pytest.raises(ValueError, match="only a team trained with network='slots'"):
+        list(onpolicy.evaluate_run(folder, 4, 1, ("greedy",), {"n_red": 3, "n_blue": 3}))
+    slots = onpolicy.train(
+        "mappo-vs-greedy",
+        4,
+        tmp_path,
+        local=True,
+        episodes=32,
+        fields={"n_battles": 32, "checkpoint_every": 0},
+        red={"network": "slots", "slot_width": 8},
+    )
+    (other,) = onpolicy.evaluate_run(slots, 4, 1, ("greedy",), {"n_red": 3, "n_blue": 3})
     assert other["scenario"] == {"n_red": 3, "n_blue": 3} and "scenario" not in rows[0]
     assert other["result"]["total"]["episodes"] == 8
     text = onpolicy.table(rows + rows[:1])  # a repeated evaluation is one row
@@ -85,6 +96,11 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     walls = [p["wall_s"] for p in points]
     assert walls == sorted(walls) and walls[0] > 0
     assert len({p["greedy_self_win_rate"] for p in points}) == 1
+    assert {onpolicy.recipe_label(p) for p in points} == {"mappo (mlp, capped: the presets)"}
+    older = {"algorithm": "mappo", "network": "mlp"}  # points written before max_log_std
+    assert onpolicy.recipe_label(older) == "mappo (mlp, uncapped)"
+    assert onpolicy.recipe_label({**older, "network": "slots"}) == "mappo (set encoder)"
+    assert onpolicy.recipe_label({"algorithm": "masac", "network": "mlp"}) == "masac"
     png = onpolicy.figure(points, tmp_path / "tts.png")
     assert png.stat().st_size > 10_000
 

@@ -173,13 +173,13 @@ def test_presets_reproduce_table_1():
 
 
 def test_the_mappo_presets_are_the_recipes_docs_agents_md_measured():
-    tactical = preset("mappo-vs-tactical").red.config
-    assert (tactical.network, tactical.lr_final_fraction, tactical.max_log_std) == ("mlp", 0, 0)
-    assert preset("mappo-vs-tactical").episodes == 150_000
-    assert tactical.lr_anneal_steps == 15_000_000
-    greedy = preset("mappo-vs-greedy").red.config
-    assert (greedy.network, greedy.lr_final_fraction, greedy.max_log_std) == ("slots", 0.1, None)
-    assert preset("mappo-vs-greedy").episodes == 60_000
+    for name, rung in (("mappo-vs-greedy", "greedy"), ("mappo-vs-tactical", "tactical")):
+        run = preset(name)
+        red = run.red.config
+        assert (red.network, red.lr_final_fraction, red.max_log_std) == ("mlp", 0, 0)
+        assert (red.hidden, red.segment_steps, red.entropy_coef) == ((64, 64), 32, 0.01)
+        assert run.episodes == 150_000 and red.lr_anneal_steps == 15_000_000
+        assert run.n_battles == 256 and run.blue.name == rung
 
 
 def test_prioritized_replay_gets_td_error_priorities(tmp_path):

@@ -190,6 +190,7 @@ def curve_points(run_dir: Path, battles: int) -> Iterator[dict]:
             "run": run.name,
             "algorithm": run.red.kind,
             "network": getattr(run.red.config, "network", "mlp"),  # type: ignore[union-attr]
+            "max_log_std": getattr(run.red.config, "max_log_std", None),  # type: ignore[union-attr]
             "seed": run.seed,
             **meta,
             "battles": total.episodes,
@@ -243,6 +244,17 @@ def nearest_checkpoints(run_dir: Path, episodes: list[int]) -> list[Path]:
     return [kept[min(kept, key=lambda e: abs(e - want))] for want in episodes]
 
 
+def recipe_label(point: dict) -> str:
+    """A curve's legend entry: the algorithm, and for MAPPO its recipe (the presets' MLP with
+    its noise capped, or the set encoder and the uncapped MLP measured before it)."""
+    if point["algorithm"] != "mappo":
+        return str(point["algorithm"])
+    if point.get("network") == "slots":
+        return "mappo (set encoder)"
+    capped = point.get("max_log_std") is not None
+    return "mappo (mlp, capped: the presets)" if capped else "mappo (mlp, uncapped)"
+
+
 def figure(points: list[dict], out: Path) -> Path:
     import matplotlib
 
@@ -250,17 +262,13 @@ def figure(points: list[dict], out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     colours = {
-        "mappo": "tab:red",
-        "mappo (mlp)": "tab:pink",
+        "mappo (mlp, capped: the presets)": "tab:red",
+        "mappo (set encoder)": "tab:purple",
+        "mappo (mlp, uncapped)": "tab:pink",
         "maddpg": "tab:blue",
         "masac": "tab:green",
         "ippo": "tab:orange",
     }
-
-    def label(p: dict) -> str:  # MAPPO by its network: the set encoder, or the MLP before it
-        if p["algorithm"] == "mappo":
-            return "mappo" if p.get("network") == "slots" else "mappo (mlp)"
-        return str(p["algorithm"])
 
     fig, ax = plt.subplots(figsize=(10, 4.5))
     runs: dict[str, list[dict]] = {}
@@ -269,7 +277,7 @@ def figure(points: list[dict], out: Path) -> Path:
     labelled: set[str] = set()
     for _run, pts in sorted(runs.items()):
         pts.sort(key=lambda p: p["wall_s"])
-        algo = label(pts[0])
+        algo = recipe_label(pts[0])
         ax.plot(
             [p["wall_s"] / 60 for p in pts],
             [100 * p["win_rate"] for p in pts],
