@@ -35,7 +35,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.run_config import RunConfig, preset
+from agents.run_config import MAPPO_SLOTS, RunConfig, preset
 
 # Measured on this project's 2-core machines (benchmarks/RESULTS.md): mean episode length
 # and steps/s, to size each row's episode budget to about ``seconds``.
@@ -48,8 +48,6 @@ ROWS = {
     },
     "mappo-vs-tactical": {"steps_per_s": 12_000.0, "episode_steps": 100.0},  # the MLP, capped
 }
-# The preset's MAPPO with the set encoder in place of its MLP.
-SLOTS = {"network": "slots", "slot_width": 32}
 
 
 def _budget(name: str, seconds: float, battles: int) -> int:
@@ -140,7 +138,7 @@ def run(
     for name, local, red in (
         ("paper-maddpg", False, None),
         ("mappo-vs-greedy", False, None),
-        ("mappo-vs-greedy", False, SLOTS),
+        ("mappo-vs-greedy", False, MAPPO_SLOTS),  # the set encoder in place of the MLP
         ("mappo-vs-tactical", False, None),
         ("mappo-vs-greedy", True, None),
     ):
