@@ -1,4 +1,5 @@
 import os
+import sys
 
 import pytest
 
@@ -9,22 +10,41 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 # ``make test`` runs the suite in two lanes with pytest-xdist (``-n 2 --dist loadgroup``), one
-# per core.  The "learning" lane holds the long learning tests that start nothing but their
-# own process and run on one thread (they mark themselves ``xdist_group("learning")``); every
-# other test is in the "shared" lane and runs in order on the other worker, because they start
-# Ray, servers and clusters that must not meet another lane's (a ``ray.init()`` beside the
-# two-node test's ``ray start`` would join its cluster), and module-scoped Ray fixtures
-# expect their module's tests in one process.  Without xdist the groups mean nothing.
+# per core.  Three kinds of test module:
+# - "learning": the long learning tests, which start nothing but their own process and run on
+#   one thread (``xdist_group("learning")``); they run in order on one worker.
+# - "shared": everything that starts Ray, servers, clusters or subprocesses.  They run in order
+#   on one worker, because they must not meet another lane's (a ``ray.init()`` beside the
+#   two-node test's ``ray start`` would join its cluster), and module-scoped Ray fixtures
+#   expect their module's tests in one process.  A module is shared unless it says otherwise.
+# - ``in_process``: modules whose tests only compute in this process (no Ray, server or
+#   subprocess).  They have no group, so xdist hands them to whichever lane is free; the guard
+#   below fails one that starts Ray after all.
+# Without xdist the groups mean nothing.
 LANES = ("learning", "shared")
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         groups = [m.args[0] for m in item.iter_markers("xdist_group") if m.args]
-        if not groups:
-            item.add_marker(pytest.mark.xdist_group("shared"))
-        elif groups[0] not in LANES:
+        if groups and groups[0] not in LANES:
             raise pytest.UsageError(f"{item.nodeid}: xdist_group must be one of {LANES}")
+        if groups and item.get_closest_marker("in_process"):
+            raise pytest.UsageError(f"{item.nodeid}: an in_process test belongs to no lane")
+        if not groups and not item.get_closest_marker("in_process"):
+            item.add_marker(pytest.mark.xdist_group("shared"))
+
+
+@pytest.fixture(autouse=True)
+def in_process_starts_no_ray(request):
+    """An ``in_process`` test may run beside the shared lane's Ray clusters: it must not start
+    one of its own (it would join theirs, or theirs would join it)."""
+    yield
+    ray = sys.modules.get("ray")
+    if request.node.get_closest_marker("in_process") and ray is not None:
+        if ray.is_initialized():
+            ray.shutdown()
+            pytest.fail(f"{request.node.nodeid} is marked in_process but started Ray")
 
 
 @pytest.fixture(scope="session", autouse=True)

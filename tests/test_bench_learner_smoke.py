@@ -16,6 +16,8 @@ from agents.networks import StackedMLP, to_modules
 from benchmarks import bench_learner as bl
 from benchmarks import run as bench_run
 
+pytestmark = pytest.mark.in_process
+
 BATCH, HIDDEN = 32, (16, 16)
 ROW_KEYS = {"algorithm", "critic", "critic_in", "kind", "updates", "seconds", "updates_per_s"}
 ROW_KEYS |= {"chunks", "ms_per_update", "ms_per_update_median_chunk", "gflop_per_update", "gflops"}

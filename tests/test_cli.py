@@ -20,6 +20,8 @@ from services.cli import battle as cli_battle
 from services.cli import registry as cli
 from tests.test_replay import chase, circle, jittery
 
+pytestmark = pytest.mark.in_process
+
 LADDER = ("random", "greedy", "tactical")
 
 

@@ -8,6 +8,8 @@ from envs.config import ScenarioConfig
 from envs.state import BOUNDARY, COLLISION, MISSILE, BattleState
 from tests.helpers import many, one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 CFG = ScenarioConfig(n_red=1, n_blue=1)
 
 

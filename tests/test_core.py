@@ -11,6 +11,8 @@ from envs.config import RewardConfig, ScenarioConfig
 from envs.state import BattleState
 from tests.helpers import one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 CFG = ScenarioConfig()
 
 

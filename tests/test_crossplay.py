@@ -10,6 +10,8 @@ from agents.metagame import population_game, rate, solve_zero_sum
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
 
+pytestmark = pytest.mark.in_process
+
 SMALL = ScenarioConfig(n_red=2, n_blue=2, max_steps=60)
 
 

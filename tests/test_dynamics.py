@@ -9,6 +9,8 @@ from envs import core
 from envs.config import ScenarioConfig
 from tests.helpers import one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 # A wide arena and far-apart teams so nothing but kinematics happens.
 CFG = ScenarioConfig(
     n_red=1,

@@ -3,7 +3,11 @@
 import re
 from pathlib import Path
 
+import pytest
+
 from envs.config import ScenarioConfig
+
+pytestmark = pytest.mark.in_process
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "environment.md"
 # Documented in their own sections, each saying it is ours (the paper has no such choice).

@@ -14,6 +14,8 @@ from envs.config import ScenarioConfig
 from envs.observations import ACTION_MIRROR, mirror_signs
 from envs.scripted import make_policy
 
+pytestmark = pytest.mark.in_process
+
 CFG = ScenarioConfig(n_red=3, n_blue=3, max_steps=60)
 
 

@@ -12,6 +12,8 @@ from agents.masac import MASAC
 from agents.ppo import MAPPO
 from agents.ppo_config import MAPPOConfig
 
+pytestmark = pytest.mark.in_process
+
 ort = pytest.importorskip("onnxruntime")
 SPEC = TeamSpec("blue", 3, 3, 3, 40, 61)
 

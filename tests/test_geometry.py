@@ -9,6 +9,8 @@ from envs.geometry import attack_angle, defend_angle, pairwise, unit_heading, wr
 from envs.uav_swarm import attack_angle as public_attack_angle
 from envs.uav_swarm import defend_angle as public_defend_angle
 
+pytestmark = pytest.mark.in_process
+
 
 def vel(heading_deg: float, speed: float = 30.0) -> np.ndarray:
     return speed * unit_heading(np.radians(heading_deg))

@@ -7,12 +7,15 @@ A deliberate rule change updates them in the same commit and says why.
 """
 
 import numpy as np
+import pytest
 
 from envs import core
 from envs.config import ScenarioConfig
 from envs.policy import joint_actions
 from envs.scripted import make_policy
 from envs.state import BOUNDARY, COLLISION, MISSILE
+
+pytestmark = pytest.mark.in_process
 
 
 def play_out(cfg: ScenarioConfig, red: str, blue: str, seed: int, n_battles: int) -> dict:

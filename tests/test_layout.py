@@ -12,6 +12,10 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.in_process
+
 ROOT = Path(__file__).resolve().parents[1]
 LIMITS = {"module": 400, "class": 300, "function": 60}
 # What is over its limit now, with its size as the ceiling (lines, docstrings included):

@@ -17,6 +17,8 @@ from envs import core
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
 
+pytestmark = pytest.mark.in_process
+
 SCEN = ScenarioConfig(n_red=2, n_blue=2, max_steps=30, action_mode="heading", slot_order="nearest")
 MAPPO = {"kind": "mappo", "config": {"hidden": [16, 16], "segment_steps": 8, "epochs": 1}}
 

@@ -14,6 +14,8 @@ from agents.losses import imitation_loss, masked_mean
 from agents.maddpg import MADDPG
 from agents.masac import MASAC
 
+pytestmark = pytest.mark.in_process
+
 A, OBS, S = 6, 12, 20
 SPEC = TeamSpec("red", 0, 3, 3, OBS, S)
 SMALL = dict(hidden=(16, 16), batch_size=32)

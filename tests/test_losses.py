@@ -19,6 +19,8 @@ from agents.losses import (
 )
 from agents.networks import StackedMLP, polyak_update
 
+pytestmark = pytest.mark.in_process
+
 
 def t(*rows):
     return torch.tensor(rows, dtype=torch.float64)

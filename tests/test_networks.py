@@ -20,6 +20,8 @@ from agents.networks import (
     to_modules,
 )
 
+pytestmark = pytest.mark.in_process
+
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 N, B, IN, OUT, HIDDEN = 4, 7, 11, 3, (16, 9)
 F64 = {"rtol": 1e-12, "atol": 1e-12}

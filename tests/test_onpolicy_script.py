@@ -12,6 +12,8 @@ import torch
 
 from tests.helpers import docs_script
 
+pytestmark = pytest.mark.in_process
+
 
 @pytest.fixture(scope="module")
 def onpolicy():

@@ -16,6 +16,8 @@ from agents.ppo import IPPO, MAPPO, value_inputs
 from agents.ppo_config import IPPOConfig, MAPPOConfig
 from agents.segments import ActStep, Segment, SegmentRecorder, gae, team_rewards
 
+pytestmark = pytest.mark.in_process
+
 N, OBS, S = 3, 12, 20
 SPEC = TeamSpec("red", 0, N, 3, OBS, S)
 SMALL = dict(hidden=(16, 16), epochs=4)

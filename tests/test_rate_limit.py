@@ -7,6 +7,8 @@ from agents.config import MADDPGConfig
 from agents.run_config import MADDPGTeam, RunConfig, ScriptedTeam
 from services.runtime.rate_limit import RateLimiter, TeamRate, team_rates
 
+pytestmark = pytest.mark.in_process
+
 
 def test_no_samples_before_warm_up_and_inserts_free_until_then():
     lim = RateLimiter({"red": TeamRate(spi=2.0, min_size=100, error_buffer=64)})

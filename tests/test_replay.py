@@ -23,6 +23,8 @@ from envs.replay import (
 )
 from envs.state import DEATH_CAUSES
 
+pytestmark = pytest.mark.in_process
+
 CFG = ScenarioConfig(n_red=3, n_blue=3, max_steps=80)
 
 

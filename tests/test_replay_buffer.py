@@ -7,6 +7,8 @@ import pytest
 
 from agents.replay import FIELDS, ReplayBuffer, field_specs
 
+pytestmark = pytest.mark.in_process
+
 A, OBS, S = 3, 4, 5
 
 

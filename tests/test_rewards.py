@@ -11,6 +11,8 @@ from envs import core
 from envs.config import RewardConfig, ScenarioConfig
 from tests.helpers import one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 SHAPING = RewardConfig(advantage=1.0, closing=1.0)
 
 

@@ -26,6 +26,8 @@ from envs.scripted import (
 )
 from envs.state import BOUNDARY, BattleState
 
+pytestmark = pytest.mark.in_process
+
 CFG = ScenarioConfig()  # 5 vs 5, the default scenario
 N_BATTLES = 200  # per side assignment
 SEED = 2024

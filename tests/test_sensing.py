@@ -7,6 +7,8 @@ from envs import core
 from envs.config import ScenarioConfig
 from tests.helpers import one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 
 def test_radar_sees_only_inside_its_circle():
     cfg = ScenarioConfig(n_red=1, n_blue=2, comm_range=0.0)

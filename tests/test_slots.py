@@ -18,6 +18,8 @@ from envs.observations import features
 from envs.scripted import make_policy
 from services.jobs.policies import checkpoint_policy
 
+pytestmark = pytest.mark.in_process
+
 SIZES = [
     ScenarioConfig(),
     ScenarioConfig(n_red=20, n_blue=20),

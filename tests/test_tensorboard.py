@@ -19,6 +19,8 @@ from agents.tensorboard_log import POINTS, every_for
 from agents.trainer import LocalTrainer
 from tests import helpers
 
+pytestmark = pytest.mark.in_process
+
 
 def board(run_dir: Path) -> EventAccumulator:
     acc = EventAccumulator(str(run_dir / run_folder.TENSORBOARD), size_guidance={"scalars": 0})

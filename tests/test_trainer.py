@@ -15,6 +15,8 @@ from envs.config import ScenarioConfig
 from tests import helpers
 from tests.helpers import SMALL_LEARNER, SMALL_SCENARIO
 
+pytestmark = pytest.mark.in_process
+
 # The suite's small run with this module's changes: quicker updates, a short run with
 # checkpoints (and the replay in them) every 8 episodes.
 TRAINER_LEARNER = dict(update_every=8, warmup_steps=64)

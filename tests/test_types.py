@@ -19,6 +19,8 @@ from envs.replay import acmi_text, record_battle
 from envs.scripted import make_policy
 from tests.helpers import many, one_battle, straight
 
+pytestmark = pytest.mark.in_process
+
 SCOUT = {
     "name": "scout",
     "radar_range": 1400.0,

@@ -8,6 +8,8 @@ from envs import core
 from envs.config import ScenarioConfig
 from envs.uav_swarm import env, parallel_env
 
+pytestmark = pytest.mark.in_process
+
 SIZES = [pytest.param({}, id="5v5"), pytest.param({"n_red": 3, "n_blue": 7}, id="3v7")]
 
 
