@@ -10,35 +10,33 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 # ``make test`` runs the suite in two lanes with pytest-xdist (``-n 2 --dist loadgroup``), one
-# per core.  Three kinds of test module:
-# - "learning": the long learning tests, which start nothing but their own process and run on
-#   one thread (``xdist_group("learning")``); they run in order on one worker.
-# - "shared": everything that starts Ray, servers, clusters or subprocesses.  They run in order
-#   on one worker, because they must not meet another lane's (a ``ray.init()`` beside the
-#   two-node test's ``ray start`` would join its cluster), and module-scoped Ray fixtures
-#   expect their module's tests in one process.  A module is shared unless it says otherwise.
-# - ``in_process``: modules whose tests only compute in this process (no Ray, server or
-#   subprocess).  They have no group, so xdist hands them to whichever lane is free; the guard
-#   below fails one that starts Ray after all.
+# per core.  Two kinds of test module:
+# - ``in_process``: the module's tests only compute in this process (no Ray, server, cluster
+#   or subprocess), the long learning tests included.  They have no group: xdist hands each
+#   test to whichever lane is free.  The guard below fails one that leaves Ray started.
+# - every other module is a group of its own (``xdist_group`` by module name), so its tests
+#   and its module-scoped Ray instance, server or cluster stay in one lane.  Two such modules
+#   may run at once: each starts its own local Ray, and the tests' ``ray start`` clusters
+#   keep their address file in a private RAY_TMPDIR (tests.serving.ray_env), where a plain
+#   ``ray.init()`` in the other lane cannot find and join them.
 # Without xdist the groups mean nothing.
-LANES = ("learning", "shared")
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        groups = [m.args[0] for m in item.iter_markers("xdist_group") if m.args]
-        if groups and groups[0] not in LANES:
-            raise pytest.UsageError(f"{item.nodeid}: xdist_group must be one of {LANES}")
-        if groups and item.get_closest_marker("in_process"):
-            raise pytest.UsageError(f"{item.nodeid}: an in_process test belongs to no lane")
-        if not groups and not item.get_closest_marker("in_process"):
-            item.add_marker(pytest.mark.xdist_group("shared"))
+        if any(item.iter_markers("xdist_group")):
+            raise pytest.UsageError(
+                f"{item.nodeid}: xdist groups are set by tests/conftest.py (one per module); "
+                "mark a module in_process or leave it unmarked"
+            )
+        if not item.get_closest_marker("in_process"):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(autouse=True)
 def in_process_starts_no_ray(request):
-    """An ``in_process`` test may run beside the shared lane's Ray clusters: it must not start
-    one of its own (it would join theirs, or theirs would join it)."""
+    """An ``in_process`` test says it starts nothing, so xdist may split its module over both
+    lanes: one that leaves Ray started (which its neighbours would then share) fails."""
     yield
     ray = sys.modules.get("ray")
     if request.node.get_closest_marker("in_process") and ray is not None:

@@ -6,10 +6,12 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -205,7 +207,12 @@ def ray_cli(*args: str, env: dict[str, str]) -> None:
 
 
 def ray_env() -> dict[str, str]:
+    """The environment of a test's own ``ray start`` cluster: no inherited address, and a
+    private ``RAY_TMPDIR`` for its sessions and its ``ray_current_cluster`` file, which a
+    plain ``ray.init()`` elsewhere on this machine (another xdist lane) would otherwise join.
+    A short path: Ray's sockets live under it.  ``stop_ray`` removes it."""
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env["RAY_TMPDIR"] = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
     env.pop("RAY_ADDRESS", None)
     return env
 
@@ -265,9 +272,10 @@ def cluster_pids(address: str) -> set[int]:
     return found - {os.getpid()}
 
 
-def stop_ray(address: str) -> None:
+def stop_ray(address: str, env: dict[str, str]) -> None:
     """Kill the cluster at ``address`` and nothing else (``ray stop`` would kill every Ray on
-    the machine, a run someone left going beside the tests included)."""
+    the machine: a run someone left going beside the tests, another lane's cluster), then
+    remove the private ``RAY_TMPDIR`` that ``ray_env`` gave it."""
     for _ in range(3):  # a raylet may start a worker while its siblings die
         pids = cluster_pids(address)
         if not pids:
@@ -276,9 +284,4 @@ def stop_ray(address: str) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         time.sleep(0.5)
-    # As ``ray stop`` does: forget the cluster, or the next ray.init() on this machine tries
-    # to join it (``ray start --head`` leaves its address there).
-    current = Path(os.environ.get("RAY_TMPDIR", "/tmp")) / "ray" / "ray_current_cluster"
-    with contextlib.suppress(FileNotFoundError):
-        if current.read_text().strip().endswith(f":{address.rsplit(':', 1)[1]}"):
-            current.unlink()
+    shutil.rmtree(env["RAY_TMPDIR"], ignore_errors=True)  # its sessions and address file

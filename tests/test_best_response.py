@@ -15,8 +15,8 @@ from envs.config import RewardConfig, ScenarioConfig
 from tests.test_learning import COMMON as LEARNING_COMMON
 from tests.test_learning import SCENARIO as LEARNING_SCENARIO
 
-# One thread, nothing started beside it: the learning lane under xdist (tests/conftest.py).
-pytestmark = pytest.mark.xdist_group("learning")
+# One thread and nothing started: any xdist lane may run it (tests/conftest.py).
+pytestmark = pytest.mark.in_process
 
 TINY = ScenarioConfig(n_red=2, n_blue=2, max_steps=30)
 SMALL_MASAC = MASACTeam(

@@ -1,5 +1,5 @@
-"""The xdist lanes of tests/conftest.py: which lane a test goes to, and the guard that fails an
-``in_process`` test that starts Ray."""
+"""The xdist groups of tests/conftest.py: which tests must share a lane, and the guard that
+fails an ``in_process`` test that leaves Ray started."""
 
 from __future__ import annotations
 
@@ -62,31 +62,26 @@ def test_an_in_process_test_that_starts_ray_fails(suite: pytest.Pytester) -> Non
     result.stdout.fnmatch_lines(["*test_starts_ray is marked in_process but started Ray*"])
 
 
-def test_lanes_are_assigned_at_collection(suite: pytest.Pytester) -> None:
+def test_each_module_that_starts_something_is_a_group_of_its_own(suite: pytest.Pytester) -> None:
     suite.makepyfile(
         test_free="import pytest\npytestmark = pytest.mark.in_process\ndef test_a(): pass\n",
-        test_plain="def test_b(): pass\n",
-        test_long=(
-            "import pytest\npytestmark = pytest.mark.xdist_group('learning')\ndef test_c(): pass\n"
-        ),
+        test_ray="def test_b(): pass\ndef test_c(): pass\n",
+        test_server="def test_d(): pass\n",
     )
     items, _ = suite.inline_genitems()
     groups = {item.name: [m.args[0] for m in item.iter_markers("xdist_group")] for item in items}
-    assert groups == {"test_a": [], "test_b": ["shared"], "test_c": ["learning"]}
+    assert groups == {
+        "test_a": [],
+        "test_b": ["test_ray"],
+        "test_c": ["test_ray"],
+        "test_d": ["test_server"],
+    }
 
 
-@pytest.mark.parametrize(
-    ("mark", "message"),
-    [
-        ("pytest.mark.xdist_group('fast')", "xdist_group must be one of"),
-        (
-            "[pytest.mark.in_process, pytest.mark.xdist_group('learning')]",
-            "an in_process test belongs to no lane",
-        ),
-    ],
-)
-def test_a_wrong_lane_is_refused(suite: pytest.Pytester, mark: str, message: str) -> None:
-    suite.makepyfile(test_bad=f"import pytest\npytestmark = {mark}\ndef test_x(): pass\n")
+def test_a_group_set_by_hand_is_refused(suite: pytest.Pytester) -> None:
+    suite.makepyfile(
+        test_bad="import pytest\npytestmark = pytest.mark.xdist_group('mine')\ndef test_x(): pass\n"
+    )
     result = suite.runpytest_inprocess("-p", "no:cacheprovider")
     assert result.ret != 0
-    assert message in result.stdout.str() + result.stderr.str()
+    assert "xdist groups are set by tests/conftest.py" in result.stdout.str() + result.stderr.str()

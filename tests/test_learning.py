@@ -31,8 +31,8 @@ from envs.policy import joint_actions
 from envs.scripted import make_policy
 from envs.state import MISSILE
 
-# One thread, nothing started beside it: the learning lane under xdist (tests/conftest.py).
-pytestmark = pytest.mark.xdist_group("learning")
+# One thread and nothing started: any xdist lane may run it (tests/conftest.py).
+pytestmark = pytest.mark.in_process
 
 SCENARIO = ScenarioConfig(
     n_red=2,

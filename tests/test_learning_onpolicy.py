@@ -30,7 +30,7 @@ from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("learning")]
+pytestmark = [pytest.mark.slow, pytest.mark.in_process]
 
 SCENARIO = ScenarioConfig(**MAPPO_SCENARIO)  # 5 vs 5
 BUDGET = 3_000_000  # environment steps (battle-steps): 366 updates, about 5 CPU minutes

@@ -18,11 +18,12 @@ def cluster():
     import ray
 
     ray.shutdown()
-    address = start_head(2, ray_env())
+    env = ray_env()
+    address = start_head(2, env)
     try:
         yield address
     finally:
-        stop_ray(address)
+        stop_ray(address, env)
 
 
 @pytest.mark.parametrize("database", DATABASES)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 import torch
@@ -71,7 +72,7 @@ def two_nodes(tmp_path_factory):
         )
         yield address, env
     finally:
-        stop_ray(address)
+        stop_ray(address, env)
 
 
 def gpu_node(address: str) -> str:
@@ -87,6 +88,12 @@ def gpu_node(address: str) -> str:
 
 def test_swarm_train_joins_the_cluster_and_spreads_workers_over_both_nodes(two_nodes, tmp_path):
     address, env = two_nodes
+    # Its address file is in the cluster's own RAY_TMPDIR, where a plain ray.init() in another
+    # xdist lane does not look (tests/conftest.py), and not in the machine's /tmp/ray.
+    private = Path(env["RAY_TMPDIR"]) / "ray" / "ray_current_cluster"
+    assert private.read_text().strip().endswith(address.rsplit(":", 1)[1])
+    shared = Path("/tmp/ray/ray_current_cluster")
+    assert not shared.exists() or not shared.read_text().strip().endswith(address.rsplit(":", 1)[1])
     cfg = tmp_path / "run.json"
     cfg.write_text(json.dumps(RUN))
     out = tmp_path / "run"
