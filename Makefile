@@ -8,10 +8,10 @@ BENCH_STAMP := $(VENV)/.installed-bench
 BROWSER_STAMP := $(VENV)/.installed-browser
 POSTGRES_STAMP := $(VENV)/.installed-postgres
 PYTEST_ARGS ?=
-# One process by default. TEST_WORKERS=2 runs two lanes, one per core (tests/conftest.py):
-# 29-31 minutes instead of 45 on two cores, but the Ray tests then share one core and
-# test_an_on_policy_run_consumes_each_segment_once[2] once saw a stale segment.
-TEST_WORKERS ?= 0
+# Two pytest-xdist lanes, one per core (tests/conftest.py says which tests share a lane):
+# 34 minutes of tests against 38-39 in one process on this project's 2-core machine
+# (2026-12-24). TEST_WORKERS=0 runs the suite in one process.
+TEST_WORKERS ?= 2
 
 .PHONY: install install-bench install-browser install-postgres run serve test lint bench replay clean
 

@@ -31,6 +31,21 @@ def pytest_collection_modifyitems(config, items):
             )
         if not item.get_closest_marker("in_process"):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    # The longest first, so that no lane is left with one at the end while the other idles:
+    # every module with a ``slow`` test, whole (its module-scoped fixtures start once), and
+    # every ``slow`` in_process test, then the rest, each in collection order.
+    slow_modules = {
+        item.module.__name__
+        for item in items
+        if item.get_closest_marker("slow") and not item.get_closest_marker("in_process")
+    }
+
+    def rank(item: pytest.Item) -> int:
+        if item.get_closest_marker("in_process"):
+            return 0 if item.get_closest_marker("slow") else 1
+        return 0 if item.module.__name__ in slow_modules else 1
+
+    items.sort(key=rank)
 
 
 @pytest.fixture(autouse=True)

@@ -85,3 +85,18 @@ def test_a_group_set_by_hand_is_refused(suite: pytest.Pytester) -> None:
     result = suite.runpytest_inprocess("-p", "no:cacheprovider")
     assert result.ret != 0
     assert "xdist groups are set by tests/conftest.py" in result.stdout.str() + result.stderr.str()
+
+
+def test_the_slow_tests_and_their_modules_come_first(suite: pytest.Pytester) -> None:
+    suite.makepyfile(
+        test_a="def test_a1(): pass\n",
+        test_b="import pytest\ndef test_b1(): pass\n@pytest.mark.slow\ndef test_b2(): pass\n",
+        test_c=(
+            "import pytest\npytestmark = pytest.mark.in_process\ndef test_c1(): pass\n"
+            "@pytest.mark.slow\ndef test_c2(): pass\n"
+        ),
+    )
+    result = suite.runpytest_inprocess("--collect-only", "-q", "-p", "no:cacheprovider")
+    order = [line.split("::")[1] for line in result.stdout.lines if "::" in line]
+    # test_b's module is slow and moves whole; of test_c only its slow test moves.
+    assert order == ["test_b1", "test_b2", "test_c2", "test_a1", "test_c1"]

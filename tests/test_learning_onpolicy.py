@@ -1,31 +1,38 @@
 """Learning test: MAPPO trained from scratch beats the greedy rung, 5 vs 5, in minutes.
 
 The default 5 vs 5 rules (arena, radar, jamming, weapons, rewards) with the MAPPO presets'
-recipe (the heading autopilot, nearest-first slots, the preset's hyperparameters) on the MLP
-(``mappo-vs-greedy`` itself flies the set encoder, which learns more per step but costs
-about three times the MLP's update, too slow for this suite) and half of the preset's
-budget: 3M environment steps, about 5 minutes of one CPU core.  No
-teacher, no imitation, no scripted action labels: only the simulator's rewards.  Then the
-trained red team plays greedy with greedy actions on 800 held-out battles, 400 on each side
-(the mirror for blue), beside greedy against itself on the same battles.
+recipe (the heading autopilot, nearest-first slots, the MLP with the Gaussians' std capped at
+1: ``CAPPED_RECIPE``) at constant learning rates (the presets anneal theirs over 15M steps,
+so over the first 2M they stay above 86% of the start) and 2M environment steps, about
+4 minutes of one CPU core.  No teacher, no imitation, no scripted action labels: only the
+simulator's rewards.  Then the trained red team plays greedy with greedy actions on 800
+held-out battles, 400 on each side (the mirror for blue), beside greedy against itself on
+the same battles.
 
 The bar is a margin over greedy's own result, not a rate: greedy against itself wins as
 often as it loses (41% each here), and the trained team must win at least ``WIN_MARGIN``
 more often than greedy does against itself and lose at most ``LOSS_BAR``.  Measured
-2026-12-20 (AMD EPYC, one thread, the rewards since issue 19's crash rule), training seed 0
-and 1: at 2M steps 39.1% / 40.9% and 47.3% / 36.3% (wins / losses), at 3M 47.9% / 33.6% and
-59.6% / 25.0%, at 4M 50.5% / 31.9% and 64.3% / 20.4%.  Before the crash rule this test ran
-2M steps and measured 71.0% / 13.5% on seed 0, with a bar of +15 points and 25%; a seed's
-trajectory also differs between machines (the same code passed that bar on CI's and missed
-it here), so the bar sits below the weaker seed's 3M result rather than at the better one's
-(``docs/agents.md``, "On-policy learners").
+2026-12-24 (AMD EPYC, one thread), training seeds 0-3 at 2M steps: 67.6% / 18.1%,
+60.6% / 24.9%, 65.2% / 18.9% and 63.5% / 18.2% (wins / losses), so the bar sits 7 and 5
+points inside the weakest seed.  The uncapped recipe this test trained before needed 3M
+steps for 47.9% / 33.6% and 59.6% / 25.0% on seeds 0 and 1 (a bar of +5 points and 35%),
+and annealing the capped recipe's learning rates to zero over the 2M steps leaves it at
+33.8% / 48.1% and 46.5% / 34.9%: they fall before it has learned (``docs/agents.md``,
+"How the set encoder learns", and a seed's trajectory also differs between machines).
 """
 
 import pytest
 
 from agents.evaluate import LearnerPolicy, evaluate
 from agents.ppo_config import MAPPOConfig
-from agents.run_config import MAPPO_RECIPE, MAPPO_SCENARIO, MAPPOTeam, RunConfig, ScriptedTeam
+from agents.run_config import (
+    CAPPED_RECIPE,
+    MAPPO_RECIPE,
+    MAPPO_SCENARIO,
+    MAPPOTeam,
+    RunConfig,
+    ScriptedTeam,
+)
 from agents.trainer import LocalTrainer
 from envs.config import ScenarioConfig
 from envs.scripted import make_policy
@@ -33,10 +40,10 @@ from envs.scripted import make_policy
 pytestmark = [pytest.mark.slow, pytest.mark.in_process]
 
 SCENARIO = ScenarioConfig(**MAPPO_SCENARIO)  # 5 vs 5
-BUDGET = 3_000_000  # environment steps (battle-steps): 366 updates, about 5 CPU minutes
+BUDGET = 2_000_000  # environment steps (battle-steps): 244 updates, about 4 CPU minutes
 EVAL_SEEDS = (5101, 5102)  # 200 battles each, per side: 800 battles
-WIN_MARGIN = 0.05  # measured at 3M: +6.6 and +18.4 points (seeds 0 and 1)
-LOSS_BAR = 0.35  # measured at 3M: 33.6% and 25.0%
+WIN_MARGIN = 0.12  # measured at 2M: +19.4 to +26.4 points (seeds 0-3)
+LOSS_BAR = 0.30  # measured at 2M: 18.1% to 24.9%
 
 
 def test_mappo_beats_greedy_from_scratch(tmp_path):
@@ -46,7 +53,7 @@ def test_mappo_beats_greedy_from_scratch(tmp_path):
     run = RunConfig(
         name="learning-mappo",
         scenario=SCENARIO,
-        red=MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE)),
+        red=MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE, **CAPPED_RECIPE)),
         blue=ScriptedTeam(name="greedy"),
         episodes=10**7,
         n_battles=256,

@@ -151,3 +151,16 @@ def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
                 "mappo-vs-greedy", 1, tmp_path, local=True, episodes=32, fields={"n_battles": 32}
             )
         )
+
+
+def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:
+    rows = onpolicy.learning_steps(0, [30_000, 10_000], {"max_log_std": 0.0}, battles=4)
+    segment = 256 * 32  # battles times segment steps: what one collection plays
+    for row, mark in zip(rows, [10_000, 30_000], strict=True):
+        assert mark <= row["env_steps"] < mark + segment
+    for row in rows:
+        assert row["seed"] == 0 and row["red"] == {"max_log_std": 0.0}
+        assert (
+            row["total"]["episodes"] == row["greedy_itself"]["episodes"] == 16
+        )  # 2 seeds, 2 sides
+        assert row["greedy_itself"]["wins"] == row["greedy_itself"]["losses"]  # the mirror

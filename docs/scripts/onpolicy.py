@@ -5,6 +5,7 @@
     python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
     python docs/scripts/onpolicy.py select runs/onpolicy/mappo-vs-tactical-s2 --rung tactical
     python docs/scripts/onpolicy.py noise RUN... --episodes 60000 120000 --jsonl F
+    python docs/scripts/onpolicy.py steps --seed 0 --steps 1000000 2000000 --red max_log_std=0
     python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
@@ -23,7 +24,12 @@ validation: its last ``--last`` checkpoints against a rung on validation battles
 seeds 9100-9101, both sides, apart from the held-out seeds), one JSON line each, and the best
 by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.  ``noise``
 plays the checkpoints nearest the given episodes on the same validation battles and records
-the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).
+the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).  ``steps``
+trains the MAPPO learning test's run (``tests/test_learning_onpolicy.py``: 5 vs 5 against
+greedy, the presets' MLP recipe with ``--red`` fields, 256 battles, one thread, in process)
+for one seed and plays it with greedy actions on the test's 800 battles each time it passes
+one of ``--steps``, beside greedy against itself: the rows the test's bar was set from
+(``docs/figures/mappo-learning-steps.jsonl``).
 """
 
 from __future__ import annotations
@@ -398,6 +404,65 @@ def league_table(run_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def learning_steps(
+    seed: int, steps: list[int], red: dict[str, Any], battles: int = 200
+) -> list[dict]:
+    """The MAPPO learning test's run for ``seed`` with ``red``'s recipe fields, one row each
+    time it passes one of ``steps`` environment steps: greedy actions on the test's battles
+    (``battles`` per evaluation seed and side; the test plays 200)."""
+    import time
+
+    import torch
+
+    from agents.ppo_config import MAPPOConfig
+    from agents.run_config import MAPPO_RECIPE, MAPPO_SCENARIO, MAPPOTeam, ScriptedTeam
+    from agents.trainer import LocalTrainer
+    from envs.config import ScenarioConfig
+    from tests.test_learning_onpolicy import EVAL_SEEDS
+
+    torch.set_num_threads(1)
+    scenario = ScenarioConfig(**MAPPO_SCENARIO)
+    run = RunConfig(
+        name="learning-mappo",
+        scenario=scenario,
+        red=MAPPOTeam(config=MAPPOConfig(**{**MAPPO_RECIPE, **red})),
+        blue=ScriptedTeam(name="greedy"),
+        episodes=10**7,
+        n_battles=256,
+        checkpoint_every=0,
+        seed=seed,
+    )
+    itself = evaluate(make_policy("greedy"), make_policy("greedy"), scenario, battles, EVAL_SEEDS)
+    marks, rows, start = sorted(steps), [], time.perf_counter()
+
+    def at_marks(trainer: LocalTrainer) -> None:
+        while marks and trainer.env_steps >= marks[0]:
+            marks.pop(0)
+            policy = LearnerPolicy(trainer.teams["red"].learner)
+            total = evaluate(policy, make_policy("greedy"), scenario, battles, EVAL_SEEDS).total
+            rows.append(
+                {
+                    "seed": seed,
+                    "red": red,
+                    "env_steps": trainer.env_steps,
+                    "wall_s": round(time.perf_counter() - start, 1),
+                    "total": total.as_dict(),
+                    "greedy_itself": itself.total.as_dict(),
+                }
+            )
+            print(json.dumps(rows[-1]), flush=True)
+        if not marks:
+            trainer.book.stop("the last of --steps")
+
+    LocalTrainer(run).train(on_episode=at_marks)
+    return rows
+
+
+def _steps(args: argparse.Namespace) -> None:
+    red = {k: _value(v) for k, v in (item.split("=", 1) for item in args.red)}
+    _append(args.jsonl, iter(learning_steps(args.seed, args.steps, red)))
+
+
 def _noise(args: argparse.Namespace) -> None:
     for run_dir in args.runs:
         paths = nearest_checkpoints(run_dir, args.episodes)
@@ -469,6 +534,17 @@ def main(argv: list[str] | None = None) -> int:
     ns.add_argument("--rung", default="tactical", choices=RUNGS)
     ns.add_argument("--battles", type=int, default=400, help="validation battles per side")
     ns.add_argument("--jsonl", type=Path, required=True, help="append the rows here")
+    st = sub.add_parser("steps", help="the MAPPO learning test's run, evaluated at given steps")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--steps", type=int, nargs="+", required=True)
+    st.add_argument(
+        "--red",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a field of the red team's MAPPO config over the presets' recipe (repeatable)",
+    )
+    st.add_argument("--jsonl", type=Path, default=FIGURES / "mappo-learning-steps.jsonl")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
     tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
@@ -509,8 +585,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for row in rows:
                 print(json.dumps(row), flush=True)
-    elif args.what == "noise":
-        _noise(args)
+    elif args.what in ("noise", "steps"):
+        {"noise": _noise, "steps": _steps}[args.what](args)
     elif args.what == "league":
         print(league_table(args.run))
     else:
