@@ -46,20 +46,28 @@ WIN_MARGIN = 0.12  # measured at 2M: +19.4 to +26.4 points (seeds 0-3)
 LOSS_BAR = 0.30  # measured at 2M: 18.1% to 24.9%
 
 
-def test_mappo_beats_greedy_from_scratch(tmp_path):
-    import torch
-
-    torch.set_num_threads(1)
-    run = RunConfig(
+def learning_run(seed: int = 0, red: dict | None = None) -> RunConfig:
+    """This test's run: the presets' MLP recipe (``red`` over it; the test's own is the cap),
+    256 battles, against greedy, until stopped (``docs/scripts/onpolicy.py steps`` trains it
+    for the rows the bar was set from)."""
+    fields = {**MAPPO_RECIPE, **(CAPPED_RECIPE if red is None else red)}
+    return RunConfig(
         name="learning-mappo",
         scenario=SCENARIO,
-        red=MAPPOTeam(config=MAPPOConfig(**MAPPO_RECIPE, **CAPPED_RECIPE)),
+        red=MAPPOTeam(config=MAPPOConfig(**fields)),
         blue=ScriptedTeam(name="greedy"),
         episodes=10**7,
         n_battles=256,
         checkpoint_every=0,
-        seed=0,
+        seed=seed,
     )
+
+
+def test_mappo_beats_greedy_from_scratch(tmp_path):
+    import torch
+
+    torch.set_num_threads(1)
+    run = learning_run()
     trainer = LocalTrainer(run)
 
     def stop_at_budget(t: LocalTrainer) -> None:

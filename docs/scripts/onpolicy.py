@@ -414,24 +414,11 @@ def learning_steps(
 
     import torch
 
-    from agents.ppo_config import MAPPOConfig
-    from agents.run_config import MAPPO_RECIPE, MAPPO_SCENARIO, MAPPOTeam, ScriptedTeam
     from agents.trainer import LocalTrainer
-    from envs.config import ScenarioConfig
-    from tests.test_learning_onpolicy import EVAL_SEEDS
+    from tests.test_learning_onpolicy import EVAL_SEEDS, SCENARIO, learning_run
 
     torch.set_num_threads(1)
-    scenario = ScenarioConfig(**MAPPO_SCENARIO)
-    run = RunConfig(
-        name="learning-mappo",
-        scenario=scenario,
-        red=MAPPOTeam(config=MAPPOConfig(**{**MAPPO_RECIPE, **red})),
-        blue=ScriptedTeam(name="greedy"),
-        episodes=10**7,
-        n_battles=256,
-        checkpoint_every=0,
-        seed=seed,
-    )
+    run, scenario = learning_run(seed, red), SCENARIO
     itself = evaluate(make_policy("greedy"), make_policy("greedy"), scenario, battles, EVAL_SEEDS)
     marks, rows, start = sorted(steps), [], time.perf_counter()
 
