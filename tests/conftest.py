@@ -60,6 +60,17 @@ def in_process_starts_no_ray(request):
             pytest.fail(f"{request.node.nodeid} is marked in_process but started Ray")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def modules_stop_their_ray(request):
+    """A module that starts Ray stops it (its own fixtures tear down first): otherwise the
+    next module in its lane, in_process or not, would run inside that Ray."""
+    yield
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
+        pytest.fail(f"{request.module.__name__} left Ray started")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def one_thread_per_lane():
     """Under xdist each lane has one core: torch's default of a thread per core would

@@ -10,6 +10,17 @@ import pytest
 from benchmarks import bench_env
 from benchmarks import run as bench_run
 
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_stops_with_the_module():
+    """Reports that start a local Ray (bench_onpolicy, bench_ray) leave it running, as a
+    benchmark's own process may; this module stops it for the next one in its lane."""
+    yield
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
+
+
 ROW_KEYS = {"id", "label", "batch", "agents", "calls", "agent_steps", "seconds"}
 ROW_KEYS |= {"agent_steps_per_s", "config"}
 

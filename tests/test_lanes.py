@@ -1,5 +1,5 @@
-"""The xdist groups of tests/conftest.py: which tests must share a lane, and the guard that
-fails an ``in_process`` test that leaves Ray started."""
+"""The xdist groups of tests/conftest.py: which tests must share a lane, and the guards that
+fail an ``in_process`` test, or a module, that leaves Ray started."""
 
 from __future__ import annotations
 
@@ -60,6 +60,21 @@ def test_an_in_process_test_that_starts_ray_fails(suite: pytest.Pytester) -> Non
     result = suite.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=2, errors=1)
     result.stdout.fnmatch_lines(["*test_starts_ray is marked in_process but started Ray*"])
+
+
+def test_a_module_that_leaves_ray_started_fails(suite: pytest.Pytester) -> None:
+    # Not in_process: its tests may start Ray, but the module must stop it before the next
+    # module of its lane runs (as tests/test_benchmarks_smoke.py once did not).
+    leaky = MODULE.replace("pytestmark = pytest.mark.in_process\n", "")
+    tidy = leaky + "\n\n@pytest.fixture(scope='module', autouse=True)\ndef stop():\n"
+    tidy += "    yield\n    sys.modules['ray'].shutdown()\n"
+    suite.makepyfile(test_leaky=leaky, test_tidy=tidy)
+    result = suite.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=4, errors=1)
+    result.stdout.fnmatch_lines(
+        ["*ERROR at teardown of test_starts_ray*", "*test_leaky left Ray started*"]
+    )
+    assert "test_tidy left" not in result.stdout.str()
 
 
 def test_each_module_that_starts_something_is_a_group_of_its_own(suite: pytest.Pytester) -> None:
