@@ -1,8 +1,13 @@
 """Schemathesis holds the control plane to its own OpenAPI, with every check it has.
 
-The server is real (`swarm serve`, embedded Ray, SQLite).  One cheap run holds the only
-active slot (``SWARM_MAX_ACTIVE_RUNS=1``), so the runs the fuzzer manages to submit wait as
-pending instead of training; the server is killed at the end with everything it started.
+The server is real (`swarm serve`, embedded Ray, SQLite), with admission paused
+(``SWARM_MAX_ACTIVE_RUNS=0``), so the runs the fuzzer manages to submit wait as pending
+instead of training (a run holding the only slot, as before, trained flat out beside the fuzz,
+and a fuzzed stop could free its slot for a fuzzed run).  Its evaluations and cross-plays each
+ask Ray for more CPUs than the embedded Ray has (``SWARM_EVAL_CPUS``), so they stay queued
+as running jobs instead of playing up to 10,000 fuzzed battles each; their finished replies
+are checked by tests/test_control_plane.py.  The server is stopped at the end with
+everything it started.
 
 ``schemathesis run --checks all`` runs the four phases (the schema's examples, coverage of
 each field's edges, random fuzzing, and stateful sequences that follow the ``Location`` of
@@ -28,24 +33,19 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 
-from tests.serving import Server, small_run
+from tests.serving import Server
 
 pytestmark = pytest.mark.slow
 
 TOKEN = "fuzz-token-0123456789"
 EVENTS = "/runs/{run_id}/events"
+QUEUED_JOB_CPUS = 64  # above the embedded Ray's CPUs (os.cpu_count()); more cores run them
 
 
 def fuzzed_server(folder: Path, token: str | None = None) -> Server:
-    """A server whose one active slot is held by a long cheap run."""
-    srv = Server(folder / "runs", token=token, env={"SWARM_MAX_ACTIVE_RUNS": "1"}).start()
-    head = small_run(name="head", episodes=100_000, checkpoint_every=0)
-    head["red"] = {"kind": "scripted", "name": "random"}
-    head["blue"] = {"kind": "scripted", "name": "greedy"}
-    head["n_battles"] = 1
-    head["distributed"] = {"workers": 1, "worker_cpus": 0.01, "steps_per_call": 30}
-    srv.submit(head)
-    return srv
+    """A server that starts no work: runs wait as pending, jobs stay queued on Ray."""
+    env = {"SWARM_MAX_ACTIVE_RUNS": "0", "SWARM_EVAL_CPUS": str(QUEUED_JOB_CPUS)}
+    return Server(folder / "runs", token=token, env=env).start()
 
 
 def schemathesis_run(
@@ -117,6 +117,9 @@ def test_every_check_passes_against_the_live_server(tmp_path, token):
         assert done.returncode == 0 and failed == 0, done.stdout[-20_000:] + done.stderr[-3000:]
         assert tested >= operations - 1  # every operation but the event stream
         assert srv.get("/healthz").json()["status"] == "ok"
+        runs = srv.get("/runs", params={"limit": 1000}).json()["data"]
+        assert runs, "the fuzzer submitted runs"
+        assert {r["state"] for r in runs} <= {"pending", "stopped"}  # admission paused
     finally:
         srv.stop()
 

@@ -352,6 +352,33 @@ def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkey
     assert any("succeed again" in r.getMessage() for r in caplog.records)
 
 
+def test_zero_active_runs_pauses_admission(tmp_path, caplog):
+    """``max_active_runs=0`` drains the service: the poller admits nothing (and asks Ray
+    for nothing), every submitted run waits as pending; below 0 is refused by name."""
+    from services.control.manager import RunManager
+    from tests.helpers import small_run
+
+    with pytest.raises(ValidationError, match="max_active_runs"):
+        ServiceSettings(max_active_runs=-1)
+    store = Store(f"sqlite:///{tmp_path / 'swarm.db'}")
+    manager = RunManager(ServiceSettings(data_dir=tmp_path / "runs", max_active_runs=0), store)
+    for n in range(2):
+        store.insert_run(
+            RunRecord(
+                id=f"r{n}",
+                name="n",
+                state="pending",
+                config=small_run().model_dump(mode="json"),
+                out_dir=str(tmp_path / f"r{n}"),
+                created_at=float(n),
+            )
+        )
+    for _ in range(3):
+        manager.poller.round()
+    assert manager.poll_errors == {} and len(manager.hosts) == 0
+    assert [store.run(f"r{n}").state for n in range(2)] == ["pending", "pending"]
+
+
 def test_readers_never_wait_for_a_database_write(tmp_path, monkeypatch):
     """While the poller is inside a slow SQLite write of a run's items, the metrics reply
     and the event stream of that run are served from memory: they return before the write

@@ -88,6 +88,8 @@ class RunManager:
 
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.cluster = ensure_ray(self.settings.resolved_ray_address)
+        if self.settings.max_active_runs == 0:
+            logger.warning("max_active_runs is 0: admission is paused, new runs wait as pending")
         if self.lease.renew():  # no other replica polls: this one takes the runs over
             self._take_over()
             self.jobs.fail_interrupted()

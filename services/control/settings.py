@@ -62,7 +62,11 @@ class ServiceSettings(BaseSettings):
         "the dashboard page needs an account's token",
     )
     max_active_runs: int = Field(
-        4, ge=1, le=1000, description="Runs training at once (more wait as pending)"
+        4,
+        ge=0,
+        le=1000,
+        description="Runs training at once (more wait as pending); 0 pauses admission: the "
+        "running runs go on and every new one waits",
     )
     poll_interval_s: float = Field(
         0.2, ge=0.01, le=10.0, description="Seconds between polls of the runs' hosts"
