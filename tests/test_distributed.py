@@ -203,6 +203,35 @@ def test_stop_then_resume_from_the_folder(tmp_path):
     assert min(k for k in result.worker_nodes) >= payload_next_worker(payload)
 
 
+def test_a_poll_while_a_host_resumes_feeds_only_new_episodes(tmp_path, monkeypatch):
+    """A control plane that polls a resuming host while it restores the checkpoint must not
+    get the restored episodes again (it has stored them): seen once in the suite as a
+    resumed run's episodes 1-20 stored twice."""
+    from services.runtime.run_host import RunHost
+
+    first = small_run(episodes=20, checkpoint_every=20)
+    RunCoordinator(first, tmp_path).run()
+    restored, polled = threading.Event(), threading.Event()
+    restore = RunCoordinator.restore
+
+    def restore_then_let_a_poll_in(self, payload):
+        restore(self, payload)
+        restored.set()
+        polled.wait(timeout=30)  # the history is back, the feed's cursors not yet set
+
+    monkeypatch.setattr(RunCoordinator, "restore", restore_then_let_a_poll_in)
+    again = small_run(episodes=40, checkpoint_every=20)
+    host = RunHost(again.model_dump_json(), str(tmp_path), resume=True)
+    assert restored.wait(timeout=60)
+    during = host.poll(0)
+    polled.set()
+    assert host.wait(timeout=300) == "succeeded"
+    after = host.poll(0)
+    assert not [i for i in during.items if i.kind == "episode" and i.payload["episode"] <= 20]
+    episodes = [i.payload["episode"] for i in after.items if i.kind == "episode"]  # none acked
+    assert episodes == list(range(21, 41)) and after.status.episodes == 40
+
+
 def payload_next_worker(payload) -> int:
     import json
 

@@ -60,6 +60,10 @@ class RunHost:
         self._cursors = [0, 0, 0, 0]
         self._asked: str | None = None  # "stop" or "suspend"
         self._lock = threading.Lock()
+        # One collection at a time (a poll and the run's end may collect at once), and none
+        # while a resume restores the history that the control plane has already stored.
+        self._collecting = threading.Lock()
+        self._restored = not resume
         self._thread = threading.Thread(target=self._main, name="run-host", daemon=True)
         self._thread.start()
 
@@ -72,14 +76,17 @@ class RunHost:
                 latest = run_folder.latest(self.out_dir)
                 if latest is not None:
                     self.coordinator.restore(checkpoint.load(latest))
+                # The restored history is already stored by the control plane: the feed
+                # starts past it (until then a poll collects nothing).
+                with self._collecting:
                     self.resumed_at = self.coordinator.log.episodes
-                # The restored history is already stored by the control plane.
-                self._cursors = [
-                    self.resumed_at,
-                    0,
-                    max(0, len(self.coordinator.events) - 1),
-                    len(self.coordinator.league_events),
-                ]
+                    self._cursors = [
+                        self.resumed_at,
+                        0,
+                        max(0, len(self.coordinator.events) - 1),
+                        len(self.coordinator.league_events),
+                    ]
+                    self._restored = True
             self.coordinator.start()
             with self._lock:
                 if self.state == "starting":
@@ -120,6 +127,12 @@ class RunHost:
             )
 
     def _collect(self) -> None:
+        with self._collecting:
+            if self._restored:
+                self._collect_new()
+
+    def _collect_new(self) -> None:
+        """Feed what the coordinator recorded past the cursors."""
         episodes, reported, rows, events, league = self.coordinator.since(*self._cursors)
         with self._lock:
             self._cursors[0] += len(episodes)
