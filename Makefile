@@ -9,7 +9,7 @@ BROWSER_STAMP := $(VENV)/.installed-browser
 POSTGRES_STAMP := $(VENV)/.installed-postgres
 PYTEST_ARGS ?=
 # Two pytest-xdist lanes, one per core (tests/conftest.py says which tests share a lane):
-# 34-37 minutes of tests against 38-39 in one process on this project's 2-core machine
+# 30-34 minutes of tests against 38-45 in one process on this project's 2-core machine
 # (2026-12-24). TEST_WORKERS=0 runs the suite in one process.
 TEST_WORKERS ?= 2
 
