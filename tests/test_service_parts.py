@@ -352,7 +352,7 @@ def test_health_reports_the_poller_now_not_its_first_error_ever(tmp_path, monkey
     assert any("succeed again" in r.getMessage() for r in caplog.records)
 
 
-def test_zero_active_runs_pauses_admission(tmp_path, caplog):
+def test_zero_active_runs_pauses_admission(tmp_path):
     """``max_active_runs=0`` drains the service: the poller admits nothing (and asks Ray
     for nothing), every submitted run waits as pending; below 0 is refused by name."""
     from services.control.manager import RunManager
