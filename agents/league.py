@@ -405,7 +405,10 @@ class SnapshotStack:
     """Several snapshots of one team, acting in one pass: their greedy policies
     (``TeamLearner.greedy_module``) with the weights stacked, mapped over the members
     (``torch.func.vmap``), each on its own battles padded to the largest share.  One pass
-    instead of one per member: a small network's call costs mostly its fixed overhead."""
+    instead of one per member: a small network's call costs mostly its fixed overhead.
+    The learning team itself (``latest``) stays out: its share (a fifth of the battles in
+    ``league-mappo``) is several snapshots' shares, and padding every snapshot to it cost
+    more than its own call (``benchmarks/bench_league.py``)."""
 
     def __init__(self, ids: tuple[str, ...], learners: list[TeamLearner]) -> None:
         import copy
@@ -423,33 +426,21 @@ class SnapshotStack:
         self._call = vmap(one)
         self.device = learners[0].device
 
-    def act(
-        self, obs: dict[str, np.ndarray], live: torch.nn.Module | None = None
-    ) -> dict[str, np.ndarray]:
-        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O).
-
-        ``live``: the learning team's own greedy module (same networks), joining the pass
-        with its current weights for the battles of ``latest``.
-        """
+    def act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O)."""
         import torch
 
-        obs = {m: o for m, o in obs.items() if len(o)}
-        # Only the members with battles this step, in stack order, then the live one.
-        present = [m for m in self.ids if m in obs]
-        with_live = live is not None and LATEST in obs
-        if not present and not with_live:
+        present = [m for m in self.ids if m in obs and len(obs[m])]
+        if not present:
             return {}
-        sel = torch.as_tensor(
-            [self.ids.index(m) for m in present], dtype=torch.long, device=self.device
-        )
-        params = {k: v[sel] for k, v in self.params.items()}
-        buffers = {k: v[sel] for k, v in self.buffers.items()}
-        if with_live:
-            assert live is not None
-            present.append(LATEST)
-            for mine, named in ((params, live.named_parameters()), (buffers, live.named_buffers())):
-                for k, v in named:
-                    mine[k] = torch.cat([mine[k], v.detach()[None]])
+        if len(present) == len(self.ids):  # the usual step: every member has battles
+            params, buffers = self.params, self.buffers
+        else:
+            sel = torch.as_tensor(
+                [self.ids.index(m) for m in present], dtype=torch.long, device=self.device
+            )
+            params = {k: v[sel] for k, v in self.params.items()}
+            buffers = {k: v[sel] for k, v in self.buffers.items()}
         some = obs[present[0]]
         width = max(len(obs[m]) for m in present)
         x = np.zeros((len(present), some.shape[1], width, some.shape[2]), np.float32)
@@ -485,9 +476,6 @@ class LeaguePlayer:
         self.assigned = np.full(n_battles, "", dtype=object)
         self.missing: set[str] = set()  # frozen members whose checkpoints are gone
         self._stack: SnapshotStack | None = None
-        # The learning team's greedy policy on its live weights, to join the stacked pass
-        # (a red team playing blue: mirrored like the snapshots).
-        self._live = main.greedy_module() if main.spec.team == "red" else None
 
     def _actor(self, member_id: str, weights: dict[str, dict[str, np.ndarray]]) -> _Act:
         if member_id == LATEST:
@@ -537,7 +525,7 @@ class LeaguePlayer:
 
         Members act in a fixed (sorted) order, so the random streams do not depend on the
         process; the snapshots act together in one batched pass over their stacked weights
-        (``SnapshotStack``), each on its own battles.
+        (``SnapshotStack``), each on its own battles, and red itself in its own call.
         """
         own = self.spec.own
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
@@ -545,9 +533,8 @@ class LeaguePlayer:
         stack = self._snapshot_stack()
         stacked: set[str] = set()
         if stack is not None:
-            members = [m for m in (*stack.ids, LATEST) if m in groups]
-            mine = {m: obs[groups[m]][:, own] * self.signs for m in members}
-            for m, actions in stack.act(mine, live=self._live).items():
+            mine = {m: obs[groups[m]][:, own] * self.signs for m in stack.ids if m in groups}
+            for m, actions in stack.act(mine).items():
                 out[groups[m]] = actions * ACTION_MIRROR
                 stacked.add(m)
         for member_id, idx in groups.items():

@@ -482,6 +482,9 @@ class ScriptedPolicy:
     ) -> np.ndarray:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
+        if self.name == "random":  # the same draws as ``_random``, without the team's view
+            own = cfg.n_red if team == "red" else cfg.n_blue
+            return np.clip(random_actions(rng, (state.n_battles, own)), -1.0, 1.0)
         view = team_view(state, cfg, team)
         act = _RUNGS[self.name](view, cfg, rng, self.tactics)
         if self.name != "random" and self.strength < 1.0:
