@@ -1,6 +1,7 @@
 """Environment throughput, measured side by side with peers in one process: agent-steps/s.
 
-Each row runs for a fixed wall-clock budget after a warm-up, one after the other:
+Each row runs for a fixed wall-clock budget after a warm-up, split into interleaved rounds
+(every row once per round) so that the machine's drift hits the rows alike:
 
 * ``core_b{B}``: the batched core (``envs.core.step``, autoreset, every rule and observation)
   over B battles, 5v5; B * A agent-steps per call.
@@ -11,8 +12,11 @@ Each row runs for a fixed wall-clock budget after a warm-up, one after the other
 * ``adapter``: our PettingZoo ParallelEnv (one battle); one agent-step per acting agent.
 * ``mpe``: PettingZoo MPE ``simple_tag`` (mpe2), 5 good + 5 adversaries, continuous actions.
 * ``vmas``: VMAS ``simple_tag``, 5 good + 5 adversaries, 1024 envs on the CPU.
+* ``adapter_sampled``, ``mpe_sampled``: the two ParallelEnvs in a user's loop, every live
+  agent's action drawn with ``env.action_space(a).sample()`` each step.
 
-Random actions are drawn before timing into a small pool that the timed loop cycles through.
+Elsewhere random actions are drawn before timing into a small pool that the timed loop
+cycles through.
 Peers (``mpe2``, ``vmas``: the ``bench`` extra) are imported only when their row runs.
 
     python -m benchmarks.bench_env [--seconds S] [--warmup W] [--json PATH]
@@ -65,6 +69,8 @@ RATIOS = (
     Ratio("core(B=1024) / MPE simple_tag", "core_b1024", "mpe", 100.0),
     Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 4.0),
     Ratio("adapter / MPE ParallelEnv", "adapter", "mpe", 5.0),
+    # Issue 19: as a user's loop runs it, every agent's action drawn from its space each step.
+    Ratio("adapter / MPE, sampled actions", "adapter_sampled", "mpe_sampled", 5.0),
     # What flying three UAV types costs; issue 19's bar on what the types cost the default
     # scenario is benchmarks/bench_types_cost.py (the default before and after them).
     Ratio("core mixed 5v5 / core default 5v5 (B=1024)", "core_mixed_b1024", "core_b1024", None),
@@ -134,9 +140,25 @@ def _action_pool(env: Any, agents: Sequence[str], rng: np.random.Generator) -> l
     return pool
 
 
-def parallel_stepper(env: Any, seed: int = 0) -> Stepper:
-    """Random actions to a PettingZoo ParallelEnv; resets when ``env.agents`` is empty."""
+def parallel_stepper(env: Any, seed: int = 0, *, sampled: bool = False) -> Stepper:
+    """Random actions to a PettingZoo ParallelEnv; resets when ``env.agents`` is empty.
+
+    ``sampled``: each live agent's action drawn from its action space every step, as a
+    user's loop does (``env.action_space(a).sample()``), instead of cycling a pre-drawn pool.
+    """
     env.reset(seed=seed)
+    if sampled:
+        for k, name in enumerate(env.possible_agents):
+            env.action_space(name).seed(seed + k)
+
+        def sample() -> int:
+            if not env.agents:
+                env.reset()
+            acting = {a: env.action_space(a).sample() for a in env.agents}
+            env.step(acting)
+            return len(acting)
+
+        return sample
     pool = _action_pool(env, env.possible_agents, np.random.default_rng(seed))
     k = 0
 
@@ -166,17 +188,23 @@ def core_mixed_row(batch: int) -> tuple[Stepper, dict[str, Any]]:
     }
 
 
-def adapter_stepper() -> tuple[Stepper, dict[str, Any]]:
+def adapter_stepper(sampled: bool = False) -> tuple[Stepper, dict[str, Any]]:
     from envs.uav_swarm import parallel_env
 
-    return parallel_stepper(parallel_env()), {"scenario": "ScenarioConfig() 5v5"}
+    stepper = parallel_stepper(parallel_env(), sampled=sampled)
+    return stepper, {"scenario": "ScenarioConfig() 5v5", "actions": _actions(sampled)}
 
 
-def mpe_stepper() -> tuple[Stepper, dict[str, Any]]:
+def mpe_stepper(sampled: bool = False) -> tuple[Stepper, dict[str, Any]]:
     simple_tag_v4 = peer("mpe2.simple_tag_v4")
     conf = {"num_good": TEAM, "num_adversaries": TEAM, "max_cycles": HORIZON}
     env = simple_tag_v4.parallel_env(continuous_actions=True, **conf)
-    return parallel_stepper(env), {**conf, "num_obstacles": "default (2)"}
+    stepper = parallel_stepper(env, sampled=sampled)
+    return stepper, {**conf, "num_obstacles": "default (2)", "actions": _actions(sampled)}
+
+
+def _actions(sampled: bool) -> str:
+    return "action_space(a).sample() every step" if sampled else f"a pre-drawn pool of {POOL}"
 
 
 def vmas_stepper(
@@ -226,6 +254,8 @@ def specs(
     core_batches: Sequence[int] = CORE_BATCHES, torch_threads: int | None = None
 ) -> list[Spec]:
     vmas = functools.partial(vmas_stepper, VMAS_ENVS, torch_threads)
+    sampled_adapter = functools.partial(adapter_stepper, True)
+    sampled_mpe = functools.partial(mpe_stepper, True)
     rows = [
         Spec(f"core_b{b}", f"core B={b}", b, functools.partial(core_row, b)) for b in core_batches
     ]
@@ -235,25 +265,10 @@ def specs(
     return rows + [
         Spec("adapter", "adapter ParallelEnv", 1, adapter_stepper),
         Spec("mpe", "MPE simple_tag ParallelEnv", 1, mpe_stepper, peer=True),
+        Spec("adapter_sampled", "adapter, sampled actions", 1, sampled_adapter),
+        Spec("mpe_sampled", "MPE, sampled actions", 1, sampled_mpe, peer=True),
         Spec("vmas", f"VMAS simple_tag({VMAS_ENVS})", VMAS_ENVS, vmas, peer=True),
     ]
-
-
-def measure(spec: Spec, seconds: float, warmup: float) -> Row:
-    step, config = spec.make()
-    run_for(step, warmup)
-    calls, agent_steps, elapsed = run_for(step, seconds)
-    return Row(
-        id=spec.id,
-        label=spec.label,
-        batch=spec.batch,
-        agents=spec.agents,
-        calls=calls,
-        agent_steps=agent_steps,
-        seconds=elapsed,
-        agent_steps_per_s=agent_steps / elapsed,
-        config=config,
-    )
 
 
 def measure_all(
@@ -261,16 +276,41 @@ def measure_all(
     seconds: float,
     warmup: float,
     progress: Callable[[str], None] | None = None,
+    rounds: int = 1,
 ) -> tuple[list[Row], list[str]]:
-    """Every row one after the other; a peer that is not installed is skipped and named."""
-    rows: list[Row] = []
+    """Every row for ``seconds`` after its warm-up, in ``rounds`` interleaved rounds (each
+    row ``seconds / rounds`` once per round, so that the machine's drift hits every row
+    alike); a peer that is not installed is skipped and named."""
+    made: list[tuple[Spec, Stepper, dict[str, Any]]] = []
     missing: list[str] = []
     for spec in wanted:
         try:
-            row = measure(spec, seconds, warmup)
+            step, config = spec.make()
         except MissingPeer as err:
-            missing.append(str(err))
+            if str(err) not in missing:  # one line per package, not per row of it
+                missing.append(str(err))
             continue
+        run_for(step, warmup)
+        made.append((spec, step, config))
+    totals = {spec.id: [0, 0, 0.0] for spec, _, _ in made}
+    for _ in range(rounds):
+        for spec, step, _ in made:
+            for k, v in enumerate(run_for(step, seconds / rounds)):
+                totals[spec.id][k] += v
+    rows: list[Row] = []
+    for spec, _, config in made:
+        calls, agent_steps, elapsed = totals[spec.id]
+        row = Row(
+            id=spec.id,
+            label=spec.label,
+            batch=spec.batch,
+            agents=spec.agents,
+            calls=int(calls),
+            agent_steps=int(agent_steps),
+            seconds=elapsed,
+            agent_steps_per_s=agent_steps / elapsed,
+            config=config,
+        )
         rows.append(row)
         if progress is not None:
             progress(f"{row.label}: {row.agent_steps_per_s:,.0f} agent-steps/s")
@@ -339,17 +379,19 @@ def run(
     peers: bool = True,
     torch_threads: int | None = None,
     progress: Callable[[str], None] | None = None,
+    rounds: int = 3,
 ) -> dict[str, Any]:
-    """Measure every row one after the other; the report is plain JSON-ready data."""
+    """Measure every row, ``rounds`` interleaved rounds; the report is plain JSON-ready data."""
     allocator = tune_allocator()
     wanted = [s for s in specs(core_batches, torch_threads) if peers or not s.peer]
-    rows, missing = measure_all(wanted, seconds, warmup, progress)
+    rows, missing = measure_all(wanted, seconds, warmup, progress, rounds)
     return {
         "benchmark": "env",
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "machine": machine(),
         "seconds": seconds,
         "warmup": warmup,
+        "rounds": rounds,
         "tune_allocator": allocator,
         "rows": [asdict(r) for r in rows],
         "ratios": ratios(rows),
@@ -361,7 +403,8 @@ def format_report(report: dict[str, Any]) -> str:
     m = report["machine"]
     lines = [
         f"env throughput, {report['date']}, {m['nproc']} x {m['cpu_model']}, "
-        f"{report['seconds']:g} s per row after {report['warmup']:g} s warm-up, "
+        f"{report['seconds']:g} s per row in {report['rounds']} rounds after "
+        f"{report['warmup']:g} s warm-up, "
         f"tune_allocator: {_allocator_note(report['tune_allocator'])}",
         "",
         f"| {'benchmark':<28} | {'batch':>5} | {'agents':>6} | {'steps':>7} "
@@ -392,6 +435,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="timed budget per row (s)")
     ap.add_argument("--warmup", type=float, default=1.0, help="warm-up per row (s)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the rows")
     ap.add_argument("--json", type=Path, default=None, help="also write the report here")
     add_torch_threads(ap)
     return ap.parse_args(argv)
@@ -418,6 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.warmup,
         torch_threads=args.torch_threads,
         progress=lambda msg: print(msg, flush=True),
+        rounds=args.rounds,
     )
     print(format_report(report))
     if args.json is not None:

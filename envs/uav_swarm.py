@@ -35,9 +35,27 @@ from envs.render import draw_frame
 from envs.rewards import DRAW, LOSS, WIN
 from envs.state import DEATH_CAUSES, BattleState
 
-__all__ = ["UAVSwarmParallelEnv", "attack_angle", "defend_angle", "env", "parallel_env"]
+__all__ = ["UAVSwarmParallelEnv", "UnitBox", "attack_angle", "defend_angle", "env", "parallel_env"]
 
 _OUTCOME_NAMES = {WIN: "win", LOSS: "loss", DRAW: "draw"}
+
+
+class UnitBox(spaces.Box):
+    """``Box(-1, 1, shape, float32)`` whose ``sample`` draws what ``Box.sample`` draws (the
+    same uniform numbers from the same generator) at a fraction of its cost: a user's loop
+    samples every agent's action every step, and ``Box.sample`` spends most of its time
+    sorting coordinates into bounded and unbounded ones, which a box bounded everywhere
+    does not need (``benchmarks/bench_env.py``, the ``*_sampled`` rows)."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        super().__init__(-1.0, 1.0, shape, np.float32)
+
+    def sample(self, mask: None = None, probability: None = None) -> np.ndarray:
+        if mask is not None or probability is not None:  # refused by Box, in its words
+            return super().sample(mask, probability)
+        # Scalar bounds: the same numbers as the arrays of -1 and 1 (exact in float32), without
+        # the checks numpy runs on array bounds.
+        return self.np_random.uniform(-1.0, 1.0, self.shape).astype(self.dtype)
 
 
 class UAVSwarmParallelEnv(ParallelEnv):
@@ -61,11 +79,11 @@ class UAVSwarmParallelEnv(ParallelEnv):
         self.possible_agents = list(self._tables.names)
         self.agents: list[str] = []
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
-        obs_box = spaces.Box(-1.0, 1.0, (self._tables.obs_dim,), np.float32)
-        act_box = spaces.Box(-1.0, 1.0, (core.ACTION_DIM,), np.float32)
+        obs_box = UnitBox((self._tables.obs_dim,))
+        act_box = UnitBox((core.ACTION_DIM,))
         self.observation_spaces = {a: obs_box for a in self.possible_agents}
         self.action_spaces = {a: act_box for a in self.possible_agents}
-        self.state_space = spaces.Box(-1.0, 1.0, (self._tables.state_dim,), np.float32)
+        self.state_space = UnitBox((self._tables.state_dim,))
         self._rng = np.random.default_rng()
         self._state: BattleState | None = None
         self._last_shots: list[tuple[int, int, bool]] = []
@@ -103,22 +121,13 @@ class UAVSwarmParallelEnv(ParallelEnv):
         state = self.battle_state
         if not self.agents:
             raise RuntimeError("the battle is over: call reset() before stepping again")
-        joint = np.zeros((1, len(self.possible_agents), core.ACTION_DIM))
-        for name, action in actions.items():
-            i = self._index.get(name)
-            if i is None:
-                raise ValueError(f"unknown agent {name!r}; agents are {self.possible_agents}")
-            a = np.asarray(action, dtype=np.float64)
-            if a.shape != (core.ACTION_DIM,):
-                raise ValueError(
-                    f"action of agent {name} must have shape ({core.ACTION_DIM},), got {a.shape}"
-                )
-            joint[0, i] = a
+        joint = self._joint(actions)
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for live agents {missing}")
         self._state, res = core.step(state, joint, self.config, autoreset=False)
         acting = self.agents
+        rows = [self._index[a] for a in acting]
         obs = res.obs[0]
         reward = res.reward[0].tolist()
         term = res.terminated[0].tolist()
@@ -127,11 +136,8 @@ class UAVSwarmParallelEnv(ParallelEnv):
         outcome = res.outcome[0].tolist() if res.done[0] else None
         kills = self._state.kills[0].tolist()
         n_red = self.config.n_red
-        base = self._base_infos()
         infos = {}
-        for name in acting:
-            i = self._index[name]
-            info = base[i]
+        for name, i, info in zip(acting, rows, self._base_infos(rows), strict=True):
             info["reward_terms"] = {k: v[i] for k, v in terms.items()}
             info["kills"] = kills[i]
             if outcome is not None:
@@ -141,19 +147,43 @@ class UAVSwarmParallelEnv(ParallelEnv):
             (int(i), int(res.target[0, i]), bool(res.hit[0, i]))
             for i in np.flatnonzero(res.fired[0])
         ]
-        self.agents = [a for a in acting if not (term[self._index[a]] or trunc[self._index[a]])]
+        self.agents = [a for a, i in zip(acting, rows, strict=True) if not (term[i] or trunc[i])]
         if self.render_mode == "human":
             self.render()
+        pairs = list(zip(acting, rows, strict=True))
         return (
-            {a: obs[self._index[a]] for a in acting},
-            {a: reward[self._index[a]] for a in acting},
-            {a: term[self._index[a]] for a in acting},
-            {a: trunc[self._index[a]] for a in acting},
+            {a: obs[i] for a, i in pairs},
+            {a: reward[i] for a, i in pairs},
+            {a: term[i] for a, i in pairs},
+            {a: trunc[i] for a, i in pairs},
             infos,
         )
 
-    def _base_infos(self) -> list[dict[str, Any]]:
-        """Every agent's info fields that do not depend on the step's rewards."""
+    def _joint(self, actions: dict[str, Any]) -> np.ndarray:
+        """The agents' actions as the core's (1, A, 3) array (zero for agents not in it)."""
+        rows = [self._index.get(name, -1) for name in actions]
+        if -1 in rows:
+            name = next(n for n, i in zip(actions, rows, strict=True) if i < 0)
+            raise ValueError(f"unknown agent {name!r}; agents are {self.possible_agents}")
+        joint = np.zeros((1, len(self.possible_agents), core.ACTION_DIM))
+        try:  # one conversion for the usual dict of (3,) arrays
+            values = np.asarray(list(actions.values()), dtype=np.float64)
+        except (TypeError, ValueError):  # ragged or not numbers: the loop below names whose
+            values = None
+        if values is not None and values.shape == (len(rows), core.ACTION_DIM):
+            joint[0, rows] = values
+            return joint
+        for name, action in actions.items():
+            a = np.asarray(action, dtype=np.float64)
+            if a.shape != (core.ACTION_DIM,):
+                raise ValueError(
+                    f"action of agent {name} must have shape ({core.ACTION_DIM},), got {a.shape}"
+                )
+        return joint  # no actions at all
+
+    def _base_infos(self, rows: list[int] | None = None) -> list[dict[str, Any]]:
+        """The info fields that do not depend on the step's rewards, of the agents ``rows``
+        (every agent by default)."""
         s = self.battle_state
         causes, jammed, adjacency = s.death_cause[0].tolist(), s.jammed[0].tolist(), s.adjacency[0]
         n_red, types = self.config.n_red, self._types
@@ -166,7 +196,7 @@ class UAVSwarmParallelEnv(ParallelEnv):
                 "jammed": jammed[i],
                 "adjacency": adjacency,
             }
-            for i in range(len(causes))
+            for i in (range(len(causes)) if rows is None else rows)
         ]
 
     def state(self) -> np.ndarray:

@@ -37,7 +37,8 @@ def check_rows(report: dict, ids: list[str]) -> None:
 
 def test_core_and_adapter_report() -> None:
     report = bench_env.run(seconds=0.2, warmup=0.05, peers=False)
-    check_rows(report, ["core_b1", "core_b64", "core_b1024", "core_mixed_b1024", "adapter"])
+    ids = ["core_b1", "core_b64", "core_b1024", "core_mixed_b1024", "adapter", "adapter_sampled"]
+    check_rows(report, ids)
     assert {"nproc", "cpu_model", "python", "numpy", "torch"} <= set(report["machine"])
     assert isinstance(report["tune_allocator"]["used"], bool)
     assert [q["name"] for q in report["ratios"]] == [q.name for q in bench_env.RATIOS]
@@ -55,7 +56,8 @@ def test_peer_ratios() -> None:
     pytest.importorskip("mpe2")
     pytest.importorskip("vmas")
     report = bench_env.run(seconds=0.2, warmup=0.05, core_batches=(1024,))
-    check_rows(report, ["core_b1024", "core_mixed_b1024", "adapter", "mpe", "vmas"])
+    ids = ["core_b1024", "core_mixed_b1024", "adapter", "mpe", "adapter_sampled", "mpe_sampled"]
+    check_rows(report, [*ids, "vmas"])
     for q in report["ratios"]:
         bars = ("info",) if q["target"] is None else ("PASS", "FAIL")  # the mixed swarm: info
         assert q["value"] > 0 and q["verdict"] in bars

@@ -1,7 +1,9 @@
 """The PettingZoo adapter: API conformance, equality with the batched core, dead agents."""
 
+import gymnasium
 import numpy as np
 import pytest
+from gymnasium import spaces
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
 
 from envs import core
@@ -31,6 +33,22 @@ def test_aec_api(kw):
 @pytest.mark.parametrize("kw", SIZES)
 def test_render_modes(kw):
     render_test(lambda render_mode=None: env(render_mode=render_mode, **kw))
+
+
+def test_spaces_sample_what_gymnasiums_box_draws():
+    """Our spaces' fast ``sample`` is ``Box.sample``: the same numbers from the same seed."""
+    e = parallel_env()
+    for space in (e.action_space("red_0"), e.observation_space("blue_4"), e.state_space):
+        ref = spaces.Box(-1.0, 1.0, space.shape, np.float32)
+        assert isinstance(space, spaces.Box) and space == ref
+        space.seed(7)
+        ref.seed(7)
+        for _ in range(50):
+            got, want = space.sample(), ref.sample()
+            assert got.dtype == np.float32 and space.contains(got)
+            np.testing.assert_array_equal(got, want)
+        with pytest.raises(gymnasium.error.Error, match="mask"):
+            space.sample(mask=np.ones(space.shape, bool))
 
 
 def test_rgb_frame_shows_both_teams():
