@@ -153,6 +153,24 @@ def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
         )
 
 
+def test_exploit_trains_a_best_response_against_a_runs_team(onpolicy, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    folder = onpolicy.train(
+        "mappo-vs-greedy", 2, tmp_path, local=True, episodes=32, fields={"n_battles": 16}
+    )
+    out = tmp_path / "exploit.jsonl"
+    args = ["exploit", str(folder), "--episodes", "32", "--snapshots", "2", "--battles", "4"]
+    assert onpolicy.main([*args, "--seeds", "2", "--n-battles", "16", "--jsonl", str(out)]) == 0
+    (row,) = [json.loads(line) for line in out.read_text().splitlines()]
+    assert row["run"] == "mappo-vs-greedy-s2" and row["algorithm"] == "mappo"
+    assert row["learner"] == "mappo" and row["episodes"] >= 32
+    assert row["target"]["checkpoint"].endswith(row["checkpoint"])
+    assert [s["episode"] for s in row["snapshots"]] == [16, 32]  # two legs, each picked from
+    assert row["chosen_episode"] in (16, 32)
+    for played in ("vs_target", "target_self_play"):  # 2 per seed and side, 2 seeds
+        assert sum(row[played][k] for k in ("wins", "draws", "losses")) == 8
+
+
 def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:
     rows = onpolicy.learning_steps(0, [30_000, 10_000], {"max_log_std": 0.0}, battles=4)
     segment = 256 * 32  # battles times segment steps: what one collection plays

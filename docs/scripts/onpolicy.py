@@ -6,6 +6,7 @@
     python docs/scripts/onpolicy.py select runs/onpolicy/mappo-vs-tactical-s2 --rung tactical
     python docs/scripts/onpolicy.py noise RUN... --episodes 60000 120000 --jsonl F
     python docs/scripts/onpolicy.py steps --seed 0 --steps 1000000 2000000 --red max_log_std=0
+    python docs/scripts/onpolicy.py exploit runs/onpolicy/league-mappo-capped-s0 --episodes 30000
     python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
@@ -29,7 +30,10 @@ trains the MAPPO learning test's run (``tests/test_learning_onpolicy.py``: 5 vs 
 greedy, the presets' MLP recipe with ``--red`` fields, 256 battles, one thread, in process)
 for one seed and plays it with greedy actions on the test's 800 battles each time it passes
 one of ``--steps``, beside greedy against itself: the rows the test's bar was set from
-(``docs/figures/mappo-learning-steps.jsonl``).
+(``docs/figures/mappo-learning-steps.jsonl``).  ``exploit`` trains a fresh MAPPO best
+response against each run's final red team for the same budget (``agents.best_response``)
+and records its held-out result against the team beside the team against itself
+(``docs/figures/exploitability.jsonl``).
 """
 
 from __future__ import annotations
@@ -354,6 +358,45 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def exploit_row(
+    run_dir: Path, episodes: int, snapshots: int, battles: int, seeds: int, n_battles: int = 256
+) -> dict:
+    """Approximate exploitability of a run's final red team (``agents.best_response``): a
+    fresh MAPPO team with the presets' recipe (its learning rate annealed over the budget)
+    trains ``episodes`` against it, the team playing blue; the best of ``snapshots`` stages
+    on the validation battles (seeds 9100-9101) then plays it greedily on the held-out
+    battles (``battles`` per side over ``seeds`` evaluation seeds from 9000), beside the
+    team against itself on the same battles."""
+    import torch
+
+    from agents.best_response import best_response
+    from agents.run_config import FrozenTeam, MAPPOTeam
+
+    torch.set_num_threads(1)
+    path = run_dir if run_dir.is_file() else checkpoints(run_dir)[-1]
+    run = RunConfig.model_validate_json(checkpoint.load(path)["run_config"])
+    recipe = preset("mappo-vs-greedy").red
+    assert isinstance(recipe, MAPPOTeam)
+    steps = episodes * run.scenario.max_steps  # at most: the anneal ends by the budget's end
+    learner = recipe.model_copy(
+        update={"config": recipe.config.model_copy(update={"lr_anneal_steps": steps})}
+    )
+    eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
+    result = best_response(
+        FrozenTeam(checkpoint=str(path), team="red"),  # type: ignore[arg-type]
+        learner,
+        run.scenario,
+        episodes,
+        n_battles=n_battles,
+        seed=0,
+        eval_episodes=max(1, battles // seeds),
+        eval_seeds=eval_seeds,
+        snapshots=snapshots,
+        select_seeds=(9100, 9101),
+    )
+    return {"run": run.name, "checkpoint": path.name, "algorithm": run.red.kind, **result.as_dict()}
+
+
 def _value(text: str) -> Any:
     """A flag value as JSON where it parses (numbers, lists, true/false), else a string."""
     try:
@@ -450,6 +493,14 @@ def _steps(args: argparse.Namespace) -> None:
     _append(args.jsonl, iter(learning_steps(args.seed, args.steps, red)))
 
 
+def _exploit(args: argparse.Namespace) -> None:
+    for run_dir in args.runs:
+        row = exploit_row(
+            run_dir, args.episodes, args.snapshots, args.battles, args.seeds, args.n_battles
+        )
+        _append(args.jsonl, iter([row]))
+
+
 def _noise(args: argparse.Namespace) -> None:
     for run_dir in args.runs:
         paths = nearest_checkpoints(run_dir, args.episodes)
@@ -534,6 +585,14 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--jsonl", type=Path, default=FIGURES / "mappo-learning-steps.jsonl")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
     tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
+    ex = sub.add_parser("exploit", help="a fresh MAPPO best response against a run's team")
+    ex.add_argument("runs", type=Path, nargs="+", help="run folders (their last checkpoint)")
+    ex.add_argument("--episodes", type=int, default=30000, help="the best response's budget")
+    ex.add_argument("--snapshots", type=int, default=3, help="stages picked from on validation")
+    ex.add_argument("--battles", type=int, default=1000, help="held-out battles per side")
+    ex.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
+    ex.add_argument("--n-battles", type=int, default=256, help="battles the best response trains")
+    ex.add_argument("--jsonl", type=Path, default=FIGURES / "exploitability.jsonl")
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
     lg.add_argument("run", type=Path, help="the run folder")
     f = sub.add_parser("figure", help="draw the time-to-strength curves")
@@ -572,8 +631,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for row in rows:
                 print(json.dumps(row), flush=True)
-    elif args.what in ("noise", "steps"):
-        {"noise": _noise, "steps": _steps}[args.what](args)
+    elif args.what in ("noise", "steps", "exploit"):
+        {"noise": _noise, "steps": _steps, "exploit": _exploit}[args.what](args)
     elif args.what == "league":
         print(league_table(args.run))
     else:
