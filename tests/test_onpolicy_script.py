@@ -171,6 +171,32 @@ def test_exploit_trains_a_best_response_against_a_runs_team(onpolicy, tmp_path: 
         assert sum(row[played][k] for k in ("wins", "draws", "losses")) == 8
 
 
+def test_metagame_plays_every_pair_and_solves_its_nash(onpolicy, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    folder = onpolicy.train(
+        "mappo-vs-greedy", 4, tmp_path, local=True, episodes=16, fields={"n_battles": 16}
+    )
+    out = tmp_path / "game.json"
+    args = ["metagame", "random", "tactical", str(folder), "--battles", "8", "--seeds", "2"]
+    assert onpolicy.main([*args, "--json", str(out)]) == 0
+    game = json.loads(out.read_text())
+    assert game["names"][:2] == ["random", "tactical"]
+    assert game["names"][2].startswith("mappo-vs-greedy-s4@")
+    assert game["battles_per_side"] == 8 and game["eval_seeds"] == [9000, 9001]
+    m = game["payoff"]
+    for i in range(3):
+        assert m[i][i] == 0.0
+        for j in range(3):
+            assert m[i][j] == pytest.approx(-m[j][i])
+            if i != j:
+                played = game["results"][i][j]
+                assert played["wins"] + played["draws"] + played["losses"] == 16
+    assert sum(game["nash"]) == pytest.approx(1.0) and min(game["nash"]) >= -1e-9
+    # the equilibrium's guarantee: no policy does better than the value against it
+    worst = min(sum(w * m[i][j] for i, w in enumerate(game["nash"])) for j in range(3))
+    assert worst == pytest.approx(game["value"], abs=1e-6)
+
+
 def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:
     rows = onpolicy.learning_steps(0, [30_000, 10_000], {"max_log_std": 0.0}, battles=4)
     segment = 256 * 32  # battles times segment steps: what one collection plays

@@ -7,6 +7,7 @@
     python docs/scripts/onpolicy.py noise RUN... --episodes 60000 120000 --jsonl F
     python docs/scripts/onpolicy.py steps --seed 0 --steps 1000000 2000000 --red max_log_std=0
     python docs/scripts/onpolicy.py exploit runs/onpolicy/league-mappo-capped-s0 --episodes 30000
+    python docs/scripts/onpolicy.py metagame random greedy tactical runs/onpolicy/RUN...
     python docs/scripts/onpolicy.py table        # the evaluations in markdown, bars checked
     python docs/scripts/onpolicy.py figure --out docs/figures/time-to-strength.png
 
@@ -33,7 +34,9 @@ one of ``--steps``, beside greedy against itself: the rows the test's bar was se
 (``docs/figures/mappo-learning-steps.jsonl``).  ``exploit`` trains a fresh MAPPO best
 response against each run's final red team for the same budget (``agents.best_response``)
 and records its held-out result against the team beside the team against itself
-(``docs/figures/exploitability.jsonl``).
+(``docs/figures/exploitability.jsonl``).  ``metagame`` plays every pair of the given rungs
+and teams on held-out battles and solves the payoff table's Nash equilibrium
+(``docs/figures/metagame.json``).
 """
 
 from __future__ import annotations
@@ -397,6 +400,46 @@ def exploit_row(
     return {"run": run.name, "checkpoint": path.name, "algorithm": run.red.kind, **result.as_dict()}
 
 
+def metagame(policies: list[str], battles: int, seeds: int) -> dict:
+    """Every pair of ``policies`` (scripted rungs by name, run folders for their final red
+    team, or checkpoints) on held-out battles, ``battles`` per side over ``seeds`` evaluation
+    seeds from 9000, greedy actions; the payoff table (row's win rate minus loss rate) and its
+    Nash equilibrium (``agents.metagame.solve_zero_sum``: the game is symmetric, so one
+    mixture)."""
+    from agents.crossplay import PayoffTable, play_pair
+    from agents.metagame import solve_zero_sum
+
+    acting, names, scenario = [], [], None
+    for spec in policies:
+        if spec in RUNGS:
+            acting.append(make_policy(spec))
+            names.append(spec)
+            continue
+        path = Path(spec)
+        path = path if path.is_file() else checkpoints(path)[-1]
+        policy, run, meta = team_policy(path)
+        acting.append(policy)
+        names.append(f"{run.name}@{meta['episode']}")
+        scenario = scenario or run.scenario
+    cfg = scenario if scenario is not None else preset("mappo-vs-greedy").scenario
+    eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
+    per_seed = max(1, battles // seeds)
+    pairs = {
+        (i, j): play_pair(acting[i], acting[j], cfg, per_seed, eval_seeds)
+        for i in range(len(acting))
+        for j in range(i + 1, len(acting))
+    }
+    table = PayoffTable.from_pairs(names, pairs)
+    nash, _, value = solve_zero_sum(table.payoff_matrix())
+    return {
+        "eval_seeds": list(eval_seeds),
+        "battles_per_side": per_seed * seeds,
+        **table.as_dict(),
+        "nash": [float(w) for w in nash],
+        "value": value,
+    }
+
+
 def _value(text: str) -> Any:
     """A flag value as JSON where it parses (numbers, lists, true/false), else a string."""
     try:
@@ -501,6 +544,16 @@ def _exploit(args: argparse.Namespace) -> None:
         _append(args.jsonl, iter([row]))
 
 
+def _metagame(args: argparse.Namespace) -> None:
+    game = metagame(args.policies, args.battles, args.seeds)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(game, indent=1) + "\n")
+    for name, weight, row in zip(game["names"], game["nash"], game["payoff"], strict=True):
+        cells = " ".join(f"{x:+.2f}" for x in row)
+        print(f"{weight:6.3f}  {name:<40} {cells}", flush=True)
+    print(f"value {game['value']:+.4f}", flush=True)
+
+
 def _noise(args: argparse.Namespace) -> None:
     for run_dir in args.runs:
         paths = nearest_checkpoints(run_dir, args.episodes)
@@ -593,6 +646,11 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
     ex.add_argument("--n-battles", type=int, default=256, help="battles the best response trains")
     ex.add_argument("--jsonl", type=Path, default=FIGURES / "exploitability.jsonl")
+    mg = sub.add_parser("metagame", help="every pair of policies, the payoffs and their Nash")
+    mg.add_argument("policies", nargs="+", help="rung names, run folders or checkpoints")
+    mg.add_argument("--battles", type=int, default=500, help="held-out battles per side")
+    mg.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
+    mg.add_argument("--json", type=Path, default=FIGURES / "metagame.json")
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
     lg.add_argument("run", type=Path, help="the run folder")
     f = sub.add_parser("figure", help="draw the time-to-strength curves")
@@ -631,8 +689,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for row in rows:
                 print(json.dumps(row), flush=True)
-    elif args.what in ("noise", "steps", "exploit"):
-        {"noise": _noise, "steps": _steps, "exploit": _exploit}[args.what](args)
+    elif args.what in ("noise", "steps", "exploit", "metagame"):
+        handlers = {"noise": _noise, "steps": _steps, "exploit": _exploit, "metagame": _metagame}
+        handlers[args.what](args)
     elif args.what == "league":
         print(league_table(args.run))
     else:
