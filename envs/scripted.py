@@ -206,13 +206,6 @@ def random_actions(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarr
     return rng.uniform(-1.0, 1.0, size=(*shape, 3))
 
 
-def _random(
-    view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator, tac: Tactics
-) -> np.ndarray:
-    """The floor of the ladder: what an untrained policy does."""
-    return random_actions(rng, view.alive.shape)
-
-
 def _no_contact_heading(view: TeamView, cfg: ScenarioConfig) -> np.ndarray:
     """Heading with nobody in the picture: for the arena centre, where the teams meet, then
     round it (flying *at* the centre point itself would make the bearing to it spin)."""
@@ -456,7 +449,9 @@ def _tactical(
 
 # --- policies ---------------------------------------------------------------------------
 
-_RUNGS: dict[str, Rung] = {"random": _random, "greedy": _greedy, "tactical": _tactical}
+# The rungs that read the team's view; ``random``, the floor of the ladder (what an untrained
+# policy does), needs only the team's size and is drawn in ``ScriptedPolicy.__call__``.
+_RUNGS: dict[str, Rung] = {"greedy": _greedy, "tactical": _tactical}
 
 
 @dataclass(frozen=True)
@@ -472,7 +467,7 @@ class ScriptedPolicy:
     tactics: Tactics = TACTICS
 
     def __post_init__(self) -> None:
-        if self.name not in _RUNGS:
+        if self.name not in LADDER:
             raise ValueError(f"name must be one of {LADDER}, got {self.name!r}")
         if not 0.0 <= self.strength <= 1.0:  # also rejects NaN
             raise ValueError(f"strength must be between 0 and 1, got {self.strength!r}")
@@ -482,12 +477,12 @@ class ScriptedPolicy:
     ) -> np.ndarray:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
-        if self.name == "random":  # the same draws as ``_random``, without the team's view
+        if self.name == "random":
             own = cfg.n_red if team == "red" else cfg.n_blue
             return np.clip(random_actions(rng, (state.n_battles, own)), -1.0, 1.0)
         view = team_view(state, cfg, team)
         act = _RUNGS[self.name](view, cfg, rng, self.tactics)
-        if self.name != "random" and self.strength < 1.0:
+        if self.strength < 1.0:
             follow = rng.random(view.alive.shape) < self.strength
             act = np.where(follow[..., None], act, random_actions(rng, view.alive.shape))
         return np.clip(act, -1.0, 1.0)

@@ -195,6 +195,16 @@ def test_metagame_plays_every_pair_and_solves_its_nash(onpolicy, tmp_path: Path)
     # the equilibrium's guarantee: no policy does better than the value against it
     worst = min(sum(w * m[i][j] for i, w in enumerate(game["nash"])) for j in range(3))
     assert worst == pytest.approx(game["value"], abs=1e-6)
+    other = onpolicy.train(
+        "mappo-vs-greedy",
+        5,
+        tmp_path,
+        local=True,
+        episodes=16,
+        fields={"n_battles": 16, "scenario": {"max_steps": 50}},
+    )
+    with pytest.raises(SystemExit, match="scenario differs"):
+        onpolicy.metagame(["random", str(folder), str(other)], 8, 2)
 
 
 def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:

@@ -420,6 +420,8 @@ def metagame(policies: list[str], battles: int, seeds: int) -> dict:
         policy, run, meta = team_policy(path)
         acting.append(policy)
         names.append(f"{run.name}@{meta['episode']}")
+        if scenario is not None and run.scenario != scenario:  # every pair plays one battle
+            raise SystemExit(f"{spec}: its run's scenario differs from the first team's")
         scenario = scenario or run.scenario
     cfg = scenario if scenario is not None else preset("mappo-vs-greedy").scenario
     eval_seeds = tuple(range(EVAL_SEED, EVAL_SEED + seeds))
