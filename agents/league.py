@@ -402,13 +402,21 @@ class _Act:
 
 
 class SnapshotStack:
-    """Several snapshots of one team, acting in one pass: their greedy policies
-    (``TeamLearner.greedy_module``) with the weights stacked, mapped over the members
-    (``torch.func.vmap``), each on its own battles padded to the largest share.  One pass
-    instead of one per member: a small network's call costs mostly its fixed overhead.
-    The learning team itself (``latest``) stays out: its share (a fifth of the battles in
-    ``league-mappo``) is several snapshots' shares, and padding every snapshot to it cost
-    more than its own call (``benchmarks/bench_league.py``)."""
+    """Several snapshots of one team, acting in one pass instead of one per member (a small
+    network's call costs mostly its fixed overhead): the learner kind's own stacked module
+    where it has one (``TeamLearner.stacked_greedy``: one batched matmul per layer), else
+    the members' greedy policies (``TeamLearner.greedy_module``) with their weights
+    stacked and mapped over the members (``torch.func.vmap``).
+
+    The battles go in chunks of one width, each chunk one member's: with the stacked
+    module a member may fill several (its weights gathered per chunk), so uneven shares
+    are not padded to the largest (12 snapshots sharing 77 battles draw 4 to 13 each);
+    under vmap, whose cost is its per-operation overhead, one chunk per member.  The
+    learning team itself (``latest``) stays out: its weights change at every update, and
+    its share (a fifth of the battles in ``league-mappo``) is several snapshots' shares
+    (``benchmarks/bench_league.py``)."""
+
+    CHUNK_ROWS = 2  # a chunk's own cost (its weights gathered), in battles' worth of rows
 
     def __init__(self, ids: tuple[str, ...], learners: list[TeamLearner]) -> None:
         import copy
@@ -416,6 +424,10 @@ class SnapshotStack:
         from torch.func import functional_call, stack_module_state, vmap
 
         self.ids = ids
+        self.device = learners[0].device
+        self.stacked = learners[0].stacked_greedy(learners)
+        if self.stacked is not None:
+            return
         modules = [x.greedy_module() for x in learners]
         self.params, self.buffers = stack_module_state(modules)  # type: ignore[arg-type]
         base = copy.deepcopy(modules[0]).to("meta")
@@ -424,31 +436,53 @@ class SnapshotStack:
             return functional_call(base, (params, buffers), (x,))  # type: ignore[no-any-return]
 
         self._call = vmap(one)
-        self.device = learners[0].device
 
-    def act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Greedy actions (B_m, n, 3) of each member for its observations (B_m, n, O)."""
+    def chunk_width(self, counts: np.ndarray) -> int:
+        """The chunk width for members with ``counts`` rows each: the largest count under
+        vmap; with the stacked module the width w with the fewest rows run plus chunks'
+        costs, ``chunks(w) * (w + CHUNK_ROWS)``."""
+        top = int(counts.max())
+        if self.stacked is None:
+            return top
+        widths = np.arange(1, top + 1)
+        chunks = (-(-counts[None, :] // widths[:, None])).sum(axis=1)
+        return int(widths[np.argmin(chunks * (widths + self.CHUNK_ROWS))])
+
+    def _forward(self, owner: np.ndarray, x: torch.Tensor) -> torch.Tensor:
+        """Actions (C, n, W, 3) for chunks of rows (C, n, W, O), chunk c played by member
+        ``ids[owner[c]]``."""
         import torch
 
-        present = [m for m in self.ids if m in obs and len(obs[m])]
-        if not present:
-            return {}
-        if len(present) == len(self.ids):  # the usual step: every member has battles
+        sel = torch.as_tensor(owner, dtype=torch.long, device=self.device)
+        if self.stacked is not None:
+            return self.stacked(x, sel)  # type: ignore[no-any-return]
+        if len(owner) == len(self.ids):  # the usual step: every member has battles
             params, buffers = self.params, self.buffers
         else:
-            sel = torch.as_tensor(
-                [self.ids.index(m) for m in present], dtype=torch.long, device=self.device
-            )
             params = {k: v[sel] for k, v in self.params.items()}
             buffers = {k: v[sel] for k, v in self.buffers.items()}
-        some = obs[present[0]]
-        width = max(len(obs[m]) for m in present)
-        x = np.zeros((len(present), some.shape[1], width, some.shape[2]), np.float32)
-        for i, m in enumerate(present):
-            x[i, :, : len(obs[m])] = obs[m].swapaxes(0, 1)
+        return self._call(params, buffers, x)  # type: ignore[no-any-return]
+
+    def act(self, obs: np.ndarray, member: np.ndarray) -> np.ndarray:
+        """Greedy actions (R, n, 3) for observations (R, n, O), row r played by member
+        ``ids[member[r]]``."""
+        import torch
+
+        counts = np.bincount(member, minlength=len(self.ids))
+        width = self.chunk_width(counts)
+        per = -(-counts // width)  # each member's chunks
+        owner = np.repeat(np.arange(len(self.ids)), per)
+        order = np.argsort(member, kind="stable")
+        rank = np.arange(len(order)) - (np.cumsum(counts) - counts)[member[order]]
+        chunk = (np.cumsum(per) - per)[member[order]] + rank // width
+        slot = rank % width
+        x = np.zeros((len(owner), obs.shape[1], width, obs.shape[2]), np.float32)
+        x[chunk, :, slot] = obs[order]
         with torch.no_grad():
-            y = self._call(params, buffers, torch.as_tensor(x, device=self.device)).cpu().numpy()
-        return {m: y[i, :, : len(obs[m])].swapaxes(0, 1) for i, m in enumerate(present)}
+            y = self._forward(owner, torch.as_tensor(x, device=self.device)).cpu().numpy()
+        out = np.empty((len(order), obs.shape[1], y.shape[-1]), y.dtype)
+        out[order] = y[chunk, :, slot]
+        return out
 
 
 class LeaguePlayer:
@@ -529,18 +563,19 @@ class LeaguePlayer:
         """
         own = self.spec.own
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
-        groups = {m: np.flatnonzero(self.assigned == m) for m in sorted(set(self.assigned))}
+        ids, code = np.unique(self.assigned, return_inverse=True)
         stack = self._snapshot_stack()
-        stacked: set[str] = set()
-        if stack is not None:
-            mine = {m: obs[groups[m]][:, own] * self.signs for m in stack.ids if m in groups}
-            for m, actions in stack.act(mine).items():
-                out[groups[m]] = actions * ACTION_MIRROR
-                stacked.add(m)
-        for member_id, idx in groups.items():
-            a = self.acts[member_id]
-            if member_id in stacked:
+        place = {m: k for k, m in enumerate(stack.ids)} if stack is not None else {}
+        in_stack = np.array([place.get(str(m), -1) for m in ids])
+        rows = np.flatnonzero(in_stack[code] >= 0)
+        if stack is not None and len(rows):
+            mine = obs[rows][:, own] * self.signs
+            out[rows] = stack.act(mine, in_stack[code[rows]]) * ACTION_MIRROR
+        for k, member_id in enumerate(ids):
+            if in_stack[k] >= 0:
                 continue
+            idx = np.flatnonzero(code == k)
+            a = self.acts[member_id]
             if a.policy is not None:
                 out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)
                 continue

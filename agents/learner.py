@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import math
 import warnings
+from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -131,6 +132,13 @@ class TeamLearner:
         """The team's deterministic policy as a standalone module, agent-major:
         observations (n, B, O) in, actions (n, B, 3) in [-1, 1] out (for ONNX export)."""
         raise NotImplementedError
+
+    def stacked_greedy(self, others: Sequence[TeamLearner]) -> nn.Module | None:
+        """The greedy policies of ``others`` (learners of this kind and shape) as ONE module
+        over a leading member axis: (K, n, B, O) in, (K, n, B, 3) out, member k acting on
+        its own rows; None where the networks cannot be stacked so (a league then maps
+        their ``greedy_module``s with ``torch.func.vmap``)."""
+        return None
 
     def observe_env_steps(self, steps: int) -> None:
         self.env_steps += int(steps)

@@ -26,7 +26,7 @@ are in a batch.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import torch
@@ -36,7 +36,7 @@ from agents import distributions as dist
 from agents.batch import TeamSpec
 from agents.learner import DataPath, TeamLearner
 from agents.losses import explained_variance, ppo_policy_loss, ppo_value_loss
-from agents.networks import SharedMLP
+from agents.networks import SharedMLP, from_modules
 from agents.normalize import RunningNorm
 from agents.ppo_config import IPPOConfig, MAPPOConfig, PPOConfig, ValueInput
 from agents.segments import ActStep, Segment, gae, team_rewards
@@ -180,6 +180,60 @@ class GreedyPolicy(nn.Module):
         return dist.env_actions(dist.mode(self.actor(obs)))
 
 
+class StackedGreedy(nn.Module):
+    """K members' ``GreedyPolicy``s over ``SharedMLP`` bodies as one module: their input
+    statistics stacked and their networks one ``StackedMLP`` over the member axis
+    (``from_modules``), each agent's one-hot id as explicit input columns (the columns
+    ``SharedMLP`` folds into a bias).  ``forward(obs, members)`` takes observations
+    (C, n, B, O) and which member plays each of the C slices (a member may play several,
+    so that uneven shares need not be padded to the largest) and returns (C, n, B, 3): the
+    same function as each member's ``GreedyPolicy`` (up to float rounding) at one batched
+    matmul per layer.  Mapping the members' modules with ``torch.func.vmap`` cost several
+    times a single call in per-operation overhead (``benchmarks/bench_league.py``)."""
+
+    mean: Tensor  # (K, 1, O) float32, each member's input means
+    scale: Tensor  # (K, 1, O) float32, 1 / sqrt(var + eps)
+
+    def __init__(self, policies: Sequence[GreedyPolicy]) -> None:
+        super().__init__()
+        bodies = [cast(SharedMLP, p.actor.body) for p in policies]
+        norms = [cast(RunningNorm, p.actor.norm) for p in policies]
+        self.normalize, self.clip = norms[0].enabled, norms[0].clip
+        self.register_buffer("mean", torch.stack([m.mean for m in norms]).float()[:, None])
+        scale = torch.stack([torch.rsqrt(m.var + m.eps) for m in norms]).float()[:, None]
+        self.register_buffer("scale", scale)  # (K, 1, O) each, as RunningNorm applies them
+        self.mlp = from_modules([b.net for b in bodies])
+
+    @staticmethod
+    def of(policies: Sequence[nn.Module]) -> StackedGreedy | None:
+        """The stacked module, or None unless every policy is a ``GreedyPolicy`` over a
+        ``SharedMLP`` of one shape with the same input normalisation."""
+
+        def shape(p: nn.Module) -> tuple[Any, ...] | None:
+            if not isinstance(p, GreedyPolicy) or not isinstance(p.actor.body, SharedMLP):
+                return None
+            b, norm = p.actor.body, cast(RunningNorm, p.actor.norm)
+            return (b.n, b.in_dim, b.out_dim, b.hidden, b.activation, norm.enabled, norm.clip)
+
+        shapes = {shape(p) for p in policies}
+        if len(shapes) != 1 or None in shapes:
+            return None
+        return StackedGreedy(cast(Sequence[GreedyPolicy], policies))
+
+    def forward(self, obs: Tensor, members: Tensor) -> Tensor:
+        c, n, b, o = obs.shape
+        x = obs.reshape(c, n * b, o)
+        if self.normalize:
+            x = ((x - self.mean[members]) * self.scale[members]).clamp(-self.clip, self.clip)
+        ids = torch.eye(n, device=x.device, dtype=x.dtype).repeat_interleave(b, dim=0)
+        x = torch.cat([x, ids.expand(c, -1, -1)], dim=-1)  # agent-major rows: agent = row // b
+        *inner, last = self.mlp.linears
+        for layer in inner:
+            x = self.mlp.act(torch.baddbmm(layer.bias[members], x, layer.weight[members]))
+        head = torch.baddbmm(last.bias[members], x, last.weight[members]).reshape(c, n, b, -1)
+        return dist.env_actions(dist.mode(head))
+
+
 def value_inputs(obs: Tensor, state: Tensor, mode: ValueInput) -> Tensor:
     """The value network's input (n, B, D) from the team's observations (n, B, O), agent-major,
     and the global state (B, S)."""
@@ -239,6 +293,9 @@ class PPOLearner(TeamLearner):
 
     def greedy_module(self) -> nn.Module:
         return GreedyPolicy(self.actor)
+
+    def stacked_greedy(self, others: Sequence[TeamLearner]) -> nn.Module | None:
+        return StackedGreedy.of([x.greedy_module() for x in others])
 
     # -- acting -------------------------------------------------------------------------
     def _act(self, obs: Tensor, explore: bool, rng: np.random.Generator) -> Tensor:

@@ -58,9 +58,8 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
             league.offer(10_000 * (k + 1), weights)
         blue = league_controller(league_cfg, cfg, red, n_battles)
         probs = league.probabilities()
-        if opponent == "fixed-snapshot":  # one frozen MAPPO team plays every battle
-            first = league.by_kind("snapshot")[0].id
-            probs = {m: float(m == first) for m in probs}
+        if opponent == "fixed-snapshot":  # one frozen MAPPO team plays every battle, alone
+            probs = {league.by_kind("snapshot")[0].id: 1.0}  # in the player: no stacked pass
         blue.league.sync(probs, league.playable)
     return BattleRunner(
         cfg,

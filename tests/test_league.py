@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from agents import checkpoint
 from agents.evaluate import LearnerPolicy
-from agents.league import LATEST, League, LeaguePlayer
+from agents.league import LATEST, League, LeaguePlayer, SnapshotStack
 from agents.run_config import LeagueTeam, MAPPOTeam, RunConfig
 from agents.teams import build_controller, league_controller, team_seed
 from agents.trainer import LocalTrainer
@@ -199,6 +199,30 @@ def test_the_player_draws_each_battle_its_member_and_plays_it_as_that_member_wou
     only = player.act(obs, state, np.random.default_rng(2))
     want = LearnerPolicy(red.learner)(state, SCEN, "blue", np.random.default_rng(3))
     np.testing.assert_allclose(only, want, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["mappo", "maddpg"])
+def test_a_snapshot_stack_plays_each_row_as_its_member_would_whatever_the_shares(kind):
+    team = MAPPO if kind == "mappo" else {"kind": "maddpg", "config": {"hidden": [16, 16]}}
+    red = RunConfig(scenario=SCEN, red=team).red
+    learners = [build_controller(red, SCEN, "red", seed=k).learner for k in range(3)]
+    for k, learner in enumerate(learners):
+        if kind == "mappo":  # distinct input statistics, so that a lost normalisation shows
+            learner.actor.update_inputs(torch.randn(64, learner.spec.obs_dim) * (k + 2) + k)
+    stack = SnapshotStack(("a", "b", "c"), learners)
+    # MAPPO's MLP policies stack into batched matmuls; MADDPG's actors are mapped by vmap.
+    assert (stack.stacked is not None) == (kind == "mappo")
+    state = core.reset(SCEN, np.random.default_rng(1), 13)
+    obs = core.observations(state, SCEN)[:, learners[0].spec.own].astype(np.float32)
+    member = np.array([1, 1, 0, 1, 2, 1, 1, 1, 2, 1, 1, 1, 2])  # shares 1, 9 and 3, mixed
+    if kind == "mappo":  # uneven shares are cut into chunks, not padded to the largest
+        assert stack.chunk_width(np.bincount(member)) < 9
+    for rows_of in (member, np.array([2, 0, 2])):  # every member, then one of them absent
+        got = stack.act(obs[: len(rows_of)], rows_of)
+        for k, learner in enumerate(learners):
+            rows = np.flatnonzero(rows_of == k)
+            want = learner.act(obs[rows], False, np.random.default_rng(0))
+            np.testing.assert_allclose(got[rows], want, atol=1e-5)
 
 
 def test_a_league_run_snapshots_red_counts_every_member_and_resumes_exactly(tmp_path):
