@@ -412,21 +412,29 @@ class SnapshotStack:
     module a member may fill several (its weights gathered per chunk), so uneven shares
     are not padded to the largest (12 snapshots sharing 77 battles draw 4 to 13 each);
     under vmap, whose cost is its per-operation overhead, one chunk per member.  The
-    learning team itself (``latest``) stays out: its weights change at every update, and
-    its share (a fifth of the battles in ``league-mappo``) is several snapshots' shares
-    (``benchmarks/bench_league.py``)."""
+    learning team itself (``live``, the ``latest`` member) joins the stacked module as one
+    more member whose weights are copied in before every pass (they change at every
+    update); under vmap it stays out, since its share (a fifth of the battles in
+    ``league-mappo``) is several snapshots' shares and one chunk per member would pad every
+    snapshot to it (``benchmarks/bench_league.py``)."""
 
     CHUNK_ROWS = 2  # a chunk's own cost (its weights gathered), in battles' worth of rows
 
-    def __init__(self, ids: tuple[str, ...], learners: list[TeamLearner]) -> None:
+    def __init__(
+        self, ids: tuple[str, ...], learners: list[TeamLearner], live: TeamLearner | None = None
+    ) -> None:
         import copy
 
         from torch.func import functional_call, stack_module_state, vmap
 
-        self.ids = ids
+        self.snapshots = self.ids = ids
         self.device = learners[0].device
-        self.stacked = learners[0].stacked_greedy(learners)
+        self.live = None if live is None else live.greedy_module()
+        self._live_version: tuple[int, ...] = ()
+        self.stacked = learners[0].stacked_greedy(learners + ([] if live is None else [live]))
         if self.stacked is not None:
+            if live is not None:
+                self.ids = (*ids, LATEST)
             return
         modules = [x.greedy_module() for x in learners]
         self.params, self.buffers = stack_module_state(modules)  # type: ignore[arg-type]
@@ -436,6 +444,16 @@ class SnapshotStack:
             return functional_call(base, (params, buffers), (x,))  # type: ignore[no-any-return]
 
         self._call = vmap(one)
+
+    def _refresh_live(self) -> None:
+        """Copy the learning team's weights into the stack when they have changed since the
+        last pass (an update or ``set_weights`` writes them in place, which bumps each
+        tensor's version counter)."""
+        assert self.live is not None and self.stacked is not None
+        version = tuple(t._version for t in (*self.live.parameters(), *self.live.buffers()))
+        if version != self._live_version:
+            self.stacked.load(len(self.ids) - 1, self.live)  # type: ignore[operator]
+            self._live_version = version
 
     def chunk_width(self, counts: np.ndarray) -> int:
         """The chunk width for members with ``counts`` rows each: the largest count under
@@ -455,6 +473,8 @@ class SnapshotStack:
 
         sel = torch.as_tensor(owner, dtype=torch.long, device=self.device)
         if self.stacked is not None:
+            if self.ids[-1] == LATEST:  # the learning team's weights as they are now
+                self._refresh_live()
             return self.stacked(x, sel)  # type: ignore[no-any-return]
         if len(owner) == len(self.ids):  # the usual step: every member has battles
             params, buffers = self.params, self.buffers
@@ -559,7 +579,8 @@ class LeaguePlayer:
 
         Members act in a fixed (sorted) order, so the random streams do not depend on the
         process; the snapshots act together in one batched pass over their stacked weights
-        (``SnapshotStack``), each on its own battles, and red itself in its own call.
+        (``SnapshotStack``), each on its own battles, red itself with them where its kind
+        stacks by hand and otherwise in its own call.
         """
         own = self.spec.own
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
@@ -588,13 +609,14 @@ class LeaguePlayer:
         return out
 
     def _snapshot_stack(self) -> SnapshotStack | None:
-        """The snapshots' greedy policies stacked (rebuilt when the snapshots change)."""
+        """The snapshots' greedy policies stacked, with red itself where its kind stacks by
+        hand (rebuilt when the snapshots change)."""
         ids = tuple(sorted(m for m in self.acts if m.startswith("snapshot:")))
         if len(ids) < 2:
             return None
-        if self._stack is None or self._stack.ids != ids:
+        if self._stack is None or self._stack.snapshots != ids:
             learners = [self.acts[m].learner for m in ids]
-            self._stack = SnapshotStack(ids, [x for x in learners if x is not None])
+            self._stack = SnapshotStack(ids, [x for x in learners if x is not None], self.main)
         return self._stack
 
     def state_dict(self) -> dict[str, Any]:

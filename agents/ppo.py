@@ -36,7 +36,7 @@ from agents import distributions as dist
 from agents.batch import TeamSpec
 from agents.learner import DataPath, TeamLearner
 from agents.losses import explained_variance, ppo_policy_loss, ppo_value_loss
-from agents.networks import SharedMLP, from_modules
+from agents.networks import SharedMLP, from_modules, split_sequential
 from agents.normalize import RunningNorm
 from agents.ppo_config import IPPOConfig, MAPPOConfig, PPOConfig, ValueInput
 from agents.segments import ActStep, Segment, gae, team_rewards
@@ -183,8 +183,8 @@ class GreedyPolicy(nn.Module):
 class StackedGreedy(nn.Module):
     """K members' ``GreedyPolicy``s over ``SharedMLP`` bodies as one module: their input
     statistics stacked and their networks one ``StackedMLP`` over the member axis
-    (``from_modules``), each agent's one-hot id as explicit input columns (the columns
-    ``SharedMLP`` folds into a bias).  ``forward(obs, members)`` takes observations
+    (``from_modules``, the one-hot id columns included: evaluated as a per-agent bias, as
+    ``SharedMLP`` does).  ``forward(obs, members)`` takes observations
     (C, n, B, O) and which member plays each of the C slices (a member may play several,
     so that uneven shares need not be padded to the largest) and returns (C, n, B, 3): the
     same function as each member's ``GreedyPolicy`` (up to float rounding) at one batched
@@ -203,6 +203,18 @@ class StackedGreedy(nn.Module):
         scale = torch.stack([torch.rsqrt(m.var + m.eps) for m in norms]).float()[:, None]
         self.register_buffer("scale", scale)  # (K, 1, O) each, as RunningNorm applies them
         self.mlp = from_modules([b.net for b in bodies])
+
+    @torch.no_grad()
+    def load(self, k: int, policy: GreedyPolicy) -> None:
+        """Member k's weights and input statistics copied from ``policy`` (of this shape):
+        a member that keeps learning (the league's ``latest``) is refreshed so."""
+        norm = cast(RunningNorm, policy.actor.norm)
+        linears, _ = split_sequential(cast(SharedMLP, policy.actor.body).net)
+        for layer, lin in zip(self.mlp.linears, linears, strict=True):
+            layer.weight[k].copy_(lin.weight.t())
+            layer.bias[k, 0].copy_(lin.bias)
+        self.mean[k, 0].copy_(norm.mean)
+        self.scale[k, 0].copy_(torch.rsqrt(norm.var + norm.eps))
 
     @staticmethod
     def of(policies: Sequence[nn.Module]) -> StackedGreedy | None:
@@ -224,14 +236,18 @@ class StackedGreedy(nn.Module):
         c, n, b, o = obs.shape
         x = obs.reshape(c, n * b, o)
         if self.normalize:
-            x = ((x - self.mean[members]) * self.scale[members]).clamp(-self.clip, self.clip)
-        ids = torch.eye(n, device=x.device, dtype=x.dtype).repeat_interleave(b, dim=0)
-        x = torch.cat([x, ids.expand(c, -1, -1)], dim=-1)  # agent-major rows: agent = row // b
-        *inner, last = self.mlp.linears
-        for layer in inner:
-            x = self.mlp.act(torch.baddbmm(layer.bias[members], x, layer.weight[members]))
-        head = torch.baddbmm(last.bias[members], x, last.weight[members]).reshape(c, n, b, -1)
-        return dist.env_actions(dist.mode(head))
+            mean, scale = self.mean.index_select(0, members), self.scale.index_select(0, members)
+            x = ((x - mean) * scale).clamp(-self.clip, self.clip)
+        first, *rest = self.mlp.linears
+        w = first.weight.index_select(0, members)  # (C, O + n, H): the inputs', then the ids'
+        per_agent = w[:, o:] + first.bias.index_select(0, members)  # (C, n, H): W onehot + b
+        h = torch.bmm(x, w[:, :o]).view(c, n, b, -1) + per_agent[:, :, None]
+        x = self.mlp.act(h.view(c, n * b, -1))  # agent-major rows: agent = row // b
+        for i, layer in enumerate(rest):
+            bias, weight = layer.bias.index_select(0, members), layer.weight.index_select(0, members)
+            x = torch.baddbmm(bias, x, weight)
+            x = self.mlp.act(x) if i < len(rest) - 1 else x
+        return dist.env_actions(dist.mode(x.view(c, n, b, -1)))
 
 
 def value_inputs(obs: Tensor, state: Tensor, mode: ValueInput) -> Tensor:
