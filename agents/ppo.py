@@ -244,8 +244,8 @@ class StackedGreedy(nn.Module):
         h = torch.bmm(x, w[:, :o]).view(c, n, b, -1) + per_agent[:, :, None]
         x = self.mlp.act(h.view(c, n * b, -1))  # agent-major rows: agent = row // b
         for i, layer in enumerate(rest):
-            bias, weight = layer.bias.index_select(0, members), layer.weight.index_select(0, members)
-            x = torch.baddbmm(bias, x, weight)
+            pick = layer.bias.index_select(0, members), layer.weight.index_select(0, members)
+            x = torch.baddbmm(pick[0], x, pick[1])
             x = self.mlp.act(x) if i < len(rest) - 1 else x
         return dist.env_actions(dist.mode(x.view(c, n, b, -1)))
 
