@@ -67,7 +67,8 @@ class Ratio:
 
 RATIOS = (
     Ratio("core(B=1024) / MPE simple_tag", "core_b1024", "mpe", 100.0),
-    Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 4.0),
+    # Issue 19 raised the first environment benchmark's 4x to 10x, with no rule lost.
+    Ratio(f"core(B=1024) / VMAS simple_tag({VMAS_ENVS})", "core_b1024", "vmas", 10.0),
     Ratio("adapter / MPE ParallelEnv", "adapter", "mpe", 5.0),
     # Issue 19: as a user's loop runs it, every agent's action drawn from its space each step.
     Ratio("adapter / MPE, sampled actions", "adapter_sampled", "mpe_sampled", 5.0),
