@@ -29,6 +29,18 @@ def unit_heading(heading: np.ndarray) -> np.ndarray:
     return np.stack([np.sin(heading), np.cos(heading)], axis=-1)
 
 
+def dot2(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``u . w`` over the last axis, of size 2 (x, y): the same numbers as
+    ``np.sum(u * w, axis=-1)``, without a reduction's set-up, which on so short an axis
+    costs numpy more than the products."""
+    return u[..., 0] * w[..., 0] + u[..., 1] * w[..., 1]  # type: ignore[no-any-return]
+
+
+def norm2(u: np.ndarray) -> np.ndarray:
+    """Length of vectors (..., 2): the same numbers as ``np.linalg.norm(u, axis=-1)``."""
+    return np.sqrt(dot2(u, u))
+
+
 def _cos_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     norms = np.linalg.norm(u, axis=-1) * np.linalg.norm(w, axis=-1)
     dot = np.sum(u * w, axis=-1)

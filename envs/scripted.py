@@ -57,7 +57,7 @@ from envs.aircraft import Aircraft, rows
 from envs.config import ScenarioConfig
 from envs.core import tables
 from envs.dynamics import roll_rate_command
-from envs.geometry import unit_heading, wrap_angle
+from envs.geometry import dot2, norm2, unit_heading, wrap_angle
 from envs.policy import joint_actions
 from envs.state import BattleState
 
@@ -114,7 +114,7 @@ def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
     pos, epos = state.pos[:, own], state.pos[:, other]
     seen = state.picture[:, own, other] & state.alive[:, own, None]
     true_rel = epos[:, None, :, :] - pos[:, :, None, :]
-    true_dist = np.linalg.norm(true_rel, axis=-1)
+    true_dist = norm2(true_rel)
     meas = state.range_meas[:, own, other]
     # Bearing is true, range is what the UAV measures (jamming corrupts it).
     rel = true_rel * (meas / np.maximum(true_dist, 1e-9))[..., None]
@@ -210,7 +210,7 @@ def _no_contact_heading(view: TeamView, cfg: ScenarioConfig) -> np.ndarray:
     """Heading with nobody in the picture: for the arena centre, where the teams meet, then
     round it (flying *at* the centre point itself would make the bearing to it spin)."""
     to_centre = bearing(-view.pos)
-    near = np.linalg.norm(view.pos, axis=-1) < cfg.arena_size / 15.0
+    near = norm2(view.pos) < cfg.arena_size / 15.0
     return np.where(near, to_centre + 0.5 * np.pi, to_centre)
 
 
@@ -222,8 +222,8 @@ def _nearest(view: TeamView) -> tuple[np.ndarray, np.ndarray]:
 
 def _gather(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """arr[b, i, idx[b, i], ...] for a (B, n, m, ...) array."""
-    ix = idx.reshape(*idx.shape, 1, *([1] * (arr.ndim - 3)))
-    return np.take_along_axis(arr, ix, axis=2)[:, :, 0]
+    b, n = idx.shape
+    return arr[np.arange(b)[:, None], np.arange(n)[None, :], idx]  # type: ignore[no-any-return]
 
 
 def _greedy(
@@ -307,8 +307,8 @@ def _pair_cosines(view: TeamView) -> tuple[np.ndarray, np.ndarray]:
     """(B, n, m) cos of our attack angle on each seen enemy, and cos of its defend angle
     against us (1 = we sit dead astern of it; -1 = its nose points straight at us)."""
     r = np.maximum(np.where(view.seen, view.dist, 1.0), 1e-9)
-    cos_ac = np.sum(unit_heading(view.heading)[:, :, None, :] * view.rel, axis=-1) / r
-    cos_de = np.sum(view.enemy_dir * view.rel, axis=-1) / r
+    cos_ac = dot2(unit_heading(view.heading)[:, :, None, :], view.rel) / r
+    cos_de = dot2(view.enemy_dir, view.rel) / r
     return cos_ac, cos_de
 
 
@@ -404,10 +404,10 @@ def _avoid_collisions(
         axis=2,
     )
     rv = v_other - vel[:, :, None, :]
-    t = -np.sum(rel * rv, axis=-1) / np.maximum(np.sum(rv * rv, axis=-1), 1e-9)
+    t = -dot2(rel, rv) / np.maximum(dot2(rv, rv), 1e-9)
     miss = rel + rv * np.clip(t, 0.0, tac.miss_time)[..., None]
     live = np.concatenate([view.ally_live, view.seen], axis=2)
-    gap = np.where(live, np.linalg.norm(miss, axis=-1), np.inf)
+    gap = np.where(live, norm2(miss), np.inf)
     away = bearing(-_gather(miss, np.argmin(gap, axis=-1)))
     return np.where(np.min(gap, axis=-1) < tac.miss_gap, away, desired)
 
