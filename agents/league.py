@@ -527,7 +527,8 @@ class LeaguePlayer:
         self.acts: dict[str, _Act] = {}
         self.ids: list[str] = []
         self.probs = np.zeros(0)
-        self.assigned = np.full(n_battles, "", dtype=object)
+        self.assigned = np.full(n_battles, "", dtype=object)  # written by draw and resume only
+        self._groups: tuple[np.ndarray, np.ndarray] | None = None  # its members and codes
         self.missing: set[str] = set()  # frozen members whose checkpoints are gone
         self._stack: SnapshotStack | None = None
 
@@ -570,6 +571,7 @@ class LeaguePlayer:
         if len(battles):
             pick = rng.choice(len(self.ids), size=len(battles), p=self.probs)
             self.assigned[battles] = np.asarray(self.ids, dtype=object)[pick]
+            self._groups = None
 
     def opponents(self, battles: np.ndarray) -> list[str]:
         return [str(x) for x in self.assigned[battles]]
@@ -584,13 +586,15 @@ class LeaguePlayer:
         """
         own = self.spec.own
         out = np.zeros((obs.shape[0], self.spec.n_agents, 3), dtype=np.float64)
-        ids, code = np.unique(self.assigned, return_inverse=True)
+        if self._groups is None:  # a sort of 256 strings: only after new draws
+            self._groups = np.unique(self.assigned, return_inverse=True)
+        ids, code = self._groups
         stack = self._snapshot_stack()
         place = {m: k for k, m in enumerate(stack.ids)} if stack is not None else {}
         in_stack = np.array([place.get(str(m), -1) for m in ids])
         rows = np.flatnonzero(in_stack[code] >= 0)
         if stack is not None and len(rows):
-            mine = obs[rows][:, own] * self.signs
+            mine = obs[rows, own] * self.signs
             out[rows] = stack.act(mine, in_stack[code[rows]]) * ACTION_MIRROR
         for k, member_id in enumerate(ids):
             if in_stack[k] >= 0:
@@ -601,7 +605,7 @@ class LeaguePlayer:
                 out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)
                 continue
             assert a.learner is not None
-            mine_obs = obs[idx][:, own]
+            mine_obs = obs[idx, own]
             if a.learner.spec.team == "blue":
                 out[idx] = a.learner.act(mine_obs, False, rng)
             else:  # trained as red: the battle mirrored east-west, its turns mirrored back
@@ -624,6 +628,7 @@ class LeaguePlayer:
 
     def load_state_dict(self, state: dict[str, Any], weights: dict[str, Any]) -> None:
         self.assigned = np.asarray(state["assigned"], dtype=object)
+        self._groups = None
         for member_id in set(self.assigned):
             if member_id not in self.acts:
                 self.acts[member_id] = self._actor(member_id, weights)

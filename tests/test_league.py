@@ -195,7 +195,9 @@ def test_the_player_draws_each_battle_its_member_and_plays_it_as_that_member_wou
     frozen = player.assigned == "snapshot:16"
     np.testing.assert_allclose(again[frozen], acts[frozen], atol=1e-6)
     # A step in which only red itself is played (no snapshot has a battle): it still acts.
-    player.assigned[:] = LATEST
+    player.sync({LATEST: 1.0}, league.playable)
+    player.draw(np.arange(600), rng)
+    assert set(player.assigned) == {LATEST}
     only = player.act(obs, state, np.random.default_rng(2))
     want = LearnerPolicy(red.learner)(state, SCEN, "blue", np.random.default_rng(3))
     np.testing.assert_allclose(only, want, atol=1e-5)
