@@ -413,8 +413,8 @@ class SnapshotStack:
     are not padded to the largest (12 snapshots sharing 77 battles draw 4 to 13 each);
     under vmap, whose cost is its per-operation overhead, one chunk per member.  The
     learning team itself (``live``, the ``latest`` member) joins the stacked module as one
-    more member whose weights are copied in before every pass (they change at every
-    update); under vmap it stays out, since its share (a fifth of the battles in
+    more member whose weights are copied in whenever they have changed (at every update);
+    under vmap it stays out, since its share (a fifth of the battles in
     ``league-mappo``) is several snapshots' shares and one chunk per member would pad every
     snapshot to it (``benchmarks/bench_league.py``)."""
 

@@ -225,6 +225,22 @@ def test_a_snapshot_stack_plays_each_row_as_its_member_would_whatever_the_shares
             rows = np.flatnonzero(rows_of == k)
             want = learner.act(obs[rows], False, np.random.default_rng(0))
             np.testing.assert_allclose(got[rows], want, atol=1e-5)
+    if kind == "mappo":  # a member that keeps learning plays with its weights of the moment
+        live = learners[2]
+        stack = SnapshotStack(("a", "b"), learners[:2], live=live)
+        assert stack.ids == ("a", "b", LATEST)
+        before = stack.act(obs, member)
+        opt = torch.optim.Adam(live.actor.parameters(), lr=0.05)
+        for _ in range(3):  # an optimiser's in-place steps, as an update takes them
+            opt.zero_grad()
+            live.actor(torch.as_tensor(obs).transpose(0, 1)).square().sum().backward()
+            opt.step()
+        got = stack.act(obs, member)
+        rows = np.flatnonzero(member == 2)
+        want = live.act(obs[rows], False, np.random.default_rng(0))
+        np.testing.assert_allclose(got[rows], want, atol=1e-5)
+        assert not np.allclose(got[rows], before[rows], atol=1e-3)
+        np.testing.assert_array_equal(got[member != 2], before[member != 2])
 
 
 def test_a_league_run_snapshots_red_counts_every_member_and_resumes_exactly(tmp_path):
