@@ -205,6 +205,13 @@ def test_metagame_plays_every_pair_and_solves_its_nash(onpolicy, tmp_path: Path)
     )
     with pytest.raises(SystemExit, match="scenario differs"):
         onpolicy.metagame(["random", str(folder), str(other)], 8, 2)
+    # ":blue" takes a run's blue team (a self-play run has two learning teams).
+    selfplay = onpolicy.train(
+        "mappo-selfplay", 6, tmp_path, local=True, episodes=16, fields={"n_battles": 16}
+    )
+    both = onpolicy.metagame(["greedy", str(selfplay), f"{selfplay}:blue"], 8, 2)
+    assert both["names"][1:] == [f"{selfplay.name}@16", f"{selfplay.name}@16:blue"]
+    assert both["results"][1][2]["episodes"] == 16
 
 
 def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:

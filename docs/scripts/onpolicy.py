@@ -402,10 +402,10 @@ def exploit_row(
 
 def metagame(policies: list[str], battles: int, seeds: int) -> dict:
     """Every pair of ``policies`` (scripted rungs by name, run folders for their final red
-    team, or checkpoints) on held-out battles, ``battles`` per side over ``seeds`` evaluation
-    seeds from 9000, greedy actions; the payoff table (row's win rate minus loss rate) and its
-    Nash equilibrium (``agents.metagame.solve_zero_sum``: the game is symmetric, so one
-    mixture)."""
+    team, or checkpoints; ``:blue`` after either takes its blue team) on held-out battles,
+    ``battles`` per side over ``seeds`` evaluation seeds from 9000, greedy actions; the payoff
+    table (row's win rate minus loss rate) and its Nash equilibrium
+    (``agents.metagame.solve_zero_sum``: the game is symmetric, so one mixture)."""
     from agents.crossplay import PayoffTable, play_pair
     from agents.metagame import solve_zero_sum
 
@@ -415,11 +415,12 @@ def metagame(policies: list[str], battles: int, seeds: int) -> dict:
             acting.append(make_policy(spec))
             names.append(spec)
             continue
-        path = Path(spec)
+        where, side = spec.rsplit(":", 1) if spec.endswith((":red", ":blue")) else (spec, "red")
+        path = Path(where)
         path = path if path.is_file() else checkpoints(path)[-1]
-        policy, run, meta = team_policy(path)
+        policy, run, meta = team_policy(path, side)
         acting.append(policy)
-        names.append(f"{run.name}@{meta['episode']}")
+        names.append(f"{run.name}@{meta['episode']}" + ("" if side == "red" else ":blue"))
         if scenario is not None and run.scenario != scenario:  # every pair plays one battle
             raise SystemExit(f"{spec}: its run's scenario differs from the first team's")
         scenario = scenario or run.scenario
@@ -649,7 +650,9 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--n-battles", type=int, default=256, help="battles the best response trains")
     ex.add_argument("--jsonl", type=Path, default=FIGURES / "exploitability.jsonl")
     mg = sub.add_parser("metagame", help="every pair of policies, the payoffs and their Nash")
-    mg.add_argument("policies", nargs="+", help="rung names, run folders or checkpoints")
+    mg.add_argument(
+        "policies", nargs="+", help="rung names, run folders or checkpoints (:blue: its blue team)"
+    )
     mg.add_argument("--battles", type=int, default=500, help="held-out battles per side")
     mg.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
     mg.add_argument("--json", type=Path, default=FIGURES / "metagame.json")
