@@ -42,9 +42,8 @@ def norm2(u: np.ndarray) -> np.ndarray:
 
 
 def _cos_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    norms = np.linalg.norm(u, axis=-1) * np.linalg.norm(w, axis=-1)
-    dot = np.sum(u * w, axis=-1)
-    return np.clip(dot / np.maximum(norms, _EPS), -1.0, 1.0)
+    norms = norm2(u) * norm2(w)
+    return np.clip(dot2(u, w) / np.maximum(norms, _EPS), -1.0, 1.0)
 
 
 def attack_angle(pos_i: np.ndarray, vel_i: np.ndarray, pos_j: np.ndarray) -> np.ndarray:
