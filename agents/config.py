@@ -25,7 +25,62 @@ Teacher = Literal["greedy", "tactical"]
 ActionName = Literal["turn", "thrust", "jammer"]  # the action's columns, in order
 
 
-class LearnerConfig(FrozenModel):
+class TeacherOptions(FrozenModel):
+    """A scripted rung whose actions on the learner's own states the actor also imitates,
+    with a weight that may decay (every learner's option: ``docs/agents.md``)."""
+
+    teacher: Teacher | None = Field(
+        None,
+        description=(
+            "A scripted rung ('greedy' or 'tactical') that labels every state the team meets "
+            "with the action it would take there; the actor loss adds teacher_weight times "
+            "the distance to that action (behaviour cloning on the learner's own states: "
+            "squared for MADDPG's and MASAC's actions and for MAPPO's and IPPO's Gaussian "
+            "means, the jammer switch's cross-entropy for MAPPO and IPPO). None: pure "
+            "reinforcement learning"
+        ),
+    )
+    teacher_weight: float = Field(
+        1.0, ge=0.0, le=1000.0, description="Weight of the imitation term in the actor loss"
+    )
+    teacher_dims: tuple[ActionName, ...] = Field(
+        ("turn", "thrust", "jammer"),
+        min_length=1,
+        max_length=3,
+        description=(
+            "The action columns imitated; the others are left to reinforcement learning "
+            "(e.g. ('turn', 'thrust') to fly like the teacher and learn the jammer)"
+        ),
+    )
+    teacher_decay_steps: int = Field(
+        0,
+        ge=0,
+        le=1_000_000_000,
+        description=(
+            "Environment steps over which teacher_weight falls linearly to 0 (0: it stays)"
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _check_teacher_dims(self) -> TeacherOptions:
+        if len(set(self.teacher_dims)) != len(self.teacher_dims):
+            raise ValueError(
+                f"teacher_dims must name each of turn, thrust, jammer at most once, "
+                f"got {list(self.teacher_dims)}"
+            )
+        return self
+
+    def teacher_weight_at(self, env_steps: int) -> float:
+        """The imitation term's weight after ``env_steps`` environment steps (0 without a
+        teacher): ``teacher_weight``, falling linearly over ``teacher_decay_steps``."""
+        if self.teacher is None:
+            return 0.0
+        if self.teacher_decay_steps == 0:
+            return self.teacher_weight
+        return self.teacher_weight * max(0.0, 1.0 - env_steps / self.teacher_decay_steps)
+
+
+class LearnerConfig(TeacherOptions):
     """What MADDPG and MASAC share: networks, optimisation, replay and update cadence."""
 
     actor_lr: float = Field(1e-3, gt=0.0, le=1.0, description="Actor Adam learning rate")
@@ -82,41 +137,12 @@ class LearnerConfig(FrozenModel):
             "switch; off: they see the raw action, whose value beyond the sign changes nothing"
         ),
     )
-    teacher: Teacher | None = Field(
-        None,
-        description=(
-            "A scripted rung ('greedy' or 'tactical') that labels every state the team meets "
-            "with the action it would take there; the actor loss adds teacher_weight times "
-            "the squared distance to that action (behaviour cloning on the learner's own "
-            "states). None: pure reinforcement learning"
-        ),
-    )
-    teacher_weight: float = Field(
-        1.0, ge=0.0, le=1000.0, description="Weight of the imitation term in the actor loss"
-    )
     teacher_filter: bool = Field(
         True,
         description=(
             "Imitate only where the critic values the teacher's action above the actor's "
             "(the Q-filter of Nair et al. 2018), so the actor may leave the teacher where "
             "its critic finds better; off: imitate everywhere"
-        ),
-    )
-    teacher_dims: tuple[ActionName, ...] = Field(
-        ("turn", "thrust", "jammer"),
-        min_length=1,
-        max_length=3,
-        description=(
-            "The action columns imitated; the others are left to reinforcement learning "
-            "(e.g. ('turn', 'thrust') to fly like the teacher and learn the jammer)"
-        ),
-    )
-    teacher_decay_steps: int = Field(
-        0,
-        ge=0,
-        le=1_000_000_000,
-        description=(
-            "Environment steps over which teacher_weight falls linearly to 0 (0: it stays)"
         ),
     )
     precision: Precision = Field(
@@ -133,11 +159,6 @@ class LearnerConfig(FrozenModel):
         bad = [h for h in self.hidden if not 1 <= h <= 8192]
         if bad:
             raise ValueError(f"hidden widths must be between 1 and 8192, got {list(self.hidden)}")
-        if len(set(self.teacher_dims)) != len(self.teacher_dims):
-            raise ValueError(
-                f"teacher_dims must name each of turn, thrust, jammer at most once, "
-                f"got {list(self.teacher_dims)}"
-            )
         return self
 
 

@@ -13,6 +13,8 @@ import math
 import torch
 from torch import Tensor
 
+from agents.distributions import split_head
+
 Metrics = dict[str, float]
 
 
@@ -174,6 +176,28 @@ def ppo_value_loss(
         err = torch.maximum(err, (moved - target) ** 2)
     loss = 0.5 * err.mean()
     return loss, {"value_loss": loss.item()}
+
+
+def ppo_imitation_loss(head: Tensor, teacher: Tensor, columns: Tensor) -> tuple[Tensor, Metrics]:
+    """Behaviour cloning of a teacher's actions (M, 3) by a PPO policy head (M, 3), summed
+    over the action ``columns`` kept (a 0/1 mask (3,)) and averaged over the samples: the
+    squared distance of the turn and thrust Gaussians' means to the teacher's commands, and
+    the jammer switch's cross-entropy against the teacher's (on where > 0).
+
+    The Gaussians' std is left to the surrogate and the entropy bonus.  ``teacher_distance``
+    is the squared distance of the policy's most likely simulator action to the teacher's
+    on the same columns (the jammer as +1 / -1), the number to watch fall.
+    """
+    mean, logit = split_head(head)
+    sq = (mean - teacher[..., :-1]).pow(2)
+    on = teacher[..., -1] > 0
+    switch = torch.nn.functional.softplus(torch.where(on, -logit, logit))
+    per_sample = (torch.cat([sq, switch.unsqueeze(-1)], dim=-1) * columns).sum(dim=-1)
+    loss = per_sample.mean()
+    with torch.no_grad():
+        acted = torch.cat([mean.clamp(-1.0, 1.0), torch.where(logit > 0, 1.0, -1.0)[..., None]], -1)
+        distance = ((acted - teacher).pow(2) * columns).sum(dim=-1).mean()
+    return loss, {"imitation_loss": loss.item(), "teacher_distance": distance.item()}
 
 
 def explained_variance(prediction: Tensor, target: Tensor) -> float:

@@ -95,12 +95,7 @@ class OffPolicyLearner(TeamLearner):
 
     def teacher_weight(self) -> float:
         """The imitation term's weight now: ``teacher_weight``, decayed by environment steps."""
-        c = self.config
-        if c.teacher is None:
-            return 0.0
-        if c.teacher_decay_steps == 0:
-            return c.teacher_weight
-        return c.teacher_weight * max(0.0, 1.0 - self.env_steps / c.teacher_decay_steps)
+        return self.config.teacher_weight_at(self.env_steps)
 
     def _imitation(
         self,

@@ -33,9 +33,14 @@ import torch
 from torch import Tensor, nn
 
 from agents import distributions as dist
-from agents.batch import TeamSpec
+from agents.batch import ACTIONS, TeamSpec
 from agents.learner import DataPath, TeamLearner
-from agents.losses import explained_variance, ppo_policy_loss, ppo_value_loss
+from agents.losses import (
+    explained_variance,
+    ppo_imitation_loss,
+    ppo_policy_loss,
+    ppo_value_loss,
+)
 from agents.networks import SharedMLP, from_modules, split_sequential
 from agents.normalize import RunningNorm
 from agents.ppo_config import IPPOConfig, MAPPOConfig, PPOConfig, ValueInput
@@ -296,6 +301,10 @@ class PPOLearner(TeamLearner):
         self.critic = ValueNet(spec, self.value_input, c, self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, eps=1e-5)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr, eps=1e-5)
+        # The action columns the teacher term imitates, as a 0/1 mask over (turn, thrust, jammer).
+        self._teacher_columns = torch.tensor(
+            [float(a in c.teacher_dims) for a in ACTIONS], device=self.device
+        )
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "critic": self.critic}
@@ -377,6 +386,13 @@ class PPOLearner(TeamLearner):
             "advantage": adv.reshape(-1)[sel],
             "return": ret.reshape(-1)[sel],
         }
+        if c.teacher is not None:
+            if seg.teacher is None:
+                raise ValueError(
+                    f"this learner has teacher={c.teacher!r} but the segment of team "
+                    f"{seg.team} holds no teacher actions (recorded without the rung's labels)"
+                )
+            out["teacher"] = seg.teacher.reshape(-1, 3)[sel]
         if self.value_input == "state":
             state = np.broadcast_to(
                 seg.state[:, :, None, :], (*seg.active.shape, seg.state.shape[-1])
@@ -463,9 +479,17 @@ class PPOLearner(TeamLearner):
         policy_loss, metrics = ppo_policy_loss(logp, data["log_prob"][idx], adv, c.clip_ratio)
         entropy = dist.entropy(head, self.actor.log_std).mean()
         metrics["entropy"] = entropy.item()
-        metrics["actor_grad_norm"] = self._step(
-            policy_loss - c.entropy_coef * entropy, self.actor_opt, self.actor, "actor"
-        )
+        actor_loss = policy_loss - c.entropy_coef * entropy
+        weight = c.teacher_weight_at(self.env_steps)
+        if weight > 0.0:  # behaviour cloning of the teacher rung on the team's own states
+            imitation, imitation_metrics = ppo_imitation_loss(
+                head, data["teacher"][idx], self._teacher_columns
+            )
+            actor_loss = actor_loss + weight * imitation
+            metrics.update(imitation_metrics)
+        if c.teacher is not None:
+            metrics["teacher_weight"] = weight
+        metrics["actor_grad_norm"] = self._step(actor_loss, self.actor_opt, self.actor, "actor")
         if c.max_log_std is not None:  # projected: the cap holds and the std may still fall
             with torch.no_grad():
                 self.actor.log_std.clamp_(max=c.max_log_std)

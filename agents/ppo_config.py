@@ -31,14 +31,14 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from envs.validation import FrozenModel
+from agents.config import TeacherOptions
 
 ValueInput = Literal["state", "team_obs", "own_obs"]
 Activation = Literal["tanh", "relu"]
 
 
-class PPOConfig(FrozenModel):
-    """What MAPPO and IPPO share."""
+class PPOConfig(TeacherOptions):
+    """What MAPPO and IPPO share (a teacher rung too: ``TeacherOptions``)."""
 
     actor_lr: float = Field(5e-4, gt=0.0, le=1.0, description="Actor Adam learning rate")
     critic_lr: float = Field(5e-4, gt=0.0, le=1.0, description="Value function Adam learning rate")

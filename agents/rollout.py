@@ -67,8 +67,9 @@ class BattleRunner:
         self.gstate = core.global_states(self.state, cfg)
         self.pending: dict[str, np.ndarray] | None = None
         self.returns = np.zeros((n_battles, cfg.n_agents))
-        # A learner with a teacher rung: every transition carries the teacher's actions too.
-        self.teaching = any(c.teacher is not None for c in teams.values())
+        # An off-policy learner with a teacher rung: every transition carries the teacher's
+        # actions too (an on-policy learner's labels go into its segments instead).
+        self.teaching = any(c.teacher is not None and c.on_policy is None for c in teams.values())
         self.record_transitions = record_transitions
         self.recorders: dict[str, SegmentRecorder] = {}
         for t, c in teams.items():
@@ -95,7 +96,8 @@ class BattleRunner:
                 assert c.on_policy is not None
                 own = self.obs[:, c.spec.own]
                 step = c.on_policy.explore(own, self.gstate, self.rng)
-                recorder.act(own, self.gstate, step)
+                label = None if c.teacher is None else c.teach(self.state, self.cfg, self.rng)
+                recorder.act(own, self.gstate, step, label)
                 parts.append(step.actions)
             else:
                 parts.append(c.act(self.obs, self.state, self.cfg, self.rng, explore))

@@ -50,6 +50,9 @@ class Segment:
     done: np.ndarray  # (T, B, n) bool, the UAV's episode ended with this step
     active: np.ndarray  # (T, B, n) bool, the UAV was alive and acted
     last_value: np.ndarray  # (B, n) float32, value of the observation after step T
+    # (T, B, n, 3) float32: what the team's teacher rung would have done (its env actions),
+    # only for a learner with a ``teacher``
+    teacher: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -61,7 +64,8 @@ class Segment:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays by field name (for checkpoints)."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in META}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in META}
+        return {k: v for k, v in out.items() if v is not None}
 
     @classmethod
     def from_arrays(cls, team: str, version: int, arrays: dict[str, np.ndarray]) -> Segment:
@@ -81,6 +85,7 @@ class SegmentRecorder:
         self.spec = spec
         self.steps = steps
         self.rows: dict[str, list[np.ndarray]] = {k: [] for k in _STEP_FIELDS + _OUTCOME_FIELDS}
+        # ``teacher`` joins the rows with the first label (a learner with a teacher rung)
 
     @property
     def recorded(self) -> int:
@@ -91,9 +96,16 @@ class SegmentRecorder:
     def full(self) -> bool:
         return self.recorded >= self.steps
 
-    def act(self, obs: np.ndarray, state: np.ndarray, step: ActStep) -> None:
+    def act(
+        self,
+        obs: np.ndarray,
+        state: np.ndarray,
+        step: ActStep,
+        teacher: np.ndarray | None = None,
+    ) -> None:
         """Before a simulator step: the team's observations (B, n, O), the global state
-        (B, S) and what its behaviour policy did."""
+        (B, S), what its behaviour policy did and, for a learner with a teacher, what the
+        teacher rung would have done (B, n, 3)."""
         for key, value in (
             ("obs", obs),
             ("state", state),
@@ -102,6 +114,8 @@ class SegmentRecorder:
             ("value", step.value),
         ):
             self.rows[key].append(np.asarray(value, dtype=np.float32))
+        if teacher is not None:
+            self.rows.setdefault("teacher", []).append(np.asarray(teacher, dtype=np.float32))
 
     def outcome(self, reward: np.ndarray, done: np.ndarray, active: np.ndarray) -> None:
         """After the step: the team's rewards, ends of episode and who acted, each (B, n)."""
@@ -127,7 +141,8 @@ class SegmentRecorder:
         return {k: np.stack(v) for k, v in self.rows.items() if v}
 
     def load_state_dict(self, arrays: dict[str, np.ndarray]) -> None:
-        self.rows = {k: list(arrays[k]) if k in arrays else [] for k in self.rows}
+        keys = [*_STEP_FIELDS, *_OUTCOME_FIELDS, *(["teacher"] if "teacher" in arrays else [])]
+        self.rows = {k: list(arrays[k]) if k in arrays else [] for k in keys}
 
 
 def team_rewards(reward: np.ndarray, active: np.ndarray, share: float) -> np.ndarray:

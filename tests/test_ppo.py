@@ -1,5 +1,6 @@
 """MAPPO and IPPO: the distribution, GAE, normalisation, the losses, the update, what is refused."""
 
+import dataclasses
 import math
 from copy import deepcopy
 
@@ -9,7 +10,12 @@ import torch
 
 from agents import distributions as dist
 from agents.batch import TeamSpec
-from agents.losses import explained_variance, ppo_policy_loss, ppo_value_loss
+from agents.losses import (
+    explained_variance,
+    ppo_imitation_loss,
+    ppo_policy_loss,
+    ppo_value_loss,
+)
 from agents.networks import SharedMLP
 from agents.normalize import RunningNorm
 from agents.ppo import IPPO, MAPPO, value_inputs
@@ -375,3 +381,64 @@ def test_max_log_std_below_the_initial_std_is_refused():
         MAPPOConfig(max_log_std=-1.0)
     with pytest.raises(ValueError, match="max_log_std"):
         MAPPOConfig(max_log_std=3.0)
+
+
+# -- a teacher rung (behaviour cloning beside the surrogate) -----------------------------------
+
+
+def test_the_imitation_loss_by_hand():
+    head = torch.tensor([[0.5, -2.0, 1.0], [0.0, 0.3, -0.4]])
+    teacher = torch.tensor([[1.0, -1.0, 1.0], [-0.5, 1.0, -1.0]])
+    every = torch.ones(3)
+    loss, m = ppo_imitation_loss(head, teacher, every)
+    softplus = lambda x: math.log1p(math.exp(x))  # noqa: E731
+    # Sample 0: (0.5-1)^2 + (-2+1)^2 + log(1 + e^-1) (on, logit 1); sample 1: 0.25 + 0.49 +
+    # log(1 + e^-0.4) (off, logit -0.4).
+    want = (0.25 + 1.0 + softplus(-1.0) + 0.25 + 0.49 + softplus(-0.4)) / 2
+    assert loss.item() == pytest.approx(want, rel=1e-6)
+    # The acting distance: the means clipped (-2 acts as -1), the jammer as +1 / -1.
+    assert m["teacher_distance"] == pytest.approx((0.25 + 0.0 + 0.0 + 0.25 + 0.49 + 0.0) / 2)
+    turn_only, _ = ppo_imitation_loss(head, teacher, torch.tensor([1.0, 0.0, 0.0]))
+    assert turn_only.item() == pytest.approx((0.25 + 0.25) / 2)
+
+
+def taught(segment, label):
+    """The segment with a constant teacher action on every step."""
+    labels = np.broadcast_to(np.asarray(label, np.float32), (*segment.active.shape, 3))
+    return dataclasses.replace(segment, teacher=labels.copy())
+
+
+def test_the_teacher_term_pulls_the_policy_to_the_teachers_actions_and_decays():
+    # The bandit pays for turning right and jamming; the teacher turns left, full thrust,
+    # jammer off. Taught, the policy follows the teacher against the payoff; untaught it
+    # follows the payoff; once the weight has decayed to 0 the term is skipped.
+    label = [-0.8, 1.0, -1.0]
+    config = {**SMALL, "teacher": "tactical", "teacher_weight": 5.0, "actor_lr": 3e-3}
+    pupil = MAPPO(MAPPOConfig(**config, teacher_decay_steps=10**6), SPEC, device="cpu", seed=0)
+    free = MAPPO(MAPPOConfig(**{**config, "teacher": None}), SPEC, device="cpu", seed=0)
+    rng = np.random.default_rng(0)
+    probe = torch.as_tensor(rng.uniform(-1, 1, (N, 256, OBS)), dtype=torch.float32)
+    first = pupil.learn([taught(bandit_segment(pupil, rng), label)])
+    for _ in range(15):
+        m = pupil.learn([taught(bandit_segment(pupil, rng), label)])
+        free.learn([bandit_segment(free, rng)])
+    assert m["teacher_distance"] < 0.3 * first["teacher_distance"]
+    assert m["teacher_weight"] == 5.0
+    with torch.no_grad():
+        head, free_head = pupil.actor(probe), free.actor(probe)
+    assert head[..., 0].mean().item() == pytest.approx(-0.8, abs=0.2)
+    assert head[..., 1].mean().item() == pytest.approx(1.0, abs=0.2)
+    assert torch.sigmoid(head[..., 2]).mean().item() < 0.2
+    assert free_head[..., 0].mean().item() > 0 and torch.sigmoid(free_head[..., 2]).mean() > 0.6
+    # Half the decay: half the weight; all of it: no term at all.
+    pupil.env_steps = 500_000
+    assert pupil.learn([taught(bandit_segment(pupil, rng), label)])["teacher_weight"] == 2.5
+    pupil.env_steps = 10**6
+    done = pupil.learn([taught(bandit_segment(pupil, rng), label)])
+    assert done["teacher_weight"] == 0.0 and "imitation_loss" not in done
+
+
+def test_a_ppo_learner_with_a_teacher_refuses_segments_without_its_actions():
+    learner = IPPO(IPPOConfig(teacher="greedy", **SMALL), SPEC, device="cpu")
+    with pytest.raises(ValueError, match="teacher='greedy'.*holds no teacher actions"):
+        learner.learn([bandit_segment(learner, np.random.default_rng(0))])

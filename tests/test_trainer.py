@@ -346,22 +346,28 @@ def test_teachers_label_the_states_their_team_meets_and_a_taught_run_resumes_exa
 # -- on-policy teams (MAPPO, IPPO) in the single-process trainer -------------------------------
 
 
-def ppo_run(**kw) -> RunConfig:
+def ppo_run(teacher: str | None = None, **kw) -> RunConfig:
     from agents.ppo_config import MAPPOConfig
     from agents.run_config import MAPPOTeam
 
-    mappo = MAPPOTeam(config=MAPPOConfig(hidden=(16, 16), segment_steps=7, epochs=2))
+    mappo = MAPPOTeam(
+        config=MAPPOConfig(hidden=(16, 16), segment_steps=7, epochs=2, teacher=teacher)
+    )
     return small_run(**{"red": mappo, "episodes": 40, "checkpoint_every": 10, **kw})
 
 
-def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_path):
-    run = ppo_run()
+@pytest.mark.parametrize("teacher", [None, "tactical"])
+def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_path, teacher):
+    run = ppo_run(teacher)
     straight = LocalTrainer(run, tmp_path / "a")
     result = straight.train()
     assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    assert ("imitation_loss" in straight.last_metrics["red"]) == (teacher is not None)
     first = LocalTrainer(run, tmp_path / "b")
     first.train(stop_at=10)
     assert 0 < first.runner.recorders["red"].recorded < 7  # a segment is in progress
+    # The labels of a segment in progress are part of the checkpoint (the exact resume).
+    assert ("teacher" in first.runner.recorders["red"].state_dict()) == (teacher is not None)
     payload = checkpoint.load(sorted((tmp_path / "b" / "checkpoints").glob("ckpt-*.pt"))[0])
     resumed = LocalTrainer(run, tmp_path / "c")
     resumed.restore(payload)
@@ -376,6 +382,28 @@ def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_pat
     # Checkpoints record the training wall time, summed over the resume.
     final = checkpoint.load(sorted((tmp_path / "c" / "checkpoints").glob("ckpt-*.pt"))[-1])
     assert 0 < payload["wall_s"] < final["wall_s"]
+
+
+def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments():
+    from envs.scripted import make_policy
+
+    run = ppo_run("tactical")
+    assert not run.teacher_actions  # the labels go into the segments, not into a replay
+    trainer = LocalTrainer(run)
+    runner, want = trainer.runner, []
+    for _ in range(7):  # one segment
+        state = runner.state
+        want.append(make_policy("tactical")(state, SCEN, "red", None))
+        runner.step(explore=True)
+    (segment,) = runner.take_segments()
+    assert segment.teacher is not None
+    np.testing.assert_allclose(segment.teacher, np.stack(want), atol=1e-6)
+    assert np.abs(segment.teacher).max() > 0.1  # not a zero placeholder
+    # Without a teacher, nothing is labelled (and nothing is computed for it).
+    plain = LocalTrainer(ppo_run()).runner
+    for _ in range(7):
+        plain.step(explore=True)
+    assert plain.take_segments()[0].teacher is None
 
 
 def test_ippo_self_play_and_a_frozen_mappo_team(tmp_path):
