@@ -435,6 +435,16 @@ def test_ippo_self_play_and_a_frozen_mappo_team(tmp_path):
         ({"kind": "ippo", "config": {"value_input": "state"}}, {}, r"(?s)value_input.*Extra"),
         ({"kind": "mappo", "config": {"value_input": "global"}}, {}, r"value_input"),
         (
+            {"kind": "mappo", "config": {"teacher": "ace"}},
+            {},
+            r"(?s)teacher.*'greedy' or 'tactical'",
+        ),
+        (
+            {"kind": "ippo", "config": {"teacher": "greedy", "teacher_dims": ["turn", "turn"]}},
+            {},
+            r"teacher_dims must name each of turn, thrust, jammer at most once",
+        ),
+        (
             {"kind": "mappo", "config": {"segment_steps": 100}},
             {"episodes": 10, "n_battles": 16, "scenario": {"max_steps": 50}},
             r"segment_steps=100 does not fit the episode budget.*at least 32 episodes.*"
