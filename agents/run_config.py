@@ -434,6 +434,10 @@ MAPPO_BUDGET = (150_000, 15_000_000)
 # thrust stds to 1.75-3.1 by the end of the runs measured (docs/agents.md, "mappo-vs-tactical
 # with the noise capped" and "mappo-vs-greedy: the MLP with the noise capped").
 CAPPED_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
+# league-mappo also imitates the tactical rung for its first 6M steps, the weight falling from
+# 1 to 0 (docs/league.md, "The taught league"): against tactical its seed 0 won 53.7% of
+# 2000 held-out battles, where the same league untaught won 36.5%.
+TAUGHT_RECIPE = {**CAPPED_RECIPE, "teacher": "tactical", "teacher_decay_steps": 6_000_000}
 
 
 def _mappo(blue: TeamConfig, name: str, fields: dict[str, Any] | None = None) -> RunConfig:
@@ -468,7 +472,7 @@ def _mappo_selfplay() -> RunConfig:
 
 
 def _league_mappo() -> RunConfig:
-    run = _mappo(ScriptedTeam(name="greedy"), "league-mappo")
+    run = _mappo(ScriptedTeam(name="greedy"), "league-mappo", TAUGHT_RECIPE)
     # Half the battles against the scripted ladder (PFSP leans on the rung red beats least),
     # a fifth against red itself, the rest against its past snapshots.
     league = LeagueTeam(
