@@ -212,6 +212,15 @@ def test_metagame_plays_every_pair_and_solves_its_nash(onpolicy, tmp_path: Path)
     both = onpolicy.metagame(["greedy", str(selfplay), f"{selfplay}:blue"], 8, 2)
     assert both["names"][1:] == [f"{selfplay.name}@16", f"{selfplay.name}@16:blue"]
     assert both["results"][1][2]["episodes"] == 16
+    # --first-only: the first policy's pairings alone, nothing else played, no equilibrium.
+    row = tmp_path / "row.json"
+    args = ["metagame", "greedy", "random", str(selfplay), "--battles", "8", "--seeds", "2"]
+    assert onpolicy.main([*args, "--first-only", "--json", str(row)]) == 0
+    pairings = json.loads(row.read_text())
+    assert pairings["nash"] is None and pairings["value"] is None
+    assert [r is None for r in pairings["results"][0]] == [True, False, False]
+    assert pairings["results"][1][2] is None and pairings["results"][2][1] is None
+    assert pairings["results"][2][0]["episodes"] == 16  # mirrored for the other side
 
 
 def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy) -> None:

@@ -182,6 +182,13 @@ def test_the_mappo_presets_are_the_recipes_docs_agents_md_measured():
         assert (red.hidden, red.segment_steps, red.entropy_coef) == ((64, 64), 32, 0.01)
         assert run.episodes == 150_000 and red.lr_anneal_steps == 15_000_000
         assert run.n_battles == 256 and run.blue.name == rung
+        assert red.teacher is None
+    # The league's red team: the same recipe, taught by tactical for its first 6M steps
+    # (docs/league.md, "The taught league").
+    league = preset("league-mappo").red.config
+    assert (league.lr_final_fraction, league.max_log_std, league.teacher) == (0, 0, "tactical")
+    assert (league.teacher_weight, league.teacher_decay_steps) == (1.0, 6_000_000)
+    assert league.teacher_dims == ("turn", "thrust", "jammer")
 
 
 def test_prioritized_replay_gets_td_error_priorities(tmp_path):

@@ -400,12 +400,14 @@ def exploit_row(
     return {"run": run.name, "checkpoint": path.name, "algorithm": run.red.kind, **result.as_dict()}
 
 
-def metagame(policies: list[str], battles: int, seeds: int) -> dict:
+def metagame(policies: list[str], battles: int, seeds: int, first_only: bool = False) -> dict:
     """Every pair of ``policies`` (scripted rungs by name, run folders for their final red
     team, or checkpoints; ``:blue`` after either takes its blue team) on held-out battles,
     ``battles`` per side over ``seeds`` evaluation seeds from 9000, greedy actions; the payoff
     table (row's win rate minus loss rate) and its Nash equilibrium
-    (``agents.metagame.solve_zero_sum``: the game is symmetric, so one mixture)."""
+    (``agents.metagame.solve_zero_sum``: the game is symmetric, so one mixture).  With
+    ``first_only`` only the first policy plays, against each of the others (its pairings,
+    the rest of the table empty and no equilibrium)."""
     from agents.crossplay import PayoffTable, play_pair
     from agents.metagame import solve_zero_sum
 
@@ -429,18 +431,15 @@ def metagame(policies: list[str], battles: int, seeds: int) -> dict:
     per_seed = max(1, battles // seeds)
     pairs = {
         (i, j): play_pair(acting[i], acting[j], cfg, per_seed, eval_seeds)
-        for i in range(len(acting))
+        for i in range(1 if first_only else len(acting))
         for j in range(i + 1, len(acting))
     }
     table = PayoffTable.from_pairs(names, pairs)
+    game = {"eval_seeds": list(eval_seeds), "battles_per_side": per_seed * seeds}
+    if first_only:
+        return {**game, **table.as_dict(), "nash": None, "value": None}
     nash, _, value = solve_zero_sum(table.payoff_matrix())
-    return {
-        "eval_seeds": list(eval_seeds),
-        "battles_per_side": per_seed * seeds,
-        **table.as_dict(),
-        "nash": [float(w) for w in nash],
-        "value": value,
-    }
+    return {**game, **table.as_dict(), "nash": [float(w) for w in nash], "value": value}
 
 
 def _value(text: str) -> Any:
@@ -548,9 +547,19 @@ def _exploit(args: argparse.Namespace) -> None:
 
 
 def _metagame(args: argparse.Namespace) -> None:
-    game = metagame(args.policies, args.battles, args.seeds)
+    game = metagame(args.policies, args.battles, args.seeds, args.first_only)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(game, indent=1) + "\n")
+    if args.first_only:  # its pairings: W/D/L with the wins' and the losses' intervals
+        for name, r in zip(game["names"][1:], game["results"][0][1:], strict=True):
+            (w_lo, w_hi), (l_lo, l_hi) = r["win_rate_ci95"], r["loss_rate_ci95"]
+            print(
+                f"{name:<40} {r['wins']}/{r['draws']}/{r['losses']} of {r['episodes']}  wins "
+                f"{100 * r['win_rate']:.1f}% ({100 * w_lo:.1f}-{100 * w_hi:.1f})  losses "
+                f"{100 * r['loss_rate']:.1f}% ({100 * l_lo:.1f}-{100 * l_hi:.1f})",
+                flush=True,
+            )
+        return
     for name, weight, row in zip(game["names"], game["nash"], game["payoff"], strict=True):
         cells = " ".join(f"{x:+.2f}" for x in row)
         print(f"{weight:6.3f}  {name:<40} {cells}", flush=True)
@@ -656,6 +665,11 @@ def main(argv: list[str] | None = None) -> int:
     mg.add_argument("--battles", type=int, default=500, help="held-out battles per side")
     mg.add_argument("--seeds", type=int, default=5, help="evaluation seeds the battles span")
     mg.add_argument("--json", type=Path, default=FIGURES / "metagame.json")
+    mg.add_argument(
+        "--first-only",
+        action="store_true",
+        help="only the first policy's pairings with each of the others (no equilibrium)",
+    )
     lg = sub.add_parser("league", help="a league run's pool at its last checkpoint, as a table")
     lg.add_argument("run", type=Path, help="the run folder")
     f = sub.add_parser("figure", help="draw the time-to-strength curves")
