@@ -435,7 +435,7 @@ MAPPO_BUDGET = (150_000, 15_000_000)
 # with the noise capped" and "mappo-vs-greedy: the MLP with the noise capped").
 CAPPED_RECIPE = {"lr_final_fraction": 0.0, "max_log_std": 0.0}
 # league-mappo also imitates the tactical rung for its first 6M steps, the weight falling from
-# 1 to 0 (docs/league.md, "The taught league"): against tactical its seed 0 won 53.7% of
+# 1 to 0 (docs/league.md, "The taught league"): against tactical its seed 0 won 53.6% of
 # 2000 held-out battles, where the same league untaught won 36.5%.
 TAUGHT_RECIPE = {**CAPPED_RECIPE, "teacher": "tactical", "teacher_decay_steps": 6_000_000}
 

@@ -1,7 +1,8 @@
 """What a league costs the rollout: steps per second against a pool of 16 beside one opponent.
 
 The rollout loop of ``league-mappo`` (MAPPO red, 256 battles of 5 vs 5, exploring and
-recording its segments, as a worker runs it) is timed against:
+recording its segments, as a worker runs it; without the preset's teacher, whose labels a
+taught run computes whatever its opponent) is timed against:
 
 * ``fixed-greedy``: one fixed opponent, the greedy rung (``mappo-vs-greedy``'s);
 * ``fixed-snapshot``: one fixed opponent, a frozen MAPPO team (a self-play opponent);
@@ -41,7 +42,11 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
     torch.set_num_threads(1)
     run = preset("league-mappo").model_copy(update={"n_battles": n_battles})
     cfg = run.scenario
-    red = build_controller(run.red, cfg, "red", seed=team_seed(seed, "red"))
+    # The pool's cost is the question: red without the preset's teacher, whose labels (the
+    # tactical rung on every battle each step) a taught run pays whatever blue is.
+    untaught = run.red.config.model_copy(update={"teacher": None})
+    red_team = run.red.model_copy(update={"config": untaught})
+    red = build_controller(red_team, cfg, "red", seed=team_seed(seed, "red"))
     assert red.learner is not None
     rng = np.random.default_rng(seed)
     if opponent == "fixed-greedy":

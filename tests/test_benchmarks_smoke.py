@@ -181,6 +181,9 @@ def test_league_rollout_report_beside_one_fixed_opponent() -> None:
     assert league["shares"]["scripted"] > 0  # the anchors and snapshots acted
     assert set(report["costs"]) == {"league16 vs fixed-greedy", "league16 vs fixed-snapshot"}
     assert "15% bar" in bench_league.format_report(report)
+    # The pool's cost, not the preset's teacher: red computes no tactical labels in any row.
+    for row in ("fixed-greedy", "league16"):
+        assert bench_league._runner(row, 4).teams["red"].teacher is None
 
 
 def test_scale_report() -> None:
