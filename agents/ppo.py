@@ -386,11 +386,17 @@ class PPOLearner(TeamLearner):
             "advantage": adv.reshape(-1)[sel],
             "return": ret.reshape(-1)[sel],
         }
-        if c.teacher is not None:
+        # The labels are needed while the weight is above 0.  A worker stops labelling once
+        # the weight at its view of the run's steps is 0, and this learner's view is never
+        # behind the view a segment was recorded with, so an unlabelled segment meets a
+        # learner whose weight is 0 too.
+        weight = c.teacher_weight_at(self.env_steps)
+        if weight > 0.0:
             if seg.teacher is None:
                 raise ValueError(
-                    f"this learner has teacher={c.teacher!r} but the segment of team "
-                    f"{seg.team} holds no teacher actions (recorded without the rung's labels)"
+                    f"this learner has teacher={c.teacher!r} (weight {weight:.3g} at "
+                    f"{self.env_steps} environment steps) but the segment of team {seg.team} "
+                    "holds no teacher actions (recorded without the rung's labels)"
                 )
             out["teacher"] = seg.teacher.reshape(-1, 3)[sel]
         if self.value_input == "state":

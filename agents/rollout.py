@@ -96,7 +96,10 @@ class BattleRunner:
                 assert c.on_policy is not None
                 own = self.obs[:, c.spec.own]
                 step = c.on_policy.explore(own, self.gstate, self.rng)
-                label = None if c.teacher is None else c.teach(self.state, self.cfg, self.rng)
+                # Labels only while the imitation weight is above 0, decided per segment: a
+                # segment begun after the decay's end costs no teacher at all.
+                due = c.labels_due() if recorder.starting else recorder.labelled
+                label = c.teach(self.state, self.cfg, self.rng) if due else None
                 recorder.act(own, self.gstate, step, label)
                 parts.append(step.actions)
             else:

@@ -84,8 +84,19 @@ class SegmentRecorder:
         self.team = team
         self.spec = spec
         self.steps = steps
-        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in _STEP_FIELDS + _OUTCOME_FIELDS}
-        # ``teacher`` joins the rows with the first label (a learner with a teacher rung)
+        self.rows: dict[str, list[np.ndarray]] = self._empty()
+        # Whether the segment in progress carries the teacher rung's labels (a ``teacher``
+        # row): fixed by its first step, so a segment is labelled at every step or at none.
+        self.labelled = False
+
+    @staticmethod
+    def _empty() -> dict[str, list[np.ndarray]]:
+        return {k: [] for k in _STEP_FIELDS + _OUTCOME_FIELDS}
+
+    @property
+    def starting(self) -> bool:
+        """No step of the next segment is recorded yet."""
+        return not self.rows["obs"]
 
     @property
     def recorded(self) -> int:
@@ -105,7 +116,15 @@ class SegmentRecorder:
     ) -> None:
         """Before a simulator step: the team's observations (B, n, O), the global state
         (B, S), what its behaviour policy did and, for a learner with a teacher, what the
-        teacher rung would have done (B, n, 3)."""
+        teacher rung would have done (B, n, 3).  The first step decides whether the segment
+        is labelled; a later step that differs is refused."""
+        if self.starting:
+            self.labelled = teacher is not None
+        elif (teacher is not None) != self.labelled:
+            raise RuntimeError(
+                f"segment of team {self.team} is {'' if self.labelled else 'un'}labelled by "
+                "its first step: every step must be"
+            )
         for key, value in (
             ("obs", obs),
             ("state", state),
@@ -131,7 +150,7 @@ class SegmentRecorder:
         if not self.full:
             raise RuntimeError(f"segment has {self.recorded} of {self.steps} steps")
         arrays = {k: np.stack(v) for k, v in self.rows.items()}
-        self.rows = {k: [] for k in self.rows}
+        self.rows = self._empty()
         return Segment.from_arrays(
             self.team, version, {**arrays, "last_value": np.asarray(last_value, np.float32)}
         )
@@ -143,6 +162,7 @@ class SegmentRecorder:
     def load_state_dict(self, arrays: dict[str, np.ndarray]) -> None:
         keys = [*_STEP_FIELDS, *_OUTCOME_FIELDS, *(["teacher"] if "teacher" in arrays else [])]
         self.rows = {k: list(arrays[k]) if k in arrays else [] for k in keys}
+        self.labelled = "teacher" in arrays
 
 
 def team_rewards(reward: np.ndarray, active: np.ndarray, share: float) -> np.ndarray:

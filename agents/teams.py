@@ -127,6 +127,14 @@ class Controller:
         assert net is not None
         return net.act(obs[:, self.spec.own], explore and self.learns, rng)
 
+    def labels_due(self) -> bool:
+        """Whether the team's states need its teacher's labels now: a learner with a teacher
+        rung whose imitation weight has not decayed to 0 at the learner's environment steps
+        (which follow the run's: ``follow_run``, ``observe_env_steps``)."""
+        if self.teacher is None or self.learner is None:
+            return False
+        return self.learner.config.teacher_weight_at(self.learner.env_steps) > 0.0
+
     def teach(
         self, state: BattleState, cfg: ScenarioConfig, rng: np.random.Generator
     ) -> np.ndarray:

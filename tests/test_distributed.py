@@ -328,12 +328,21 @@ def test_an_on_policy_run_consumes_each_segment_once(tmp_path, workers):
 
 
 def test_mappo_red_against_maddpg_blue_in_one_run(tmp_path):
-    run = ppo_run(blue=MADDPGTeam(config=MADDPGConfig(**SMALL)))
+    from agents.ppo_config import MAPPOConfig
+    from agents.run_config import MAPPOTeam
+
+    # Red imitates tactical until the middle of the run (about 3,600 steps): the workers
+    # label its segments, then stop, and the learner takes both kinds.
+    taught = MAPPOConfig(**PPO_SMALL, teacher="tactical", teacher_decay_steps=1500)
+    run = ppo_run(red=MAPPOTeam(config=taught), blue=MADDPGTeam(config=MADDPGConfig(**SMALL)))
     coordinator = RunCoordinator(run, tmp_path)
     result = coordinator.run()
     exact_count(result, run, tmp_path)
     segments_add_up(result, coordinator)
     assert result.updates["red"] > 0 and result.updates["blue"] > 0
+    assert result.env_steps > 1500 and result.segments["red"]["lost"] == 0
+    assert coordinator.last_metrics["red"]["teacher_weight"] == 0.0
+    assert "imitation_loss" not in coordinator.last_metrics["red"]
     assert set(result.samples_per_insert) == {"blue"}  # only the off-policy team has a replay
     assert result.samples_per_insert["blue"]["held"] == pytest.approx(
         result.samples_per_insert["blue"]["target"], rel=0.3

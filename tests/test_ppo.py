@@ -140,6 +140,32 @@ def test_a_recorder_builds_a_time_major_segment_and_resumes_mid_way():
     assert other.recorded == 0
 
 
+def test_a_segment_is_labelled_at_every_step_or_at_none():
+    rec = SegmentRecorder("red", SPEC, steps=2)
+    label = np.full((4, N, 3), 0.5)
+
+    def step(teacher):
+        act = ActStep(np.zeros((4, N, 3)), np.zeros((4, N, 3)), np.zeros((4, N)), np.zeros((4, N)))
+        rec.act(np.zeros((4, N, OBS)), np.zeros((4, S)), act, teacher)
+        rec.outcome(np.ones((4, N)), np.zeros((4, N), bool), np.ones((4, N), bool))
+
+    step(label)
+    with pytest.raises(RuntimeError, match="labelled by its first step"):
+        step(None)
+    rec.rows = {k: v[:1] for k, v in rec.rows.items()}  # the refused step left half a row
+    step(label)
+    assert rec.finish(np.zeros((4, N))).teacher.shape == (2, 4, N, 3)
+    step(None)  # the next segment may go unlabelled (the teacher's weight reached 0) ...
+    with pytest.raises(RuntimeError, match="unlabelled by its first step"):
+        step(label)
+    rec.rows = {k: v[:1] for k, v in rec.rows.items()}
+    saved = rec.state_dict()
+    step(None)
+    assert rec.finish(np.zeros((4, N))).teacher is None  # ... and holds no label row
+    rec.load_state_dict(saved)  # a checkpoint of the unlabelled segment in progress
+    assert not rec.labelled and rec.recorded == 1
+
+
 # -- normalisation -------------------------------------------------------------------------
 
 
@@ -439,6 +465,16 @@ def test_the_teacher_term_pulls_the_policy_to_the_teachers_actions_and_decays():
 
 
 def test_a_ppo_learner_with_a_teacher_refuses_segments_without_its_actions():
-    learner = IPPO(IPPOConfig(teacher="greedy", **SMALL), SPEC, device="cpu")
-    with pytest.raises(ValueError, match="teacher='greedy'.*holds no teacher actions"):
+    config = IPPOConfig(teacher="greedy", teacher_decay_steps=1000, **SMALL)
+    learner = IPPO(config, SPEC, device="cpu")
+    learner.env_steps = 999
+    with pytest.raises(ValueError, match="teacher='greedy' \\(weight 0.001 at 999 .*no teacher"):
         learner.learn([bandit_segment(learner, np.random.default_rng(0))])
+    # Once the weight has decayed to 0 the labels are not needed: the workers stop making
+    # them, and segments with and without labels are learnt from alike.
+    learner.env_steps = 1000
+    rng = np.random.default_rng(1)
+    plain, labelled = bandit_segment(learner, rng), bandit_segment(learner, rng)
+    labelled = taught(labelled, np.array([1.0, -1.0, 0.0]))
+    metrics = learner.learn([plain, labelled])
+    assert metrics["teacher_weight"] == 0.0 and "imitation_loss" not in metrics

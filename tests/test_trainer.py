@@ -353,25 +353,31 @@ def test_teachers_label_the_states_their_team_meets_and_a_taught_run_resumes_exa
 # -- on-policy teams (MAPPO, IPPO) in the single-process trainer -------------------------------
 
 
-def ppo_run(teacher: str | None = None, **kw) -> RunConfig:
+def ppo_run(teacher: str | None = None, decay: int = 0, **kw) -> RunConfig:
     from agents.ppo_config import MAPPOConfig
     from agents.run_config import MAPPOTeam
 
-    mappo = MAPPOTeam(
-        config=MAPPOConfig(hidden=(16, 16), segment_steps=7, epochs=2, teacher=teacher)
+    algo = MAPPOConfig(
+        hidden=(16, 16), segment_steps=7, epochs=2, teacher=teacher, teacher_decay_steps=decay
     )
+    mappo = MAPPOTeam(config=algo)
     return small_run(**{"red": mappo, "episodes": 40, "checkpoint_every": 10, **kw})
 
 
 @pytest.mark.parametrize("teacher", [None, "tactical"])
 def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_path, teacher):
-    run = ppo_run(teacher)
+    # The teacher's weight reaches 0 at 600 of the run's 1200 steps, after the checkpoint
+    # resumed from: the resume crosses the end of the labels.
+    run = ppo_run(teacher, decay=600)
     straight = LocalTrainer(run, tmp_path / "a")
     result = straight.train()
     assert result.updates["red"] > 0 and result.updates["blue"] > 0
-    assert ("imitation_loss" in straight.last_metrics["red"]) == (teacher is not None)
+    assert straight.env_steps > 600 and "imitation_loss" not in straight.last_metrics["red"]
+    assert not straight.runner.recorders["red"].labelled  # the last segments went unlabelled
     first = LocalTrainer(run, tmp_path / "b")
     first.train(stop_at=10)
+    assert first.env_steps < 600
+    assert ("imitation_loss" in first.last_metrics["red"]) == (teacher is not None)
     assert 0 < first.runner.recorders["red"].recorded < 7  # a segment is in progress
     # The labels of a segment in progress are part of the checkpoint (the exact resume).
     assert ("teacher" in first.runner.recorders["red"].state_dict()) == (teacher is not None)
@@ -394,7 +400,7 @@ def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_pat
 def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments():
     from envs.scripted import make_policy
 
-    run = ppo_run("tactical")
+    run = ppo_run("tactical", decay=1000)
     assert not run.teacher_actions  # the labels go into the segments, not into a replay
     trainer = LocalTrainer(run)
     runner, want = trainer.runner, []
@@ -406,6 +412,22 @@ def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments()
     assert segment.teacher is not None
     np.testing.assert_allclose(segment.teacher, np.stack(want), atol=1e-6)
     assert np.abs(segment.teacher).max() > 0.1  # not a zero placeholder
+    # Once the learner's weight has decayed to 0, the next segment is not labelled and the
+    # rung is not run; a segment in progress when it does stays labelled to its end.
+    calls = []
+    red = trainer.teams["red"]
+    rung = red.teacher
+    red.teacher = lambda *a: calls.append(1) or rung(*a)
+    runner.step(explore=True)
+    red.learner.env_steps = 1000  # the weight reaches 0 in the middle of this segment
+    for _ in range(6):
+        runner.step(explore=True)
+    assert runner.take_segments()[0].teacher is not None
+    for _ in range(7):
+        runner.step(explore=True)
+    assert runner.take_segments()[0].teacher is None
+    assert len(calls) == 7  # the rung ran for the labelled segment only
+    assert len(calls) == 7
     # Without a teacher, nothing is labelled (and nothing is computed for it).
     plain = LocalTrainer(ppo_run()).runner
     for _ in range(7):
