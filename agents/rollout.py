@@ -92,20 +92,25 @@ class BattleRunner:
         for t in TEAMS:
             c, recorder = self.teams[t], self.recorders.get(t)
             t0 = time.perf_counter()
+            labelling = 0.0  # the teacher rung's share, timed as scripted decisions
             if explore and recorder is not None:
                 assert c.on_policy is not None
                 own = self.obs[:, c.spec.own]
                 step = c.on_policy.explore(own, self.gstate, self.rng)
                 # Labels only while the imitation weight is above 0, decided per segment: a
                 # segment begun after the decay's end costs no teacher at all.
-                due = c.labels_due() if recorder.starting else recorder.labelled
-                label = c.teach(self.state, self.cfg, self.rng) if due else None
+                label = None
+                if c.labels_due() if recorder.starting else recorder.labelled:
+                    t1 = time.perf_counter()
+                    label = c.teach(self.state, self.cfg, self.rng)
+                    labelling = time.perf_counter() - t1
                 recorder.act(own, self.gstate, step, label)
                 parts.append(step.actions)
             else:
                 parts.append(c.act(self.obs, self.state, self.cfg, self.rng, explore))
             kind = "scripted" if c.policy is not None or c.league is not None else "inference"
-            self.seconds[kind] += time.perf_counter() - t0
+            self.seconds[kind] += time.perf_counter() - t0 - labelling
+            self.seconds["scripted"] += labelling
         acts = np.concatenate(parts, axis=1)
         return np.where(self.state.alive[..., None], acts, 0.0).astype(np.float32)
 

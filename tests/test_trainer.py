@@ -412,6 +412,7 @@ def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments()
     assert segment.teacher is not None
     np.testing.assert_allclose(segment.teacher, np.stack(want), atol=1e-6)
     assert np.abs(segment.teacher).max() > 0.1  # not a zero placeholder
+    assert runner.seconds["scripted"] > 0  # the rung's time (both teams learn otherwise)
     # Once the learner's weight has decayed to 0, the next segment is not labelled and the
     # rung is not run; a segment in progress when it does stays labelled to its end.
     calls = []
@@ -433,6 +434,7 @@ def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments()
     for _ in range(7):
         plain.step(explore=True)
     assert plain.take_segments()[0].teacher is None
+    assert plain.seconds["scripted"] == 0.0
 
 
 def test_ippo_self_play_and_a_frozen_mappo_team(tmp_path):
