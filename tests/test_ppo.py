@@ -152,13 +152,12 @@ def test_a_segment_is_labelled_at_every_step_or_at_none():
     step(label)
     with pytest.raises(RuntimeError, match="labelled by its first step"):
         step(None)
-    rec.rows = {k: v[:1] for k, v in rec.rows.items()}  # the refused step left half a row
+    assert rec.recorded == 1  # the refused step recorded nothing
     step(label)
     assert rec.finish(np.zeros((4, N))).teacher.shape == (2, 4, N, 3)
     step(None)  # the next segment may go unlabelled (the teacher's weight reached 0) ...
     with pytest.raises(RuntimeError, match="unlabelled by its first step"):
         step(label)
-    rec.rows = {k: v[:1] for k, v in rec.rows.items()}
     saved = rec.state_dict()
     step(None)
     assert rec.finish(np.zeros((4, N))).teacher is None  # ... and holds no label row

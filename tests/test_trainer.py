@@ -428,7 +428,6 @@ def test_an_on_policy_teacher_labels_the_states_its_team_meets_in_its_segments()
         runner.step(explore=True)
     assert runner.take_segments()[0].teacher is None
     assert len(calls) == 7  # the rung ran for the labelled segment only
-    assert len(calls) == 7
     # Without a teacher, nothing is labelled (and nothing is computed for it).
     plain = LocalTrainer(ppo_run()).runner
     for _ in range(7):
