@@ -84,10 +84,8 @@ class SegmentRecorder:
         self.team = team
         self.spec = spec
         self.steps = steps
+        # ``teacher`` joins the rows with a segment's first step when it is labelled
         self.rows: dict[str, list[np.ndarray]] = self._empty()
-        # Whether the segment in progress carries the teacher rung's labels (a ``teacher``
-        # row): fixed by its first step, so a segment is labelled at every step or at none.
-        self.labelled = False
 
     @staticmethod
     def _empty() -> dict[str, list[np.ndarray]]:
@@ -97,6 +95,12 @@ class SegmentRecorder:
     def starting(self) -> bool:
         """No step of the next segment is recorded yet."""
         return not self.rows["obs"]
+
+    @property
+    def labelled(self) -> bool:
+        """Whether the segment in progress carries the teacher rung's labels: fixed by its
+        first step, so a segment is labelled at every step or at none."""
+        return "teacher" in self.rows
 
     @property
     def recorded(self) -> int:
@@ -118,9 +122,7 @@ class SegmentRecorder:
         (B, S), what its behaviour policy did and, for a learner with a teacher, what the
         teacher rung would have done (B, n, 3).  The first step decides whether the segment
         is labelled; a later step that differs is refused."""
-        if self.starting:
-            self.labelled = teacher is not None
-        elif (teacher is not None) != self.labelled:
+        if not self.starting and (teacher is not None) != self.labelled:
             raise RuntimeError(
                 f"segment of team {self.team} is {'' if self.labelled else 'un'}labelled by "
                 "its first step: every step must be"
@@ -162,7 +164,6 @@ class SegmentRecorder:
     def load_state_dict(self, arrays: dict[str, np.ndarray]) -> None:
         keys = [*_STEP_FIELDS, *_OUTCOME_FIELDS, *(["teacher"] if "teacher" in arrays else [])]
         self.rows = {k: list(arrays[k]) if k in arrays else [] for k in keys}
-        self.labelled = "teacher" in arrays
 
 
 def team_rewards(reward: np.ndarray, active: np.ndarray, share: float) -> np.ndarray:

@@ -150,6 +150,7 @@ def test_a_segment_is_labelled_at_every_step_or_at_none():
         rec.outcome(np.ones((4, N)), np.zeros((4, N), bool), np.ones((4, N), bool))
 
     step(label)
+    assert rec.labelled
     with pytest.raises(RuntimeError, match="labelled by its first step"):
         step(None)
     assert rec.recorded == 1  # the refused step recorded nothing

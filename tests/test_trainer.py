@@ -373,7 +373,8 @@ def test_mappo_against_maddpg_resumes_exactly_in_the_middle_of_a_segment(tmp_pat
     result = straight.train()
     assert result.updates["red"] > 0 and result.updates["blue"] > 0
     assert straight.env_steps > 600 and "imitation_loss" not in straight.last_metrics["red"]
-    assert not straight.runner.recorders["red"].labelled  # the last segments went unlabelled
+    last = straight.runner.recorders["red"]
+    assert last.recorded > 0 and not last.labelled  # the segment in progress is unlabelled
     first = LocalTrainer(run, tmp_path / "b")
     first.train(stop_at=10)
     assert first.env_steps < 600
