@@ -115,6 +115,10 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
         assert r["margin"] == (r["wins"] - r["losses"]) / 16
     assert best["margin"] == max(r["margin"] for r in scored)
     assert Path(best["best"]).is_file() and Path(best["best"]).name == best["checkpoint"]
+    # The baseline on the same battles: the rung against itself, even by the mirror.
+    itself = best["rung_against_itself"]
+    assert itself["episodes"] == 16 and itself["wins"] == itself["losses"]
+    assert itself["wins"] + itself["draws"] + itself["losses"] == 16
 
     # The checkpoints nearest given episodes, with the Gaussians' stds they had grown to.
     kept = onpolicy.checkpoints(folder)

@@ -242,13 +242,23 @@ def validation_row(path: Path, rung: str, battles: int) -> dict:
 
 def validation_points(run_dir: Path, rung: str, battles: int, last: int) -> Iterator[dict]:
     """The run's last ``last`` checkpoints against ``rung`` on validation battles, then the
-    best by wins minus losses."""
+    best by wins minus losses, with the rung against itself on the same battles beside it."""
     rows = []
-    for path in checkpoints(run_dir)[-last:]:
+    paths = checkpoints(run_dir)[-last:]
+    for path in paths:
         rows.append(validation_row(path, rung, battles))
         yield rows[-1]
     best = max(rows, key=lambda r: r["margin"])
-    yield {"best": str(run_dir / "checkpoints" / best["checkpoint"]), **best}
+    scenario = team_policy(paths[-1])[1].scenario
+    itself = evaluate(
+        make_policy(rung), make_policy(rung), scenario, battles // 2, VALIDATION_SEEDS
+    )
+    baseline = {k: getattr(itself.total, k) for k in ("wins", "draws", "losses", "episodes")}
+    yield {
+        "best": str(run_dir / "checkpoints" / best["checkpoint"]),
+        **best,
+        "rung_against_itself": baseline,
+    }
 
 
 def nearest_checkpoints(run_dir: Path, episodes: list[int]) -> list[Path]:
