@@ -132,7 +132,8 @@ def test_rollout_report_measures_each_teacher_against_the_plain_rollout() -> Non
 def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     from benchmarks import bench_onpolicy
 
-    report = bench_onpolicy.run(seconds=1.0, battles=16)
+    # Every row at its shortest budget, two episodes per battle (bench_onpolicy._budget).
+    report = bench_onpolicy.run(seconds=0.01, battles=16)
     names = [r["pipeline"] for r in report["rows"]]
     assert names == [
         "paper-maddpg",

@@ -6,16 +6,16 @@ Ray workers, a rate-limited replay actor and a learner actor.
 * With fixed policies (tactical red against greedy blue) both must produce the same
   distribution of episodes: outcomes, lengths, returns and kills, compared with two-sample
   z-tests over independent battles (each Ray worker plays its own battles).
-* With a learning team (MADDPG red against random blue on the learning tests' small
-  scenario) the rate limiter must reproduce the single-process cadence: the same number of
-  gradient updates for the same episode budget, and the same samples per inserted transition.
 * The team that the Ray pipeline trains with the learning test's whole recipe and budget must
-  be as strong as the one the single-process trainer makes (tests/test_learning.py): the
-  same bar on the same evaluation battles, more than twice the untrained team's missile
-  kills plus 20 and at least 90 wins in 100 greedy battles against random, less the
-  evaluation's sampling error (5) since a Ray run is not deterministic.  Through Ray
-  the workers act with weights a version or two old, so this checks that the plumbing
-  (chunks, rate limiter, prefetching, weight versions) does not cost learning.
+  keep the single-process cadence (the learner config's gradient updates per environment
+  step, which tests/test_learning.py checks in process, and the samples per inserted
+  transition the config asks for) and be as strong as the one the single-process trainer
+  makes (tests/test_learning.py): the same bar on the same evaluation battles, more than
+  twice the untrained team's missile kills plus 20 and at least 90 wins in 100 greedy
+  battles against random, less the evaluation's sampling error (5) since a Ray run is not
+  deterministic.  Through Ray the workers act with weights a version or two old, so this
+  checks that the plumbing (chunks, rate limiter, prefetching, weight versions) does not
+  cost learning.
 """
 
 from __future__ import annotations
@@ -92,32 +92,6 @@ def test_fixed_policies_give_the_same_episodes_through_ray_and_in_process(tmp_pa
     assert column(local, "length").tolist() != column(remote, "length").tolist()
 
 
-@pytest.mark.slow
-def test_the_rate_limiter_reproduces_the_single_process_cadence(tmp_path):
-    run = RunConfig(
-        scenario=SCENARIO,
-        red=TEAMS["maddpg"],
-        blue=ScriptedTeam(name="random"),
-        episodes=100,
-        n_battles=32,
-        replay={"capacity": 100_000},
-        checkpoint_every=0,
-        seed=0,
-        distributed={"workers": 1, "steps_per_call": 4},
-    )
-    local = LocalTrainer(run).train()
-    remote = RunCoordinator(run, tmp_path).run()
-    # Updates per environment step are what the learner config says, through either path.
-    cadence = TEAMS["maddpg"].config
-    per_step = cadence.updates_per_round / cadence.update_every
-    for result in (local, remote):
-        expected = (result.env_steps - cadence.warmup_steps) * per_step
-        assert result.updates["red"] == pytest.approx(expected, rel=0.05)
-    spi = remote.samples_per_insert["red"]
-    assert spi["held"] == pytest.approx(spi["target"], rel=0.05)
-    assert np.isfinite(remote.history[-1].red_critic_loss)  # it trained, and did not diverge
-
-
 # The learning test's bar (percent of the evaluation battles) less a margin: the
 # single-process run is deterministic on a machine, so its bar is checked against exactly
 # the run measured there; a Ray run is not (workers and learner interleave as they may).
@@ -169,7 +143,18 @@ def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_p
         f"{result.env_steps} steps, {result.updates['red']} updates, policy lag "
         f"{result.policy_lag}; missile kills {untrained_kills} -> {kills}"
     )
-    # The same training as the in-process team had, up to the calls in flight at the stop.
+    # The same training as the in-process team had, up to the calls in flight at the stop,
+    # and the rate limiter held the single-process cadence (tests/test_learning.py checks it
+    # in process): the learner config's updates per environment step, and the samples per
+    # inserted transition it asks for.  The calls in flight at the stop are played but not
+    # learned from (about 10k steps and 400 updates short of the cadence on this recipe at
+    # any budget), so the updates are those of the budget.
     assert BUDGET <= result.env_steps <= 1.05 * BUDGET
+    cadence = TEAMS["maddpg"].config
+    per_step = cadence.updates_per_round / cadence.update_every
+    expected = (BUDGET - cadence.warmup_steps) * per_step
+    assert result.updates["red"] == pytest.approx(expected, rel=0.05)
+    spi = result.samples_per_insert["red"]
+    assert spi["held"] == pytest.approx(spi["target"], rel=0.05)
     assert ev.as_red.wins >= RAY_WINS * n // 100, f"won {ev.as_red.wins} of {n} battles"
     assert kills >= 2 * untrained_kills + 20, f"shot down {kills} enemies"

@@ -168,6 +168,12 @@ def test_short_training_beats_the_random_opponent(algorithm, update, one_thread)
         f"in 100 battles {untrained_kills} -> {kills}"
     )
     assert np.isfinite(trainer.last_metrics["red"]["critic_loss"])
+    # The cadence the learner config asks for (the Ray pipeline's rate limiter must keep it:
+    # tests/test_equivalence.py): its updates per environment step after the warm-up.
+    cadence = run.red.config
+    per_step = cadence.updates_per_round / cadence.update_every
+    expected = (trainer.env_steps - cadence.warmup_steps) * per_step
+    assert learner.updates == pytest.approx(expected, rel=0.05)
     n = 100 * len(EVAL_SEEDS)
     assert ev.as_red.wins >= WINS_AFTER * n // 100, f"{algorithm} won {ev.as_red.wins} of {n}"
     assert kills >= 2 * untrained_kills + 20, f"{algorithm} shot down {kills} enemies"
