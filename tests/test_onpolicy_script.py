@@ -5,6 +5,7 @@ the table that checks the issue's bars."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -120,6 +121,14 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     assert itself["episodes"] == 16 and itself["wins"] == itself["losses"]
     assert itself["wins"] + itself["draws"] + itself["losses"] == 16
 
+    # Missiles of the final team and of the rung, as red, on the same validation battles.
+    shots = tmp_path / "shots.jsonl"
+    assert onpolicy.main(["shots", str(folder), "--battles", "6", "--jsonl", str(shots)]) == 0
+    (row,) = [json.loads(line) for line in shots.read_text().splitlines()]
+    assert row["opponent"] == "tactical" and row["checkpoint"] == kept_last(onpolicy, folder)
+    for block in (row["team"], row["rung_against_itself"]):
+        assert sum(block["red_wdl"]) == 6 and set(block) >= {"red", "blue", "mean_length"}
+
     # The checkpoints nearest given episodes, with the Gaussians' stds they had grown to.
     kept = onpolicy.checkpoints(folder)
     near = onpolicy.nearest_checkpoints(folder, [0, 10_000])
@@ -128,6 +137,46 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     std = onpolicy.checkpoint.load(near[-1])  # the checkpoint's own log-stds
     log_std = std["teams"]["red"]["modules"]["actor"]["log_std"]
     assert row["std"] == pytest.approx(log_std.exp().tolist())
+
+
+def kept_last(onpolicy, folder: Path) -> str:
+    return onpolicy.checkpoints(folder)[-1].name
+
+
+def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
+    """Each side's missiles: hits among shots, jammed shots among shots, none without
+    missiles, and none jammed where no jammer reaches."""
+    from envs.config import ScenarioConfig
+    from envs.scripted import make_policy
+
+    greedy = make_policy("greedy")
+    rules = ScenarioConfig()
+    c = onpolicy.shot_counts(greedy, greedy, rules, 20, 9100)
+    assert sum(c["red_wdl"]) == 20 and 0 < c["mean_length"] <= rules.max_steps
+    for side in ("red", "blue"):
+        s = c[side]
+        assert 0 < s["fired"] <= 20 * rules.n_red * rules.missiles
+        assert s["hit"] <= s["fired"] and s["hit_jammed"] <= s["hit"]
+        assert s["hit_jammed"] <= s["fired_jammed"] <= s["fired"]
+        rates = c[f"{side}_rates"]
+        assert rates["hit_rate"] == s["hit"] / s["fired"]
+        assert rates["jammed_share"] == s["fired_jammed"] / s["fired"]
+    assert onpolicy.shot_rates({"fired": 10, "hit": 4, "fired_jammed": 6, "hit_jammed": 1}) == {
+        "hit_rate": 0.4,
+        "jammed_share": 0.6,
+        "hit_rate_jammed": 1 / 6,
+        "hit_rate_unjammed": 0.75,
+    }
+    unjammed = onpolicy.shot_counts(
+        greedy, greedy, rules.model_copy(update={"jam_range": 0.0}), 20, 9100
+    )
+    for side in ("red", "blue"):
+        assert unjammed[side]["fired"] > 0 and unjammed[side]["fired_jammed"] == 0, side
+    unarmed = onpolicy.shot_counts(
+        greedy, greedy, rules.model_copy(update={"missiles": 0}), 4, 9100
+    )
+    assert unarmed["red"]["fired"] == unarmed["blue"]["fired"] == 0
+    assert math.isnan(unarmed["red_rates"]["hit_rate"])  # no missile, no rate
 
 
 def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:

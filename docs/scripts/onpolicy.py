@@ -5,6 +5,7 @@
     python docs/scripts/onpolicy.py curve runs/onpolicy/mappo-vs-greedy-s* runs/vs-greedy/...
     python docs/scripts/onpolicy.py select runs/onpolicy/mappo-vs-tactical-s2 --rung tactical
     python docs/scripts/onpolicy.py noise RUN... --episodes 60000 120000 --jsonl F
+    python docs/scripts/onpolicy.py shots runs/onpolicy/league-mappo-teacher-s0 --rung tactical
     python docs/scripts/onpolicy.py steps --seed 0 --steps 1000000 2000000 --red max_log_std=0
     python docs/scripts/onpolicy.py exploit runs/onpolicy/league-mappo-capped-s0 --episodes 30000
     python docs/scripts/onpolicy.py metagame random greedy tactical runs/onpolicy/RUN...
@@ -26,7 +27,10 @@ validation: its last ``--last`` checkpoints against a rung on validation battles
 seeds 9100-9101, both sides, apart from the held-out seeds), one JSON line each, and the best
 by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.  ``noise``
 plays the checkpoints nearest the given episodes on the same validation battles and records
-the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).  ``steps``
+the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).
+``shots`` counts the missiles of each run's final team as red against a rung on validation
+battles (seed 9100), and of the rung against itself on the same battles: fired, hit, and
+how many the shooter fired while jammed (its hit chance times ``jam_hit_factor``).  ``steps``
 trains the MAPPO learning test's run (``tests/test_learning_onpolicy.py``: 5 vs 5 against
 greedy, the presets' MLP recipe with ``--red`` fields, 256 battles, one thread, in process)
 for one seed and plays it with greedy actions on the test's 800 battles each time it passes
@@ -237,6 +241,79 @@ def validation_row(path: Path, rung: str, battles: int) -> dict:
         "battles": n,
         "margin": (total.wins - total.losses) / max(n, 1),
         **({} if log_std is None else {"std": log_std.detach().exp().tolist()}),
+    }
+
+
+def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> dict:
+    """Each side's missiles over ``battles`` greedy battles (``red`` plays red): fired, hit,
+    and how many of those the shooter fired while jammed (its hit chance then times
+    ``jam_hit_factor``); with the battles' W/D/L for red and their mean length."""
+    import numpy as np
+
+    from envs import core
+    from envs.policy import joint_actions
+
+    rng = np.random.default_rng(seed)
+    state = core.reset(scenario, np.random.default_rng([seed, 1]), battles)
+    sides = {"red": slice(0, scenario.n_red), "blue": slice(scenario.n_red, None)}
+    counts = {
+        side: dict.fromkeys(("fired", "hit", "fired_jammed", "hit_jammed"), 0) for side in sides
+    }
+    outcome, length = np.zeros(battles, np.int64), np.zeros(battles, np.int64)
+    done = np.zeros(battles, bool)
+    for _ in range(scenario.max_steps):
+        actions = joint_actions(state, scenario, red, blue, rng)
+        state, res = core.step(state, actions, scenario, autoreset=False)
+        jammed = state.jammed > 0  # the flag this step's shots were resolved with
+        for side, cols in sides.items():
+            fired, hit, jam = res.fired[:, cols], res.hit[:, cols], jammed[:, cols]
+            c = counts[side]
+            c["fired"] += int(fired.sum())
+            c["hit"] += int(hit.sum())
+            c["fired_jammed"] += int((fired & jam).sum())
+            c["hit_jammed"] += int((hit & jam).sum())
+        new = res.done & ~done
+        outcome[new], length[new] = res.outcome[new, 0], res.length[new]
+        done |= res.done
+        if done.all():
+            break
+    wdl = [int((outcome == o).sum()) for o in (1, 0, -1)]
+    rates = {f"{side}_rates": shot_rates(c) for side, c in counts.items()}
+    return {**counts, **rates, "red_wdl": wdl, "mean_length": float(length.mean())}
+
+
+def shot_rates(side: dict[str, int]) -> dict[str, float]:
+    """A side's hit rate per missile, the share it fired while jammed, and the hit rates of
+    its jammed and unjammed shots (nan where it fired none of a kind)."""
+
+    def ratio(a: int, b: int) -> float:
+        return a / b if b else float("nan")
+
+    clear_fired, clear_hit = side["fired"] - side["fired_jammed"], side["hit"] - side["hit_jammed"]
+    return {
+        "hit_rate": ratio(side["hit"], side["fired"]),
+        "jammed_share": ratio(side["fired_jammed"], side["fired"]),
+        "hit_rate_jammed": ratio(side["hit_jammed"], side["fired_jammed"]),
+        "hit_rate_unjammed": ratio(clear_hit, clear_fired),
+    }
+
+
+def shots_row(path: Path, rung: str, battles: int) -> dict:
+    """The checkpoint's red team against ``rung`` on validation battles (seed 9100), its
+    missiles and the rung's, beside the rung against itself on the same battles."""
+    policy, run, meta = team_policy(path)
+    seed = VALIDATION_SEEDS[0]
+    rows = {
+        name: shot_counts(red, make_policy(rung), run.scenario, battles, seed)
+        for name, red in (("team", policy), ("rung_against_itself", make_policy(rung)))
+    }
+    return {
+        "run": run.name,
+        "checkpoint": path.name,
+        "opponent": rung,
+        "seed": seed,
+        **meta,
+        **rows,
     }
 
 
@@ -582,6 +659,34 @@ def _noise(args: argparse.Namespace) -> None:
         _append(args.jsonl, (validation_row(p, args.rung, args.battles) for p in paths))
 
 
+def _emit(rows: Iterator[dict], jsonl: Path | None) -> None:
+    """Append the rows to ``jsonl``, or print them as JSON lines where it is None."""
+    if jsonl is not None:
+        _append(jsonl, rows)
+        return
+    for row in rows:
+        print(json.dumps(row), flush=True)
+
+
+def _select(args: argparse.Namespace) -> None:
+    _emit(validation_points(args.run, args.rung, args.battles, args.last), args.jsonl)
+
+
+def _shots(args: argparse.Namespace) -> None:
+    rows = (shots_row(checkpoints(r)[-1], args.rung, args.battles) for r in args.runs)
+    _emit(rows, args.jsonl)
+
+
+HANDLERS = {
+    "noise": _noise,
+    "steps": _steps,
+    "exploit": _exploit,
+    "metagame": _metagame,
+    "select": _select,
+    "shots": _shots,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -647,6 +752,11 @@ def main(argv: list[str] | None = None) -> int:
     ns.add_argument("--rung", default="tactical", choices=RUNGS)
     ns.add_argument("--battles", type=int, default=400, help="validation battles per side")
     ns.add_argument("--jsonl", type=Path, required=True, help="append the rows here")
+    sh = sub.add_parser("shots", help="a run's final team's missiles and the rung's, as red")
+    sh.add_argument("runs", type=Path, nargs="+", help="run folders (their last checkpoint)")
+    sh.add_argument("--rung", default="tactical", choices=RUNGS)
+    sh.add_argument("--battles", type=int, default=500, help="validation battles, red side")
+    sh.add_argument("--jsonl", type=Path, default=None, help="also append the rows here")
     st = sub.add_parser("steps", help="the MAPPO learning test's run, evaluated at given steps")
     st.add_argument("--seed", type=int, default=0)
     st.add_argument("--steps", type=int, nargs="+", required=True)
@@ -711,16 +821,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "curve":
         for run_dir in args.runs:
             _append(args.jsonl, curve_points(run_dir, args.battles))
-    elif args.what == "select":
-        rows = validation_points(args.run, args.rung, args.battles, args.last)
-        if args.jsonl is not None:
-            _append(args.jsonl, rows)
-        else:
-            for row in rows:
-                print(json.dumps(row), flush=True)
-    elif args.what in ("noise", "steps", "exploit", "metagame"):
-        handlers = {"noise": _noise, "steps": _steps, "exploit": _exploit, "metagame": _metagame}
-        handlers[args.what](args)
+    elif args.what in HANDLERS:
+        HANDLERS[args.what](args)
     elif args.what == "league":
         print(league_table(args.run))
     else:
