@@ -76,6 +76,18 @@ class RewardConfig(FrozenModel):
         le=1e3,
         description="Reward per shot's lock, paid 1/lock_steps per step the lock grows",
     )
+    shot: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e3,
+        description="Reward per missile fired, times its hit probability minus shot_par",
+    )
+    shot_par: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Hit probability a shot must beat for the shot term to pay (below: a cost)",
+    )
     zero_sum: bool = Field(
         False, description="Subtract the enemy team's reward so the two teams' sums cancel"
     )

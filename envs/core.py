@@ -315,7 +315,7 @@ def step(
     detected = sensing.detections(
         pw.dist, tb.enemy, flying, jam_on & flying, rows(ac.radar_range), cfg.jam_detect_range
     )
-    lock, fired, target, hit, shot_down, locking = _fight(
+    lock, fired, target, hit, shot_down, locking, shot_odds = _fight(
         state, t, pw, flying, jam_on, jammed, range_meas, detected, tb
     )
     alive = flying & ~shot_down
@@ -351,6 +351,7 @@ def step(
             else None
         ),
         locking=None if locking is None else locking * (1.0 / cfg.lock_steps),
+        shot_odds=shot_odds,
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
@@ -430,8 +431,10 @@ def _fight(
     range_meas: np.ndarray,
     detected: np.ndarray,
     tb: Tables,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Locks, shots and hits: (lock, fired, target, hit, shot_down, locking).
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None
+]:
+    """Locks, shots and hits: (lock, fired, target, hit, shot_down, locking, shot_odds).
 
     A lock grows only on an enemy the shooter's own radar ``detected`` this step (B, A, A):
     a jammed range that reads inside the attack zone is no track of an enemy out of radar
@@ -439,7 +442,9 @@ def _fight(
 
     ``locking`` (B, A) marks an armed UAV whose lock on some enemy grew this step toward a
     shot (to at most ``lock_steps``, where it fires): the lock reward term's event, computed
-    only when that term has a weight (None otherwise).
+    only when that term has a weight (None otherwise).  ``shot_odds`` (B, A) is the hit
+    probability of each shot fired this step, NaN where none was: the shot term's input,
+    likewise computed only when that term has a weight.
     """
     cfg, ac = tb.cfg, tb.ac
     # A jamming UAV cannot hold a lock.
@@ -453,9 +458,11 @@ def _fight(
         else None
     )
     fired, target = combat.choose_shots(lock, pw.cos_ac, armed, cfg.lock_steps)
+    priced = tb.weights.uses("shot")
     if not fired.any():
         none = np.zeros_like(fired)
-        return lock, fired, target, none, none, locking
+        odds = np.full(fired.shape, np.nan) if priced else None
+        return lock, fired, target, none, none, locking, odds
     pick = (np.arange(len(t))[:, None], np.arange(fired.shape[1]), target)
     # The target's tail zone: its own vulnerable range and cone (the j axis).
     tail = combat.in_vulnerable_zone(pw.dist, pw.cos_de, ac.vulnerable_range, ac.cos_vulnerable)
@@ -472,7 +479,8 @@ def _fight(
     # A shot spends the lock; locks on or by a downed UAV are gone.
     alive = flying & ~shot_down
     lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
-    return lock, fired, target, hit, shot_down, locking
+    odds = np.where(fired, p, np.nan) if priced else None
+    return lock, fired, target, hit, shot_down, locking, odds
 
 
 def _reset_done(

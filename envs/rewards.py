@@ -19,6 +19,10 @@ Per UAV that was alive at the start of the step:
               step closer to a shot (a lock fires at lock_steps): w_lock per shot taken.  Not in
               the paper (weight 0 by default): its "locking and tracking" stage as a dense
               signal, since a jamming UAV's locks reset (see docs/environment.md)
+  shot      = w_shot * (p - shot_par) if the UAV fired, p its shot's hit probability (tail or
+              not, jammed or not, 0 beyond the missile's reach): the kill's expectation at the
+              moment of the choice, less the par a missile is worth.  Not in the paper (weight
+              0 by default): it prices where a shot is taken from (see docs/environment.md)
 Red and blue may weigh the terms differently (``ScenarioConfig.blue_rewards``).
 With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
 n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
@@ -55,6 +59,8 @@ class Weights:
     boundary: Weight
     boundary_margin: Weight
     lock: Weight
+    shot: Weight
+    shot_par: Weight
     zero_sum: bool
 
     @classmethod
@@ -144,10 +150,13 @@ def reward_terms(
     red: np.ndarray,
     edge: np.ndarray | None = None,
     locking: np.ndarray | None = None,
+    shot_odds: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """All reward terms, each (B, A) float64 and zero for UAVs that were already down.
 
-    ``crashed`` (B, A) marks UAVs destroyed this step by the arena edge or a collision.
+    ``crashed`` (B, A) marks UAVs destroyed this step by the arena edge or a collision;
+    ``shot_odds`` (B, A) the hit probability of each UAV's shot this step, NaN where it did
+    not fire (computed only when the shot term has a weight).
     """
     if done.any():
         final = done[:, None] & active & ~crashed
@@ -166,6 +175,8 @@ def reward_terms(
         terms["boundary"] = -w.boundary * edge
     if locking is not None and w.uses("lock"):
         terms["lock"] = w.lock * locking
+    if shot_odds is not None and w.uses("shot"):
+        terms["shot"] = np.where(np.isnan(shot_odds), 0.0, w.shot * (shot_odds - w.shot_par))
     live = active.astype(np.float64)
     terms = {k: v * live for k, v in terms.items()}
     if w.zero_sum:

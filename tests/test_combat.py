@@ -188,6 +188,61 @@ def test_lock_term_pays_its_weight_per_shot_over_the_lock_steps_and_nothing_when
     assert "lock" not in plain.terms
 
 
+def test_shot_term_prices_each_shot_at_its_hit_probability_less_the_par():
+    from envs.config import RewardConfig
+
+    w, par = 10.0, 0.3
+    rewards = RewardConfig(shot=w, shot_par=par, advantage=0.0, closing=0.0)
+    cfg = CFG.model_copy(update={"rewards": rewards})
+
+    def shot_pay(s: BattleState, a: np.ndarray, c: ScenarioConfig = cfg) -> list[list[float]]:
+        paid = []
+        for _ in range(c.lock_steps):
+            s, res = core.step(s, a, c, autoreset=False)
+            paid.append(res.terms["shot"][0].tolist())
+        assert res.fired[0, 0]
+        return paid
+
+    quiet = [[0.0, 0.0]] * (cfg.lock_steps - 1)
+    # From the target's tail (150 m, dead astern): p_hit_tail, paid on the step it fires.
+    s = tail_chase(cfg)
+    np.testing.assert_allclose(shot_pay(s, straight(cfg, s)), quiet + [[w * (0.85 - par), 0.0]])
+    # The target jams the shooter (150 m is well inside its bubble and a +-50% reading of it
+    # inside the attack zone): a third of the odds, below the par, a cost.
+    a = straight(cfg, s)
+    a[0, 1, 2] = 1.0
+    np.testing.assert_allclose(shot_pay(s, a), quiet + [[w * (0.85 * 0.3 - par), 0.0]])
+    # Head-on at 150 m: each in the other's nose, neither on a tail; both fire at p_hit.
+    head_on = one_battle(cfg, [(0, -150), (0, 0)], [0.0, 180.0])
+    both = w * (0.4 - par)
+    np.testing.assert_allclose(shot_pay(head_on, straight(cfg, head_on)), quiet + [[both, both]])
+    # Per team: blue's zero weight pays blue nothing for the same shot.
+    red_only = cfg.model_copy(update={"blue_rewards": RewardConfig(advantage=0.0, closing=0.0)})
+    paid = shot_pay(head_on, straight(red_only, head_on), red_only)
+    np.testing.assert_allclose(paid, quiet + [[both, 0.0]])
+    # Off by default: no term at all.
+    _, plain = core.step(tail_chase(), straight(CFG, tail_chase()), CFG, autoreset=False)
+    assert "shot" not in plain.terms
+
+
+def test_shot_term_charges_the_par_for_a_jammed_shot_beyond_missile_reach():
+    from envs.config import RewardConfig
+
+    rewards = RewardConfig(shot=10.0, shot_par=0.3, advantage=0.0, closing=0.0)
+    cfg = ScenarioConfig(n_red=1, n_blue=2, jam_range_error=0.9, rewards=rewards)
+    # As in the beyond-reach test above: blue 1 jams red, whose target sits at 500 m.
+    s = many(one_battle(cfg, [(0, -500), (0, 0), (-300, -500)], [0.0, 0.0, 0.0]), 500)
+    a = straight(cfg, s)
+    a[:, 2, 2] = 1.0
+    fired = 0
+    for _ in range(12):
+        s, res = core.step(s, a, cfg, autoreset=False)
+        fired += int(res.fired[:, 0].sum())
+        pay = res.terms["shot"][:, 0]
+        np.testing.assert_allclose(pay, np.where(res.fired[:, 0], -3.0, 0.0))
+    assert fired > 0
+
+
 def test_no_lock_or_shot_on_an_enemy_no_radar_has_detected():
     # The issue 19 reproduction: blue 0 flies 1000 m ahead of red (radar 800 m, no comm),
     # blue 1 jams red from 300 m off its wing with a 90% range error, so red's range to
