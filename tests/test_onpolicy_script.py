@@ -158,20 +158,37 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
         assert 0 < s["fired"] <= 20 * rules.n_red * rules.missiles
         assert s["hit"] <= s["fired"] and s["hit_jammed"] <= s["hit"]
         assert s["hit_jammed"] <= s["fired_jammed"] <= s["fired"]
+        assert s["hit_tail"] <= s["fired_tail"] <= s["fired"] and s["beyond"] <= s["fired"]
         rates = c[f"{side}_rates"]
         assert rates["hit_rate"] == s["hit"] / s["fired"]
         assert rates["jammed_share"] == s["fired_jammed"] / s["fired"]
-    assert onpolicy.shot_rates({"fired": 10, "hit": 4, "fired_jammed": 6, "hit_jammed": 1}) == {
+    side = {"fired": 10, "hit": 4, "fired_jammed": 6, "hit_jammed": 1, "fired_tail": 5}
+    assert onpolicy.shot_rates({**side, "hit_tail": 3, "beyond": 2}) == {
         "hit_rate": 0.4,
         "jammed_share": 0.6,
         "hit_rate_jammed": 1 / 6,
         "hit_rate_unjammed": 0.75,
+        "tail_share": 0.5,
+        "hit_rate_tail": 0.6,
+        "beyond_share": 0.2,
     }
     unjammed = onpolicy.shot_counts(
         greedy, greedy, rules.model_copy(update={"jam_range": 0.0}), 20, 9100
     )
     for side in ("red", "blue"):
         assert unjammed[side]["fired"] > 0 and unjammed[side]["fired_jammed"] == 0, side
+        # Unjammed, every lock is on the true range: no shot beyond the missile's reach.
+        assert unjammed[side]["beyond"] == 0, side
+    # Missiles that hit only from the tail (p_hit 0): every hit is a tail hit, some tail
+    # shots are fired, and a zone no shot can sit in (a zero-width cone) has none.
+    tail_only = onpolicy.shot_counts(
+        greedy, greedy, rules.model_copy(update={"p_hit": 0.0}), 20, 9100
+    )
+    for side in ("red", "blue"):
+        s = tail_only[side]
+        assert s["fired_tail"] > 0 and s["hit"] == s["hit_tail"], side
+    no_cone = rules.model_copy(update={"vulnerable_half_angle": 1e-9})
+    assert onpolicy.shot_counts(greedy, greedy, no_cone, 4, 9100)["red"]["fired_tail"] == 0
     unarmed = onpolicy.shot_counts(
         greedy, greedy, rules.model_copy(update={"missiles": 0}), 4, 9100
     )

@@ -246,32 +246,43 @@ def validation_row(path: Path, rung: str, battles: int) -> dict:
 
 def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> dict:
     """Each side's missiles over ``battles`` greedy battles (``red`` plays red): fired, hit,
-    and how many of those the shooter fired while jammed (its hit chance then times
-    ``jam_hit_factor``); with the battles' W/D/L for red and their mean length."""
+    how many of those the shooter fired while jammed (its hit chance then times
+    ``jam_hit_factor``), from the target's vulnerable tail zone (``p_hit_tail``), and at a
+    target beyond the missile's reach (a jammed fire control's mistake, a sure miss); with
+    the battles' W/D/L for red and their mean length."""
     import numpy as np
 
-    from envs import core
+    from envs import combat, core
+    from envs.geometry import pairwise
     from envs.policy import joint_actions
 
+    ac = core.tables(scenario).ac
     rng = np.random.default_rng(seed)
     state = core.reset(scenario, np.random.default_rng([seed, 1]), battles)
     sides = {"red": slice(0, scenario.n_red), "blue": slice(scenario.n_red, None)}
-    counts = {
-        side: dict.fromkeys(("fired", "hit", "fired_jammed", "hit_jammed"), 0) for side in sides
-    }
+    kinds = ("fired", "hit", "fired_jammed", "hit_jammed", "fired_tail", "hit_tail", "beyond")
+    counts = {side: dict.fromkeys(kinds, 0) for side in sides}
     outcome, length = np.zeros(battles, np.int64), np.zeros(battles, np.int64)
     done = np.zeros(battles, bool)
+    pick = (np.arange(battles)[:, None], np.arange(scenario.n_agents)[None, :])
     for _ in range(scenario.max_steps):
         actions = joint_actions(state, scenario, red, blue, rng)
         state, res = core.step(state, actions, scenario, autoreset=False)
         jammed = state.jammed > 0  # the flag this step's shots were resolved with
+        # The shots were resolved on the geometry after the move, which the state now holds.
+        pw = pairwise(state.pos, state.heading)
+        on_target = (*pick, res.target)
+        # The target's tail zone, its own range and cone (the j axis), as core.step's.
+        zone = combat.in_vulnerable_zone(pw.dist, pw.cos_de, ac.vulnerable_range, ac.cos_vulnerable)
+        tail = zone[on_target]
+        beyond = pw.dist[on_target] > np.asarray(ac.attack_range)  # the shooter's reach
         for side, cols in sides.items():
-            fired, hit, jam = res.fired[:, cols], res.hit[:, cols], jammed[:, cols]
+            fired, hit = res.fired[:, cols], res.hit[:, cols]
             c = counts[side]
-            c["fired"] += int(fired.sum())
-            c["hit"] += int(hit.sum())
-            c["fired_jammed"] += int((fired & jam).sum())
-            c["hit_jammed"] += int((hit & jam).sum())
+            for kind, where in (("", True), ("_jammed", jammed), ("_tail", tail)):
+                c[f"fired{kind}"] += int((fired & where[:, cols] if kind else fired).sum())
+                c[f"hit{kind}"] += int((hit & where[:, cols] if kind else hit).sum())
+            c["beyond"] += int((fired & beyond[:, cols]).sum())
         new = res.done & ~done
         outcome[new], length[new] = res.outcome[new, 0], res.length[new]
         done |= res.done
@@ -283,8 +294,9 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
 
 
 def shot_rates(side: dict[str, int]) -> dict[str, float]:
-    """A side's hit rate per missile, the share it fired while jammed, and the hit rates of
-    its jammed and unjammed shots (nan where it fired none of a kind)."""
+    """A side's hit rate per missile, the shares it fired while jammed, from a tail and
+    beyond reach, and the hit rates of its jammed, unjammed and tail shots (nan where it
+    fired none of a kind)."""
 
     def ratio(a: int, b: int) -> float:
         return a / b if b else float("nan")
@@ -295,6 +307,9 @@ def shot_rates(side: dict[str, int]) -> dict[str, float]:
         "jammed_share": ratio(side["fired_jammed"], side["fired"]),
         "hit_rate_jammed": ratio(side["hit_jammed"], side["fired_jammed"]),
         "hit_rate_unjammed": ratio(clear_hit, clear_fired),
+        "tail_share": ratio(side["fired_tail"], side["fired"]),
+        "hit_rate_tail": ratio(side["hit_tail"], side["fired_tail"]),
+        "beyond_share": ratio(side["beyond"], side["fired"]),
     }
 
 
