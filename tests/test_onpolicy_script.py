@@ -196,6 +196,22 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
     assert math.isnan(unarmed["red_rates"]["hit_rate"])  # no missile, no rate
 
 
+def test_tail_discipline_takes_its_shots_from_the_tail(tmp_path: Path) -> None:
+    """docs/scripts/shot_probe.py: tactical with tail discipline fires far more of its shots
+    from its targets' tails than tactical does, and fewer shots in all."""
+    with docs_script("shot_probe") as probe:
+        out = tmp_path / "probe.jsonl"
+        assert probe.main(["--battles", "40", "--jsonl", str(out)]) == 0
+    rows = {r["red"]: r["team"] for r in map(json.loads, out.read_text().splitlines())}
+    assert list(rows) == ["tactical", "tail discipline", "tail discipline while jammed"]
+    plain, disciplined = rows["tactical"], rows["tail discipline"]
+    assert sum(disciplined["red_wdl"]) == 40
+    assert disciplined["red_rates"]["tail_share"] > 2 * plain["red_rates"]["tail_share"]
+    assert disciplined["red"]["fired"] < plain["red"]["fired"]
+    # Declining only while jammed declines less: more shots than the full discipline.
+    assert rows["tail discipline while jammed"]["red"]["fired"] >= disciplined["red"]["fired"]
+
+
 def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:
     torch.set_num_threads(1)
     folder = onpolicy.train(

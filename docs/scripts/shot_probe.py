@@ -1,0 +1,107 @@
+"""Does shot placement alone beat tactical?  A scripted probe beside the shot reward term.
+
+    python docs/scripts/shot_probe.py --battles 1000 --jsonl docs/figures/shot-probe.jsonl
+
+Plays, as red against the tactical rung on the validation battles of ``onpolicy.py shots``
+(seed 9100), the tactical rung itself and tactical with **tail discipline**: a UAV whose
+lock is one step from firing, on no target whose tail it sits on (the target's defend-angle
+cosine at least ``--min-cos-de``, as its own picture and measured range say, within the
+vulnerable range), switches its jammer on for that step, which drops its locks (a jamming
+UAV holds none), so it declines the shot and keeps flying tactical's pursuit.  With
+``--jammed-only`` it declines only while jammed.  One JSON line per variant: both sides'
+missiles as ``onpolicy.shot_counts`` counts them (fired, hit, jammed, from the tail, beyond
+reach) and red's W/D/L.  It answers whether the odds of each shot, which the shot term
+(``docs/environment.md``) pays, are what holds a team at about half its battles against
+tactical: the variant's hit rate rises far above tactical's, its wins do not
+(``docs/league.md``, "The shot term").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # onpolicy, beside this script
+
+import onpolicy
+
+from envs import scripted
+from envs.config import ScenarioConfig
+from envs.state import BattleState
+
+SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}  # the MAPPO presets' battle
+
+
+def tail_discipline(min_cos_de: float, jammed_only: bool = False) -> Any:
+    """Tactical that declines a shot about to be fired from off every target's tail."""
+    tactical = scripted.make_policy("tactical")
+
+    def policy(
+        state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    ) -> np.ndarray:
+        act = np.array(tactical(state, cfg, team, rng))
+        view = scripted.team_view(state, cfg, team)
+        _, cos_de = scripted._pair_cosines(view)
+        ripe = view.lock >= cfg.lock_steps - 1  # one more step of lock fires
+        tail = (cos_de >= min_cos_de) & (view.dist <= np.asarray(view.enemy_ac.vulnerable_range))
+        decline = (ripe & ~tail).any(-1) & ~(ripe & tail).any(-1) & (view.missiles > 0)
+        if jammed_only:
+            own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, None)
+            decline &= state.jammed[:, own] > 0
+        act[..., 2] = np.where(decline, 1.0, act[..., 2])
+        return act
+
+    return policy
+
+
+def probe_rows(battles: int, min_cos_de: float) -> list[dict]:
+    """Tactical and its two tail-discipline variants as red against tactical."""
+    scenario = ScenarioConfig(**SCENARIO)
+    seed = onpolicy.VALIDATION_SEEDS[0]
+    tactical = scripted.make_policy("tactical")
+    variants = {
+        "tactical": tactical,
+        "tail discipline": tail_discipline(min_cos_de),
+        "tail discipline while jammed": tail_discipline(min_cos_de, jammed_only=True),
+    }
+    return [
+        {
+            "red": name,
+            "opponent": "tactical",
+            "seed": seed,
+            "battles": battles,
+            "min_cos_de": min_cos_de,
+            "team": onpolicy.shot_counts(policy, tactical, scenario, battles, seed),
+        }
+        for name, policy in variants.items()
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--battles", type=int, default=1000, help="validation battles (red side)")
+    p.add_argument(
+        "--min-cos-de",
+        type=float,
+        default=0.7071,
+        help="the target's defend-angle cosine that counts as its tail (0.7071: 45 degrees)",
+    )
+    p.add_argument("--jsonl", type=Path, default=None, help="append the rows here")
+    args = p.parse_args(argv)
+    rows = probe_rows(args.battles, args.min_cos_de)
+    for row in rows:
+        line = json.dumps(row)
+        print(line, flush=True)
+        if args.jsonl is not None:
+            with args.jsonl.open("a") as f:
+                f.write(line + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
