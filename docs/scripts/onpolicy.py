@@ -29,8 +29,9 @@ by wins minus losses last; ``evaluate`` that checkpoint for a held-out figure.  
 plays the checkpoints nearest the given episodes on the same validation battles and records
 the turn and thrust Gaussians' stds (how wide the policy's exploration had grown).
 ``shots`` counts the missiles of each run's final team as red against a rung on validation
-battles (seed 9100), and of the rung against itself on the same battles: fired, hit, and
-how many the shooter fired while jammed (its hit chance times ``jam_hit_factor``).  ``steps``
+battles (seed 9100), and of the rung against itself on the same battles: fired, hit, how
+many the shooter fired while jammed (its hit chance times ``jam_hit_factor``), from the
+target's tail zone (``p_hit_tail``) and beyond the missile's reach.  ``steps``
 trains the MAPPO learning test's run (``tests/test_learning_onpolicy.py``: 5 vs 5 against
 greedy, the presets' MLP recipe with ``--red`` fields, 256 battles, one thread, in process)
 for one seed and plays it with greedy actions on the test's 800 battles each time it passes
