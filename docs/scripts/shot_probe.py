@@ -19,7 +19,6 @@ tactical: the variant's hit rate rises far above tactical's, its wins do not
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -93,13 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--jsonl", type=Path, default=None, help="append the rows here")
     args = p.parse_args(argv)
-    rows = probe_rows(args.battles, args.min_cos_de)
-    for row in rows:
-        line = json.dumps(row)
-        print(line, flush=True)
-        if args.jsonl is not None:
-            with args.jsonl.open("a") as f:
-                f.write(line + "\n")
+    onpolicy._emit(iter(probe_rows(args.battles, args.min_cos_de)), args.jsonl)
     return 0
 
 
