@@ -7,8 +7,8 @@ Plays, as red against the tactical rung on the validation battles of ``onpolicy.
 lock is one step from firing, on no target whose tail it sits on (the target's defend-angle
 cosine at least ``--min-cos-de``, as its own picture and measured range say, within the
 vulnerable range), switches its jammer on for that step, which drops its locks (a jamming
-UAV holds none), so it declines the shot and keeps flying tactical's pursuit.  With
-``--jammed-only`` it declines only while jammed.  One JSON line per variant: both sides'
+UAV holds none), so it declines the shot and keeps flying tactical's pursuit; and the same
+declining only while it is jammed.  One JSON line per variant: both sides'
 missiles as ``onpolicy.shot_counts`` counts them (fired, hit, jammed, from the tail, beyond
 reach) and red's W/D/L.  It answers whether the odds of each shot, which the shot term
 (``docs/environment.md``) pays, are what holds a team at about half its battles against
