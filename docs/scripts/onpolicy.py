@@ -280,9 +280,9 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
         for side, cols in sides.items():
             fired, hit = res.fired[:, cols], res.hit[:, cols]
             c = counts[side]
-            for kind, where in (("", True), ("_jammed", jammed), ("_tail", tail)):
-                c[f"fired{kind}"] += int((fired & where[:, cols] if kind else fired).sum())
-                c[f"hit{kind}"] += int((hit & where[:, cols] if kind else hit).sum())
+            for kind, where in (("", res.fired), ("_jammed", jammed), ("_tail", tail)):
+                c[f"fired{kind}"] += int((fired & where[:, cols]).sum())
+                c[f"hit{kind}"] += int((hit & where[:, cols]).sum())
             c["beyond"] += int((fired & beyond[:, cols]).sum())
         new = res.done & ~done
         outcome[new], length[new] = res.outcome[new, 0], res.length[new]
