@@ -320,3 +320,35 @@ def test_steps_trains_the_learning_tests_run_and_plays_it_at_each_mark(onpolicy)
             row["total"]["episodes"] == row["greedy_itself"]["episodes"] == 16
         )  # 2 seeds, 2 sides
         assert row["greedy_itself"]["wins"] == row["greedy_itself"]["losses"]  # the mirror
+
+
+def test_kill_race_model_against_hand_computed_values(tmp_path: Path) -> None:
+    """docs/scripts/kill_race.py: battles as a race of two Poisson kill counts."""
+    with docs_script("kill_race") as kr:
+        # Against a side that never hits, red wins unless it scores nothing: 1 - e^-l.
+        win, draw, loss = kr.race(1.6, 0.0)
+        assert win == pytest.approx(1 - math.exp(-1.6)) and loss == pytest.approx(0.0)
+        assert draw == pytest.approx(math.exp(-1.6))
+        # Equal rates: P(equal) is the Skellam mass at 0, e^-2 I0(2) at rate 1 a side.
+        win, draw, loss = kr.race(1.0, 1.0)
+        assert win == pytest.approx(loss) and draw == pytest.approx(math.exp(-2) * 2.2795853, 1e-6)
+        # The two inverses hit the target they were asked for.
+        red = kr.needed(1.2, 0.7)
+        assert kr.race(red, 1.2)[0] == pytest.approx(0.7, abs=1e-9) and red > 1.2
+        blue = kr.conceded(1.6, 0.7)
+        assert kr.race(1.6, blue)[0] == pytest.approx(0.7, abs=1e-9) and 0 < blue < 1.6
+        assert kr.conceded(1.0, 0.7) is None  # 1 - e^-1 = 63% even against no hits
+        # Rows of onpolicy.py shots: each run once, the rung against itself once.
+        team = {"red": {"hit": 160}, "blue": {"hit": 120}, "red_wdl": [50, 20, 30]}
+        itself = {"red": {"hit": 130}, "blue": {"hit": 130}, "red_wdl": [37, 25, 38]}
+        path = tmp_path / "shots.jsonl"
+        common = {"opponent": "tactical", "team": team, "rung_against_itself": itself}
+        lines = [{"run": f"run-s{s}", **common} for s in (0, 1)]
+        path.write_text("".join(json.dumps(x) + "\n" for x in lines))
+        rows = kr.rows_of([path])
+        assert [r["label"] for r in rows] == ["run-s0", "tactical (itself)", "run-s1"]
+        result = kr.analyse(rows[0], 0.7)
+        assert (result["red_kills"], result["blue_kills"]) == (1.6, 1.2)
+        assert result["battle_wdl"] == [0.5, 0.2, 0.3]
+        assert result["model_wdl"] == pytest.approx(list(kr.race(1.6, 1.2)))
+        assert "| run-s0 | 100 | 1.60 | 1.20 |" in kr.table([result], 0.7)
