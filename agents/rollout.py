@@ -115,11 +115,23 @@ class BattleRunner:
         return np.where(self.state.alive[..., None], acts, 0.0).astype(np.float32)
 
     def teacher_actions(self) -> np.ndarray:
-        """What each team's teacher rung would do in the current states (B, A, 3); zeros for
-        teams without one and for down UAVs."""
-        labels = np.concatenate(
-            [self.teams[t].teach(self.state, self.cfg, self.rng) for t in TEAMS], axis=1
-        )
+        """What each off-policy team's teacher rung would do in the current states (B, A, 3);
+        zeros for the other teams (an on-policy team's labels go into its segments, ``actions``)
+        and for down UAVs.  A team whose imitation weight has decayed to 0 gets NaN,
+        "unlabelled", and its rung is not run: the labels would go unused, and the learner
+        leaves unlabelled transitions out of its teacher term (``agents.offpolicy``) should
+        its own weight still be above 0 while a worker's count has passed the decay's end."""
+        parts = []
+        for t in TEAMS:
+            c = self.teams[t]
+            shape = (self.n_battles, c.spec.n_agents, 3)
+            if c.teacher is None or c.on_policy is not None:
+                parts.append(np.zeros(shape))
+            elif c.labels_due():
+                parts.append(c.teach(self.state, self.cfg, self.rng))
+            else:
+                parts.append(np.full(shape, np.nan))
+        labels = np.concatenate(parts, axis=1)
         return np.where(self.state.alive[..., None], labels, 0.0).astype(np.float32)
 
     def step(

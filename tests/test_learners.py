@@ -345,6 +345,35 @@ def test_the_q_filter_imitates_only_where_the_critics_prefer_the_teacher(cls, cf
     assert everything.item() == pytest.approx(imitation_loss(actions, b.teacher, b.mask)[0].item())
 
 
+@pytest.mark.parametrize(("cls", "cfg_cls"), LEARNERS)
+def test_unlabelled_transitions_are_left_out_of_the_teacher_term(cls, cfg_cls):
+    """Transitions a worker played past the decay's end carry NaN labels
+    (``BattleRunner.teacher_actions``): the term is the one over the labelled ones alone."""
+    learner = cls(cfg_cls(teacher="greedy", teacher_filter=False, **SMALL), SPEC, seed=2)
+    s = with_teacher(sample())
+    b = team_batch(s, SPEC, "all", learner.device)
+    half = np.zeros(s["teacher"].shape[0], dtype=bool)
+    half[::2] = True
+    blanked = {**s, "teacher": np.where(half[:, None, None], np.nan, s["teacher"])}
+    kept = {**s, "active": s["active"] & ~half[:, None]}
+    actions = torch.zeros_like(b.teacher)
+    critics = critics_of(learner)
+    q = torch.zeros_like(b.mask)
+
+    def term(arrays: dict[str, np.ndarray]) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, metrics = learner._imitation(
+            team_batch(arrays, SPEC, "all", learner.device), actions, q, critics
+        )
+        assert loss is not None
+        return loss, metrics
+
+    loss, metrics = term(blanked)
+    expected, _ = term(kept)
+    assert torch.isfinite(loss) and loss.item() == pytest.approx(expected.item())
+    assert loss.item() != pytest.approx(term(s)[0].item())  # not the term over all of them
+    assert math.isfinite(metrics["teacher_distance"])
+
+
 def test_the_teacher_weight_decays_with_environment_steps_and_then_is_skipped():
     learner = MADDPG(
         MADDPGConfig(teacher="tactical", teacher_weight=2.0, teacher_decay_steps=1000, **SMALL),

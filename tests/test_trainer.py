@@ -350,6 +350,33 @@ def test_teachers_label_the_states_their_team_meets_and_a_taught_run_resumes_exa
     assert a == [(r.episode, r.red_return, r.blue_return, r.red_critic_loss) for r in again.history]
 
 
+def test_an_off_policy_teacher_stops_labelling_once_its_weight_has_decayed(monkeypatch):
+    """Past the decay's end the rung is not run and the transitions carry NaN, "unlabelled"
+    (the learner leaves those out of its teacher term: tests/test_learners.py); a team
+    without a teacher keeps its zeros."""
+    decay = 3 * 16  # three steps of 16 battles
+    run = small_run(
+        red=MADDPGTeam(config=MADDPGConfig(teacher="tactical", teacher_decay_steps=decay, **SMALL)),
+        n_battles=16,
+    )
+    trainer = LocalTrainer(run)
+    red = trainer.runner.teams["red"]
+    calls = []
+    teach = red.teach
+    monkeypatch.setattr(red, "teach", lambda *a: calls.append(1) or teach(*a))
+    labelled = []
+    for _ in range(6):
+        trainer.collect()
+        labels, active = trainer.runner.pending["teacher"], trainer.runner.pending["active"]
+        red_labels = labels[:, :2][active[:, :2]]  # red's live UAVs: a step labels all or none
+        labelled.append(bool(np.isfinite(red_labels).all()))
+        assert labelled[-1] or np.isnan(red_labels).all()
+        assert (labels[:, 2:] == 0).all()  # blue has no teacher
+    # Labelled while the weight is above 0 (before 48 steps), then never again.
+    assert labelled == [True, True, True, False, False, False]
+    assert len(calls) == 3
+
+
 # -- on-policy teams (MAPPO, IPPO) in the single-process trainer -------------------------------
 
 
