@@ -127,16 +127,16 @@ class OffPolicyLearner(TeamLearner):
         # Transitions played after a worker saw the decay end carry no labels (NaN,
         # ``BattleRunner.teacher_actions``): they are left out, not imitated.
         labelled = ~torch.isnan(b.teacher).any(dim=-1)
-        teacher = torch.nan_to_num(b.teacher, nan=0.0)
+        labels = torch.nan_to_num(b.teacher, nan=0.0)
         mask = b.mask * labelled.to(b.mask.dtype)
         keep = None
         if self.config.teacher_filter:
             with torch.no_grad():
                 mixed = (actions if acted is None else acted).detach().clone()
-                mixed[..., cols] = teacher[..., cols].to(mixed.dtype)  # bfloat16 updates
+                mixed[..., cols] = labels[..., cols].to(mixed.dtype)  # bfloat16 updates
                 q_teacher = torch.stack([self._policy_q(m, b, mixed) for m in critics])
                 keep = (q_teacher.amin(dim=0) > q_pi.detach()).to(actions.dtype)
-        loss, metrics = imitation_loss(actions[..., cols], teacher[..., cols], mask, keep)
+        loss, metrics = imitation_loss(actions[..., cols], labels[..., cols], mask, keep)
         metrics["teacher_weight"] = weight
         return weight * loss, metrics
 
