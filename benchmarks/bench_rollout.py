@@ -4,9 +4,11 @@ Steps ``BattleRunner`` (the loop both the local trainer and the Ray rollout work
 a MADDPG red team acting with exploration against greedy blue, 5 vs 5 with the heading
 autopilot and nearest-first slots, 256 battles at once: once without a teacher (the plain
 rollout, the baseline) and once with each rung as red's teacher (``LearnerConfig.teacher``),
-whose labels are computed every step beside the team's own actions.  Rows alternate and each
-is measured ``repeats`` times, the best kept, since these machines are noisy; the ratios are
-each teacher's steps per second over the plain rollout's.
+whose labels are computed every step beside the team's own actions; and once with tactical
+as a teacher whose weight has decayed to 0 (``teacher_decay_steps``), which labels nothing
+and should cost what the plain rollout does.  Rows alternate and each is measured
+``repeats`` times, the best kept, since these machines are noisy; the ratios are each
+teacher's steps per second over the plain rollout's.
 """
 
 from __future__ import annotations
@@ -27,14 +29,21 @@ from agents.teams import build_controller
 from benchmarks.bench_env import add_torch_threads, machine, write_json
 from envs.config import ScenarioConfig
 
-TEACHERS: tuple[str | None, ...] = (None, "greedy", "tactical")
+DECAYED = ", decayed"  # a teacher row whose imitation weight has fallen to 0
+TEACHERS: tuple[str | None, ...] = (None, "greedy", "tactical", "tactical" + DECAYED)
 SCENARIO = ScenarioConfig(action_mode="heading", slot_order="nearest")
 
 
 def runner(teacher: str | None, battles: int, cfg: ScenarioConfig = SCENARIO) -> BattleRunner:
-    red = MADDPGTeam(config=MADDPGConfig(teacher=teacher))  # type: ignore[arg-type]
+    decayed = teacher is not None and teacher.endswith(DECAYED)
+    rung = None if teacher is None else teacher.removesuffix(DECAYED)
+    config = MADDPGConfig(teacher=rung, teacher_decay_steps=1 if decayed else 0)  # type: ignore[arg-type]
+    red = build_controller(MADDPGTeam(config=config), cfg, "red", seed=0, device="cpu")
+    if decayed:
+        assert red.learner is not None
+        red.learner.observe_env_steps(1)  # past the decay's end: the weight is 0
     teams = {
-        "red": build_controller(red, cfg, "red", seed=0, device="cpu"),
+        "red": red,
         "blue": build_controller(ScriptedTeam(name="greedy"), cfg, "blue", seed=1),
     }
     rngs = np.random.default_rng(0), np.random.default_rng(1)
@@ -99,12 +108,12 @@ def format_report(report: dict[str, Any]) -> str:
         f"Rollout steps of {cfg['battles']} battles (5 vs 5, MADDPG red exploring, greedy blue), "
         f"best of {cfg['repeats']}, {report['machine']['torch_threads']} torch threads",
         "",
-        f"| {'teacher':<8} | {'steps/s':>8} | {'battle-steps/s':>14} | {'ms/step':>8} |",
-        f"|{'-' * 10}|{'-' * 9}:|{'-' * 15}:|{'-' * 9}:|",
+        f"| {'teacher':<17} | {'steps/s':>8} | {'battle-steps/s':>14} | {'ms/step':>8} |",
+        f"|{'-' * 19}|{'-' * 9}:|{'-' * 15}:|{'-' * 9}:|",
     ]
     for r in report["rows"]:
         lines.append(
-            f"| {r['teacher']:<8} | {r['steps_per_s']:>8.1f} | {r['battle_steps_per_s']:>14,.0f} "
+            f"| {r['teacher']:<17} | {r['steps_per_s']:>8.1f} | {r['battle_steps_per_s']:>14,.0f} "
             f"| {r['ms_per_step']:>8.2f} |"
         )
     lines.append("")

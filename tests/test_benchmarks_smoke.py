@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
 import pytest
 
 from benchmarks import bench_env
@@ -117,15 +118,20 @@ def test_rollout_report_measures_each_teacher_against_the_plain_rollout() -> Non
     from benchmarks import bench_rollout
 
     report = bench_rollout.run(seconds=0.05, warmup=0.0, battles=4, repeats=1)
-    assert [r["teacher"] for r in report["rows"]] == ["none", "greedy", "tactical"]
+    teachers = ["greedy", "tactical", "tactical, decayed"]
+    assert [r["teacher"] for r in report["rows"]] == ["none", *teachers]
     assert all(r["steps_per_s"] > 0 and r["battles"] == 4 for r in report["rows"])
-    assert [q["teacher"] for q in report["ratios"]] == ["greedy", "tactical"]
+    assert [q["teacher"] for q in report["ratios"]] == teachers
     assert all(q["vs_plain"] > 0 for q in report["ratios"])
     json.dumps(report)
     text = bench_rollout.format_report(report)
     assert "tactical" in text and "x the steps per second" in text
     # The teacher's labels are really computed in the measured loop.
     assert bench_rollout.runner("greedy", 2).teaching and not bench_rollout.runner(None, 2).teaching
+    # ... and not once the weight has decayed: the transitions carry no labels.
+    decayed = bench_rollout.runner("tactical, decayed", 2)
+    decayed.step()
+    assert decayed.pending is not None and np.isnan(decayed.pending["teacher"][:, :5]).all()
 
 
 @pytest.mark.slow

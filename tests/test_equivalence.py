@@ -107,7 +107,13 @@ def stop_at_budget(coordinator: RunCoordinator, env_steps: int) -> None:
     coordinator.stop(f"the budget of {env_steps} environment steps")
 
 
+# The suite's 600 s limit (pyproject.toml) is a guard against hangs; this test's Ray training
+# is the longest in the suite and its wall time follows the machine: 358 s on a quiet
+# 2-core machine, 515 s on the same machine in a slow hour (2026-12-25), past 600 s with a
+# third xdist lane beside it.  Its budget is in environment steps, so a slower machine only
+# takes longer.
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_a_team_trained_through_ray_is_as_strong_as_one_trained_in_process(tmp_path):
     from agents.evaluate import LearnerPolicy
     from envs.scripted import make_policy
