@@ -10,9 +10,10 @@ hits.  Model each as an independent Poisson count with the mean measured over th
 and the model gives W/D/L: P(red's count exceeds blue's), P(equal), P(less).  For each row
 this prints that prediction beside the W/D/L the battles gave, and, at the blue kill rate the
 row measured, the red kill rate the model needs for ``--target`` wins (and, at red's rate,
-the most blue may kill for it).  Where prediction and
-battles agree, the model says what a team must change to win more: its kills and the kills
-it concedes, not how it converts a lead into an outcome.
+the most blue may kill for it).  Where prediction and battles agree, the model says what a
+team must change to win more: its kills and the kills it concedes, not how it converts a
+lead into an outcome.  Counts are summed to ``TAIL``: right for the rates of these battles
+(below 3 a side), not for means near it.
 """
 
 from __future__ import annotations
