@@ -162,8 +162,12 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
         rates = c[f"{side}_rates"]
         assert rates["hit_rate"] == s["hit"] / s["fired"]
         assert rates["jammed_share"] == s["fired_jammed"] / s["fired"]
+        # Greedy never switches its jammer on: no shot is jammed, by its target or anyone.
+        assert s["fired_jammed"] == s["jammed_by_target"] == 0, side
+        assert 0 <= s["at_unarmed"] <= s["fired"], side
     side = {"fired": 10, "hit": 4, "fired_jammed": 6, "hit_jammed": 1, "fired_tail": 5}
-    assert onpolicy.shot_rates({**side, "hit_tail": 3, "beyond": 2}) == {
+    side |= {"hit_tail": 3, "beyond": 2, "jammed_by_target": 3, "at_unarmed": 1}
+    assert onpolicy.shot_rates(side) == {
         "hit_rate": 0.4,
         "jammed_share": 0.6,
         "hit_rate_jammed": 1 / 6,
@@ -171,7 +175,19 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
         "tail_share": 0.5,
         "hit_rate_tail": 0.6,
         "beyond_share": 0.2,
+        "by_target_share": 0.5,
+        "at_unarmed_share": 0.1,
     }
+    # Against tactical, which jams whenever a nose is on it without a clean shot of its own,
+    # some of greedy's shots are jammed by the target itself, and never more than are jammed.
+    tactical = make_policy("tactical")
+    against = onpolicy.shot_counts(greedy, tactical, rules, 20, 9100)["red"]
+    assert 0 < against["jammed_by_target"] <= against["fired_jammed"]
+    # With one missile a UAV, a target is unarmed once it has fired: some shots are at one.
+    single = onpolicy.shot_counts(
+        greedy, greedy, rules.model_copy(update={"missiles": 1}), 20, 9100
+    )
+    assert all(0 < single[side]["at_unarmed"] <= single[side]["fired"] for side in ("red", "blue"))
     unjammed = onpolicy.shot_counts(
         greedy, greedy, rules.model_copy(update={"jam_range": 0.0}), 20, 9100
     )
@@ -203,13 +219,48 @@ def test_tail_discipline_takes_its_shots_from_the_tail(tmp_path: Path) -> None:
         out = tmp_path / "probe.jsonl"
         assert probe.main(["--battles", "40", "--jsonl", str(out)]) == 0
     rows = {r["red"]: r["team"] for r in map(json.loads, out.read_text().splitlines())}
-    assert list(rows) == ["tactical", "tail discipline", "tail discipline while jammed"]
+    assert list(rows) == [
+        "tactical",
+        "tail discipline",
+        "tail discipline while jammed",
+        "escort jamming",
+    ]
     plain, disciplined = rows["tactical"], rows["tail discipline"]
     assert sum(disciplined["red_wdl"]) == 40
     assert disciplined["red_rates"]["tail_share"] > 2 * plain["red_rates"]["tail_share"]
     assert disciplined["red"]["fired"] < plain["red"]["fired"]
     # Declining only while jammed declines less: more shots than the full discipline.
     assert rows["tail discipline while jammed"]["red"]["fired"] >= disciplined["red"]["fired"]
+
+
+def test_escort_jamming_jams_only_idle_uavs_near_an_enemy_an_ally_is_locking() -> None:
+    """docs/scripts/shot_probe.py: red 0 locks blue 0; red 1 (no lock, 300 m from blue 0)
+    jams, red 2 (no lock, 900 m away) keeps tactical's switch, and red 0 keeps its lock."""
+    import numpy as np
+
+    from envs import core, scripted
+    from envs.config import ScenarioConfig
+
+    with docs_script("shot_probe") as probe:
+        escort = probe.escort_jamming(400.0)
+    cfg = ScenarioConfig(n_red=3, n_blue=1, action_mode="heading")
+    state = core.reset(cfg, np.random.default_rng(0), 1)
+    # Blue 0 at the origin flying east (compass headings), red 0 on its tail, red 1 and 2
+    # abeam of it flying east too: nobody's nose is on a red UAV, so tactical jams none.
+    state.pos[0] = [[-300.0, 0.0], [0.0, 300.0], [0.0, -900.0], [0.0, 0.0]]
+    state.heading[0] = np.pi / 2
+    state.range_meas[0] = np.linalg.norm(state.pos[0][:, None] - state.pos[0][None], axis=-1)
+    state.picture[0] = False
+    state.picture[0, :3, 3] = True
+    state.lock[0] = 0
+    state.lock[0, 0, 3] = 1
+    rng = np.random.default_rng(1)
+    plain = scripted.make_policy("tactical")(state, cfg, "red", np.random.default_rng(1))
+    act = escort(state, cfg, "red", rng)
+    assert act[0, 1, 2] == 1.0 and plain[0, 1, 2] == -1.0  # idle and near: jams
+    assert act[0, 2, 2] == plain[0, 2, 2]  # idle and far: tactical's own switch
+    assert act[0, 0, 2] == plain[0, 0, 2] == -1.0  # the locking UAV never jams its lock away
+    np.testing.assert_array_equal(act[..., :2], plain[..., :2])  # only the jammer changes
 
 
 def test_league_table_of_a_run_folder(onpolicy, tmp_path: Path) -> None:

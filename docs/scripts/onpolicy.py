@@ -248,9 +248,12 @@ def validation_row(path: Path, rung: str, battles: int) -> dict:
 def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> dict:
     """Each side's missiles over ``battles`` greedy battles (``red`` plays red): fired, hit,
     how many of those the shooter fired while jammed (its hit chance then times
-    ``jam_hit_factor``), from the target's vulnerable tail zone (``p_hit_tail``), and at a
-    target beyond the missile's reach (a jammed fire control's mistake, a sure miss); with
-    the battles' W/D/L for red and their mean length."""
+    ``jam_hit_factor``), while jammed by its target's own jammer (``jammed_by_target``: the
+    target's jammer on and the shooter inside its bubble), at a target with no missile left
+    (``at_unarmed``: it can never have a shot that keeps the tactical rung from jamming), from
+    the target's vulnerable tail zone (``p_hit_tail``), and at a target beyond the missile's
+    reach (a jammed fire control's mistake, a sure miss); with the battles' W/D/L for red and
+    their mean length."""
     import numpy as np
 
     from envs import combat, core
@@ -262,12 +265,15 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     state = core.reset(scenario, np.random.default_rng([seed, 1]), battles)
     sides = {"red": slice(0, scenario.n_red), "blue": slice(scenario.n_red, None)}
     kinds = ("fired", "hit", "fired_jammed", "hit_jammed", "fired_tail", "hit_tail", "beyond")
+    kinds += ("jammed_by_target", "at_unarmed")
     counts = {side: dict.fromkeys(kinds, 0) for side in sides}
     outcome, length = np.zeros(battles, np.int64), np.zeros(battles, np.int64)
     done = np.zeros(battles, bool)
     pick = (np.arange(battles)[:, None], np.arange(scenario.n_agents)[None, :])
+    jam_reach = np.broadcast_to(np.asarray(ac.jam_range, dtype=float), (scenario.n_agents,))
     for _ in range(scenario.max_steps):
         actions = joint_actions(state, scenario, red, blue, rng)
+        unarmed = state.missiles == 0  # before this step's shots
         state, res = core.step(state, actions, scenario, autoreset=False)
         jammed = state.jammed > 0  # the flag this step's shots were resolved with
         # The shots were resolved on the geometry after the move, which the state now holds.
@@ -277,6 +283,10 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
         zone = combat.in_vulnerable_zone(pw.dist, pw.cos_de, ac.vulnerable_range, ac.cos_vulnerable)
         tail = zone[on_target]
         beyond = pw.dist[on_target] > np.asarray(ac.attack_range)  # the shooter's reach
+        by_target = state.jam_on[pick[0], res.target] & (
+            pw.dist[on_target] <= jam_reach[res.target]
+        )
+        at_unarmed = unarmed[pick[0], res.target]
         for side, cols in sides.items():
             fired, hit = res.fired[:, cols], res.hit[:, cols]
             c = counts[side]
@@ -284,6 +294,8 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
                 c[f"fired{kind}"] += int((fired & where[:, cols]).sum())
                 c[f"hit{kind}"] += int((hit & where[:, cols]).sum())
             c["beyond"] += int((fired & beyond[:, cols]).sum())
+            c["jammed_by_target"] += int((fired & jammed[:, cols] & by_target[:, cols]).sum())
+            c["at_unarmed"] += int((fired & at_unarmed[:, cols]).sum())
         new = res.done & ~done
         outcome[new], length[new] = res.outcome[new, 0], res.length[new]
         done |= res.done
@@ -295,8 +307,9 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
 
 
 def shot_rates(side: dict[str, int]) -> dict[str, float]:
-    """A side's hit rate per missile, the shares it fired while jammed, from a tail and
-    beyond reach, and the hit rates of its jammed, unjammed and tail shots (nan where it
+    """A side's hit rate per missile, the shares it fired while jammed, from a tail, beyond
+    reach and at an unarmed target, the share of its jammed shots that its target's own
+    jammer jammed, and the hit rates of its jammed, unjammed and tail shots (nan where it
     fired none of a kind)."""
 
     def ratio(a: int, b: int) -> float:
@@ -311,6 +324,8 @@ def shot_rates(side: dict[str, int]) -> dict[str, float]:
         "tail_share": ratio(side["fired_tail"], side["fired"]),
         "hit_rate_tail": ratio(side["hit_tail"], side["fired_tail"]),
         "beyond_share": ratio(side["beyond"], side["fired"]),
+        "by_target_share": ratio(side["jammed_by_target"], side["fired_jammed"]),
+        "at_unarmed_share": ratio(side["at_unarmed"], side["fired"]),
     }
 
 

@@ -8,12 +8,15 @@ lock is one step from firing, on no target whose tail it sits on (the target's d
 cosine at least ``--min-cos-de``, as its own picture and measured range say, within the
 vulnerable range), switches its jammer on for that step, which drops its locks (a jamming
 UAV holds none), so it declines the shot and keeps flying tactical's pursuit; and the same
-declining only while it is jammed.  One JSON line per variant: both sides'
-missiles as ``onpolicy.shot_counts`` counts them (fired, hit, jammed, from the tail, beyond
-reach) and red's W/D/L.  It answers whether the odds of each shot, which the shot term
+declining only while it is jammed; and tactical with **escort jamming** (a UAV building no
+lock jams while an enemy an ally is locking is within ``--escort-range``).  One JSON line per
+variant: both sides' missiles as ``onpolicy.shot_counts`` counts them (fired, hit, jammed,
+jammed by the target's own jammer, at an unarmed target, from the tail, beyond reach) and
+red's W/D/L.  It answers whether the odds of each shot, which the shot term
 (``docs/environment.md``) pays, are what holds a team at about half its battles against
 tactical: the variant's hit rate rises far above tactical's, its wins do not
-(``docs/league.md``, "The shot term").
+(``docs/league.md``, "The shot term"); and whether jamming for an ally's shot wins: it makes
+red harder to hit, not deadlier (``docs/league.md``, "Who jams the shots").
 """
 
 from __future__ import annotations
@@ -58,8 +61,31 @@ def tail_discipline(min_cos_de: float, jammed_only: bool = False) -> Any:
     return policy
 
 
-def probe_rows(battles: int, min_cos_de: float) -> list[dict]:
-    """Tactical and its two tail-discipline variants as red against tactical."""
+def escort_jamming(escort_range: float) -> Any:
+    """Tactical whose UAVs that build no lock of their own jam while an enemy that an ally is
+    locking sits within ``escort_range`` of them.  The locked enemy is then jammed: its
+    measured ranges read 0.5 to 1.5 times the truth, so its own locks flicker and it misreads
+    how near a nose on it is.  The escort gives up nothing it had (a UAV building no lock has
+    no lock to drop)."""
+    tactical = scripted.make_policy("tactical")
+
+    def policy(
+        state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    ) -> np.ndarray:
+        act = np.array(tactical(state, cfg, team, rng))
+        view = scripted.team_view(state, cfg, team)
+        building = (view.lock > 0) & view.seen  # (B, n, m) locks under way
+        locked = building.any(axis=1)  # (B, m) enemies an ally is locking
+        idle = ~building.any(axis=-1) & view.alive
+        near = ((view.dist <= escort_range) & locked[:, None, :]).any(axis=-1)
+        act[..., 2] = np.where(idle & near, 1.0, act[..., 2])
+        return act
+
+    return policy
+
+
+def probe_rows(battles: int, min_cos_de: float, escort_range: float = 400.0) -> list[dict]:
+    """Tactical, its two tail-discipline variants and escort jamming as red against tactical."""
     scenario = ScenarioConfig(**SCENARIO)
     seed = onpolicy.VALIDATION_SEEDS[0]
     tactical = scripted.make_policy("tactical")
@@ -67,6 +93,7 @@ def probe_rows(battles: int, min_cos_de: float) -> list[dict]:
         "tactical": tactical,
         "tail discipline": tail_discipline(min_cos_de),
         "tail discipline while jammed": tail_discipline(min_cos_de, jammed_only=True),
+        "escort jamming": escort_jamming(escort_range),
     }
     return [
         {
@@ -75,6 +102,7 @@ def probe_rows(battles: int, min_cos_de: float) -> list[dict]:
             "seed": seed,
             "battles": battles,
             "min_cos_de": min_cos_de,
+            "escort_range": escort_range,
             "team": onpolicy.shot_counts(policy, tactical, scenario, battles, seed),
         }
         for name, policy in variants.items()
@@ -90,9 +118,17 @@ def main(argv: list[str] | None = None) -> int:
         default=0.7071,
         help="the target's defend-angle cosine that counts as its tail (0.7071: 45 degrees)",
     )
+    p.add_argument(
+        "--escort-range",
+        type=float,
+        default=400.0,
+        help="metres from an enemy an ally is locking within which an idle UAV jams (400: "
+        "the jamming bubble)",
+    )
     p.add_argument("--jsonl", type=Path, default=None, help="append the rows here")
     args = p.parse_args(argv)
-    onpolicy._emit(iter(probe_rows(args.battles, args.min_cos_de)), args.jsonl)
+    rows = probe_rows(args.battles, args.min_cos_de, args.escort_range)
+    onpolicy._emit(iter(rows), args.jsonl)
     return 0
 
 
