@@ -165,8 +165,12 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
         # Greedy never switches its jammer on: no shot is jammed, by its target or anyone.
         assert s["fired_jammed"] == s["jammed_by_target"] == 0, side
         assert 0 <= s["at_unarmed"] <= s["fired"], side
+        assert s["committed_hit"] <= s["at_committed"] <= s["fired"], side
+        assert s["committed_jammed_by_target"] <= s["committed_jammed"] == 0, side
     side = {"fired": 10, "hit": 4, "fired_jammed": 6, "hit_jammed": 1, "fired_tail": 5}
     side |= {"hit_tail": 3, "beyond": 2, "jammed_by_target": 3, "at_unarmed": 1}
+    side |= {"at_committed": 4, "committed_jammed": 2, "committed_jammed_by_target": 1}
+    side |= {"committed_hit": 1}
     assert onpolicy.shot_rates(side) == {
         "hit_rate": 0.4,
         "jammed_share": 0.6,
@@ -177,12 +181,21 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
         "beyond_share": 0.2,
         "by_target_share": 0.5,
         "at_unarmed_share": 0.1,
+        "committed_share": 0.4,
+        "committed_jammed_share": 0.5,
+        "committed_by_target_share": 0.5,
+        "hit_rate_committed": 0.25,
     }
     # Against tactical, which jams whenever a nose is on it without a clean shot of its own,
     # some of greedy's shots are jammed by the target itself, and never more than are jammed.
     tactical = make_policy("tactical")
     against = onpolicy.shot_counts(greedy, tactical, rules, 20, 9100)["red"]
     assert 0 < against["jammed_by_target"] <= against["fired_jammed"]
+    # A committed tactical UAV has a clean shot, so it does not jam: far fewer of the shots
+    # at committed targets are jammed by their target than of the shots at any target.
+    by_target = against["jammed_by_target"] / against["fired"]
+    assert against["at_committed"] > 0
+    assert against["committed_jammed_by_target"] / against["at_committed"] < by_target / 2
     # With one missile a UAV, a target is unarmed once it has fired: some shots are at one.
     single = onpolicy.shot_counts(
         greedy, greedy, rules.model_copy(update={"missiles": 1}), 20, 9100
@@ -210,6 +223,37 @@ def test_shot_counts_add_up_and_follow_the_rules(onpolicy) -> None:
     )
     assert unarmed["red"]["fired"] == unarmed["blue"]["fired"] == 0
     assert math.isnan(unarmed["red_rates"]["hit_rate"])  # no missile, no rate
+
+
+def test_a_committed_target_holds_an_enemy_in_its_zone_whose_nose_is_off_it(onpolicy) -> None:
+    """onpolicy.committed_targets on hand-placed UAVs (compass headings, 1 vs 2): blue 0 at
+    the origin flying east, red 0 200 m east of it flying east (in blue 0's zone, its nose
+    off blue 0), red 1 300 m north of it."""
+    import numpy as np
+
+    from envs import core
+    from envs.config import ScenarioConfig
+
+    cfg = ScenarioConfig(n_red=2, n_blue=1)
+    ac = core.tables(cfg).ac
+    state = core.reset(cfg, np.random.default_rng(0), 1)
+    state.pos[0] = [[200.0, 0.0], [0.0, 300.0], [0.0, 0.0]]
+    state.heading[0] = np.pi / 2
+
+    def committed() -> np.ndarray:
+        return onpolicy.committed_targets(state, ac, cfg.n_red)[0]
+
+    expected = np.zeros((3, 3), dtype=bool)
+    expected[2, 0] = True  # blue 0 on red 0 only: red 1 sits outside its cone
+    np.testing.assert_array_equal(committed(), expected)
+    state.heading[0, 0] = -np.pi / 2  # red 0 turns its nose onto blue 0: a threat, no commit
+    assert not committed().any()
+    state.heading[0, 0] = np.pi / 2
+    state.pos[0, 0] = [400.0, 0.0]  # beyond the 350 m attack range
+    assert not committed().any()
+    state.pos[0, 0] = [200.0, 0.0]
+    state.missiles[0, 2] = 0  # an unarmed UAV has no shot to commit to
+    assert not committed().any()
 
 
 def test_tail_discipline_takes_its_shots_from_the_tail(tmp_path: Path) -> None:

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -250,7 +251,9 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     how many of those the shooter fired while jammed (its hit chance then times
     ``jam_hit_factor``), while jammed by its target's own jammer (``jammed_by_target``: the
     target's jammer on and the shooter inside its bubble), at a target with no missile left
-    (``at_unarmed``: it can never have a shot that keeps the tactical rung from jamming), from
+    (``at_unarmed``: it can never have a shot that keeps the tactical rung from jamming), at a
+    target *committed* on an ally of the shooter (``at_committed``, ``committed_jammed``,
+    ``committed_jammed_by_target``, ``committed_hit``: ``committed_targets``), from
     the target's vulnerable tail zone (``p_hit_tail``), and at a target beyond the missile's
     reach (a jammed fire control's mistake, a sure miss); with the battles' W/D/L for red and
     their mean length."""
@@ -265,7 +268,8 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     state = core.reset(scenario, np.random.default_rng([seed, 1]), battles)
     sides = {"red": slice(0, scenario.n_red), "blue": slice(scenario.n_red, None)}
     kinds = ("fired", "hit", "fired_jammed", "hit_jammed", "fired_tail", "hit_tail", "beyond")
-    kinds += ("jammed_by_target", "at_unarmed")
+    kinds += ("jammed_by_target", "at_unarmed", "at_committed", "committed_jammed")
+    kinds += ("committed_jammed_by_target", "committed_hit")
     counts = {side: dict.fromkeys(kinds, 0) for side in sides}
     outcome, length = np.zeros(battles, np.int64), np.zeros(battles, np.int64)
     done = np.zeros(battles, bool)
@@ -274,6 +278,7 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     for _ in range(scenario.max_steps):
         actions = joint_actions(state, scenario, red, blue, rng)
         unarmed = state.missiles == 0  # before this step's shots
+        committed = committed_targets(state, ac, scenario.n_red)  # as the moves were chosen
         state, res = core.step(state, actions, scenario, autoreset=False)
         jammed = state.jammed > 0  # the flag this step's shots were resolved with
         # The shots were resolved on the geometry after the move, which the state now holds.
@@ -287,6 +292,9 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
             pw.dist[on_target] <= jam_reach[res.target]
         )
         at_unarmed = unarmed[pick[0], res.target]
+        # Committed on an ally of the shooter: on some ally other than the shooter itself.
+        on_shooter = committed[on_target[0], res.target, on_target[1]]
+        at_committed = committed.sum(axis=2)[pick[0], res.target] > on_shooter
         for side, cols in sides.items():
             fired, hit = res.fired[:, cols], res.hit[:, cols]
             c = counts[side]
@@ -296,6 +304,13 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
             c["beyond"] += int((fired & beyond[:, cols]).sum())
             c["jammed_by_target"] += int((fired & jammed[:, cols] & by_target[:, cols]).sum())
             c["at_unarmed"] += int((fired & at_unarmed[:, cols]).sum())
+            held = fired & at_committed[:, cols]
+            c["at_committed"] += int(held.sum())
+            c["committed_jammed"] += int((held & jammed[:, cols]).sum())
+            c["committed_jammed_by_target"] += int(
+                (held & jammed[:, cols] & by_target[:, cols]).sum()
+            )
+            c["committed_hit"] += int((held & hit).sum())
         new = res.done & ~done
         outcome[new], length[new] = res.outcome[new, 0], res.length[new]
         done |= res.done
@@ -304,6 +319,29 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     wdl = [int((outcome == o).sum()) for o in (1, 0, -1)]
     rates = {f"{side}_rates": shot_rates(c) for side, c in counts.items()}
     return {**counts, **rates, "red_wdl": wdl, "mean_length": float(length.mean())}
+
+
+def committed_targets(state: Any, ac: Any, n_red: int) -> Any:
+    """(B, A, A) bool: UAV j is *committed* on enemy k, on the true geometry: j is alive and
+    armed, holds k inside its attack zone (range and cone), and k's nose is off j (further
+    than the tactical rung's ``jam_angle``).  A tactical UAV so placed has a clean shot, so it
+    neither jams nor turns away, whoever else points at it (``envs.scripted._assess``): the
+    shot a bait's ally can take at it unjammed by the target itself."""
+    import numpy as np
+
+    from envs.geometry import pairwise
+    from envs.scripted import TACTICS
+
+    pw = pairwise(state.pos, state.heading)
+    a = state.alive.shape[1]
+    reach = np.broadcast_to(np.asarray(ac.attack_range, dtype=float), (a,))[None, :, None]
+    cone = np.broadcast_to(np.asarray(ac.cos_attack, dtype=float), (a,))[None, :, None]
+    armed = state.alive & (state.missiles > 0)
+    red = np.arange(a) < n_red
+    enemy = red[:, None] != red[None, :]
+    zone = (pw.dist <= reach) & (pw.cos_ac >= cone) & armed[:, :, None] & state.alive[:, None]
+    nose_off = pw.cos_ac.swapaxes(1, 2) < math.cos(math.radians(TACTICS.jam_angle))
+    return zone & nose_off & enemy
 
 
 def shot_rates(side: dict[str, int]) -> dict[str, float]:
@@ -326,6 +364,12 @@ def shot_rates(side: dict[str, int]) -> dict[str, float]:
         "beyond_share": ratio(side["beyond"], side["fired"]),
         "by_target_share": ratio(side["jammed_by_target"], side["fired_jammed"]),
         "at_unarmed_share": ratio(side["at_unarmed"], side["fired"]),
+        "committed_share": ratio(side["at_committed"], side["fired"]),
+        "committed_jammed_share": ratio(side["committed_jammed"], side["at_committed"]),
+        "committed_by_target_share": ratio(
+            side["committed_jammed_by_target"], side["committed_jammed"]
+        ),
+        "hit_rate_committed": ratio(side["committed_hit"], side["at_committed"]),
     }
 
 
