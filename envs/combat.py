@@ -54,6 +54,35 @@ def in_attack_zone(
     return (range_meas <= attack_range) & (cos_ac >= cos_half_angle)
 
 
+def committed_on(
+    dist: np.ndarray,
+    cos_ac: np.ndarray,
+    armed: np.ndarray,
+    alive: np.ndarray,
+    enemy: np.ndarray,
+    attack_range: PerUav,
+    cos_attack: PerUav,
+    cos_nose: PerUav,
+) -> np.ndarray:
+    """(B, A, A): UAV j is *committed* on its enemy k (true geometry): j is ``armed`` (alive,
+    missiles left), live k sits inside j's attack zone, and k's nose is off j (the cosine of
+    k's attack angle on j below ``cos_nose``, per k).  Such a j is busy with k and no threat
+    to whoever attacks it: the shot an ally of k takes at it is the 'bag' of drag and bag.
+    ``attack_range`` and ``cos_attack`` are per j (the middle axis: ``rows``), ``cos_nose``
+    per k (the last axis), ``enemy`` (A, A) the pairs of opposite teams."""
+    zone = in_attack_zone(dist, cos_ac, attack_range, cos_attack)
+    off = cos_ac.swapaxes(1, 2) < cos_nose  # [b, j, k]: k's attack angle on j
+    return zone & off & enemy[None] & armed[:, :, None] & alive[:, None, :]  # type: ignore[no-any-return]
+
+
+def shots_at_committed(committed: np.ndarray, fired: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(B, A): i fired at a target committed on one of i's allies (not on i itself)."""
+    b = np.arange(fired.shape[0])[:, None]
+    i = np.arange(fired.shape[1])[None, :]
+    on_others = committed.sum(axis=2)[b, target] > committed[b, target, i]
+    return fired & on_others  # type: ignore[no-any-return]
+
+
 def in_vulnerable_zone(
     dist: np.ndarray, cos_de: np.ndarray, vulnerable_range: PerUav, cos_half_angle: PerUav
 ) -> np.ndarray:

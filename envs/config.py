@@ -88,6 +88,13 @@ class RewardConfig(FrozenModel):
         le=1.0,
         description="Hit probability a shot must beat for the shot term to pay (below: a cost)",
     )
+    bait: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e3,
+        description="Reward per missile fired at an enemy committed on one of the shooter's "
+        "allies (that ally inside its attack zone, the ally's nose off it)",
+    )
     zero_sum: bool = Field(
         False, description="Subtract the enemy team's reward so the two teams' sums cancel"
     )

@@ -318,6 +318,13 @@ def step(
     lock, fired, target, hit, shot_down, locking, shot_odds = _fight(
         state, t, pw, flying, jam_on, jammed, range_meas, detected, tb
     )
+    bait_shots = None
+    if tb.weights.uses("bait"):  # the term is reported, zeros included, while it has a weight
+        bait_shots = (
+            _bait_shots(pw, flying & (state.missiles > 0), flying, fired, target, tb)
+            if fired.any()
+            else np.zeros_like(fired)
+        )
     alive = flying & ~shot_down
     if shot_down.any():  # detection needs both ends alive; nothing else changes with a shot
         detected = detected & alive[:, :, None] & alive[:, None, :]
@@ -352,6 +359,7 @@ def step(
         ),
         locking=None if locking is None else locking * (1.0 / cfg.lock_steps),
         shot_odds=shot_odds,
+        bait_shots=bait_shots,
     )
     reward = functools.reduce(np.add, terms.values()).astype(np.float32)
 
@@ -481,6 +489,30 @@ def _fight(
     lock = lock * (~shot_at & alive[:, :, None] & alive[:, None, :])
     odds = np.where(fired, p, np.nan) if priced else None
     return lock, fired, target, hit, shot_down, locking, odds
+
+
+def _bait_shots(
+    pw: Pairwise,
+    armed: np.ndarray,
+    flying: np.ndarray,
+    fired: np.ndarray,
+    target: np.ndarray,
+    tb: Tables,
+) -> np.ndarray:
+    """(B, A): the shots of this step at an enemy committed on an ally of the shooter, on the
+    geometry they were resolved with (the bait term's event)."""
+    ac = tb.ac
+    committed = combat.committed_on(
+        pw.dist,
+        pw.cos_ac,
+        armed,
+        flying,
+        tb.enemy,
+        rows(ac.attack_range),
+        rows(ac.cos_attack),
+        ac.cos_attack,  # the ally's own cone: its nose is off the enemy
+    )
+    return combat.shots_at_committed(committed, fired, target)
 
 
 def _reset_done(

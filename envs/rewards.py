@@ -23,6 +23,11 @@ Per UAV that was alive at the start of the step:
               not, jammed or not, 0 beyond the missile's reach): the kill's expectation at the
               moment of the choice, less the par a missile is worth.  Not in the paper (weight
               0 by default): it prices where a shot is taken from (see docs/environment.md)
+  bait      = w_bait if the UAV fired at an enemy *committed* on one of its allies: the enemy
+              armed, that ally inside its attack zone, the ally's nose outside its own attack
+              cone on the enemy (``combat.committed_on``).  Not in the paper (weight 0 by
+              default): it pays drag and bag, one UAV drawing an attack while another takes
+              the shot (see docs/environment.md)
 Red and blue may weigh the terms differently (``ScenarioConfig.blue_rewards``).
 With ``zero_sum`` every UAV also gets ``-R_enemy / n_own`` (R_enemy the enemy team's summed reward,
 n_own the own team's UAVs receiving reward this step), so the teams' totals cancel exactly.
@@ -61,6 +66,7 @@ class Weights:
     lock: Weight
     shot: Weight
     shot_par: Weight
+    bait: Weight
     zero_sum: bool
 
     @classmethod
@@ -151,12 +157,14 @@ def reward_terms(
     edge: np.ndarray | None = None,
     locking: np.ndarray | None = None,
     shot_odds: np.ndarray | None = None,
+    bait_shots: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """All reward terms, each (B, A) float64 and zero for UAVs that were already down.
 
     ``crashed`` (B, A) marks UAVs destroyed this step by the arena edge or a collision;
     ``shot_odds`` (B, A) the hit probability of each UAV's shot this step, NaN where it did
-    not fire (computed only when the shot term has a weight).
+    not fire (computed only when the shot term has a weight); ``bait_shots`` (B, A) the UAVs
+    that fired at an enemy committed on an ally (only when the bait term has a weight).
     """
     if done.any():
         final = done[:, None] & active & ~crashed
@@ -177,6 +185,8 @@ def reward_terms(
         terms["lock"] = w.lock * locking
     if shot_odds is not None and w.uses("shot"):
         terms["shot"] = np.where(np.isnan(shot_odds), 0.0, w.shot * (shot_odds - w.shot_par))
+    if bait_shots is not None and w.uses("bait"):
+        terms["bait"] = w.bait * bait_shots
     live = active.astype(np.float64)
     terms = {k: v * live for k, v in terms.items()}
     if w.zero_sum:

@@ -225,6 +225,46 @@ def test_shot_term_prices_each_shot_at_its_hit_probability_less_the_par():
     assert "shot" not in plain.terms
 
 
+def test_bait_term_pays_the_shot_at_an_enemy_committed_on_an_ally():
+    from envs.config import RewardConfig
+
+    rewards = RewardConfig(bait=5.0, advantage=0.0, closing=0.0)
+    cfg = ScenarioConfig(n_red=2, n_blue=1, rewards=rewards)
+    # All flying north at one speed, in a line: red 0 (the bait) leads, blue 0 150 m behind
+    # it with red 0 in its nose and red 0's nose off it, red 1 150 m behind blue 0.
+    line = [(0, 0), (0, -300), (0, -150)]
+
+    def pay(s: BattleState, c: ScenarioConfig = cfg) -> tuple[list[list[float]], np.ndarray]:
+        paid = []
+        for _ in range(c.lock_steps):
+            s, res = core.step(s, straight(c, s), c, autoreset=False)
+            paid.append(res.terms["bait"][0].tolist())
+        return paid, res.fired[0]
+
+    quiet = [[0.0, 0.0, 0.0]] * (cfg.lock_steps - 1)
+    paid, fired = pay(one_battle(cfg, line, [0.0, 0.0, 0.0]))
+    # Red 1 and blue 0 fire together; only red 1's target was busy with an ally of its own.
+    assert fired.tolist() == [False, True, True]
+    np.testing.assert_allclose(paid, quiet + [[0.0, 5.0, 0.0]])
+    # No bait: red 0 far away, the same shot at blue 0 pays nothing.
+    alone = [(2000, 1200), (0, -300), (0, -150)]
+    paid, fired = pay(one_battle(cfg, alone, [0.0, 0.0, 0.0]))
+    assert fired[1] and not np.any(paid)
+    # An unarmed blue 0 is committed to nothing: the shot at it pays nothing either.
+    paid, fired = pay(one_battle(cfg, line, [0.0, 0.0, 0.0], missiles=[2, 2, 0]))
+    assert fired.tolist() == [False, True, False] and not np.any(paid)
+    # The bait's nose on blue 0: red 0 300 m ahead of it flying south, head-on.  Blue 0 is
+    # not busy with a UAV that threatens it; all three fire, and no shot is paid.
+    paid, fired = pay(one_battle(cfg, [(0, 150), (0, -300), (0, -150)], [180.0, 0.0, 0.0]))
+    assert fired.all() and not np.any(paid)
+    # Per team: blue's zero weight pays blue nothing; off by default, no term at all.
+    red_only = cfg.model_copy(update={"blue_rewards": RewardConfig(advantage=0.0, closing=0.0)})
+    paid, _ = pay(one_battle(red_only, line, [0.0, 0.0, 0.0]), red_only)
+    np.testing.assert_allclose(paid, quiet + [[0.0, 5.0, 0.0]])
+    _, plain = core.step(tail_chase(), straight(CFG, tail_chase()), CFG, autoreset=False)
+    assert "bait" not in plain.terms
+
+
 def test_shot_term_charges_the_par_for_a_jammed_shot_beyond_missile_reach():
     from envs.config import RewardConfig
 

@@ -322,26 +322,30 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
 
 
 def committed_targets(state: Any, ac: Any, n_red: int) -> Any:
-    """(B, A, A) bool: UAV j is *committed* on enemy k, on the true geometry: j is alive and
-    armed, holds k inside its attack zone (range and cone), and k's nose is off j (further
-    than the tactical rung's ``jam_angle``).  A tactical UAV so placed has a clean shot, so it
-    neither jams nor turns away, whoever else points at it (``envs.scripted._assess``): the
-    shot a bait's ally can take at it unjammed by the target itself."""
+    """(B, A, A) bool: UAV j is *committed* on enemy k (``envs.combat.committed_on``, on the
+    true geometry), k's nose counted off j beyond the tactical rung's ``jam_angle``: a
+    tactical UAV so placed has a clean shot, so it neither jams nor turns away, whoever else
+    points at it (``envs.scripted._assess``): the shot a bait's ally can take at it unjammed
+    by the target itself."""
     import numpy as np
 
+    from envs.aircraft import rows
+    from envs.combat import committed_on
     from envs.geometry import pairwise
     from envs.scripted import TACTICS
 
     pw = pairwise(state.pos, state.heading)
-    a = state.alive.shape[1]
-    reach = np.broadcast_to(np.asarray(ac.attack_range, dtype=float), (a,))[None, :, None]
-    cone = np.broadcast_to(np.asarray(ac.cos_attack, dtype=float), (a,))[None, :, None]
-    armed = state.alive & (state.missiles > 0)
-    red = np.arange(a) < n_red
-    enemy = red[:, None] != red[None, :]
-    zone = (pw.dist <= reach) & (pw.cos_ac >= cone) & armed[:, :, None] & state.alive[:, None]
-    nose_off = pw.cos_ac.swapaxes(1, 2) < math.cos(math.radians(TACTICS.jam_angle))
-    return zone & nose_off & enemy
+    red = np.arange(state.alive.shape[1]) < n_red
+    return committed_on(
+        pw.dist,
+        pw.cos_ac,
+        state.alive & (state.missiles > 0),
+        state.alive,
+        red[:, None] != red[None, :],
+        rows(ac.attack_range),
+        rows(ac.cos_attack),
+        math.cos(math.radians(TACTICS.jam_angle)),
+    )
 
 
 def shot_rates(side: dict[str, int]) -> dict[str, float]:
