@@ -350,9 +350,10 @@ def committed_targets(state: Any, ac: Any, n_red: int) -> Any:
 
 def shot_rates(side: dict[str, int]) -> dict[str, float]:
     """A side's hit rate per missile, the shares it fired while jammed, from a tail, beyond
-    reach and at an unarmed target, the share of its jammed shots that its target's own
-    jammer jammed, and the hit rates of its jammed, unjammed and tail shots (nan where it
-    fired none of a kind)."""
+    reach, at an unarmed target and at a committed one, the share of its jammed shots that
+    its target's own jammer jammed (of all, and of those at committed targets), the share of
+    its committed shots that were jammed, and the hit rates of its jammed, unjammed, tail and
+    committed shots (nan where it fired none of a kind)."""
 
     def ratio(a: int, b: int) -> float:
         return a / b if b else float("nan")
