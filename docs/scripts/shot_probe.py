@@ -12,9 +12,9 @@ declining only while it is jammed; and tactical with **escort jamming** (a UAV b
 lock jams while an enemy an ally is locking is within ``--escort-range``).  One JSON line per
 variant: both sides' missiles as ``onpolicy.shot_counts`` counts them (fired, hit, jammed,
 jammed by the target's own jammer, at an unarmed target, at a target committed on an ally,
-from the tail, beyond reach) and red's W/D/L.  It answers whether the odds of each shot, which the shot term
-(``docs/environment.md``) pays, are what holds a team at about half its battles against
-tactical: the variant's hit rate rises far above tactical's, its wins do not
+from the tail, beyond reach) and red's W/D/L.  It answers whether the odds of each shot,
+which the shot term (``docs/environment.md``) pays, are what holds a team at about half its
+battles against tactical: the variant's hit rate rises far above tactical's, its wins do not
 (``docs/league.md``, "The shot term"); and whether jamming for an ally's shot wins: it makes
 red harder to hit, not deadlier (``docs/league.md``, "Who jams the shots").
 """
