@@ -42,9 +42,15 @@ def test_the_bars_are_the_issues(onpolicy) -> None:
     assert onpolicy.meets_target("tactical", total(45, 20, 35)) is True
     assert onpolicy.meets_target("tactical", total(45, 21, 36)) is False  # 9 points
     assert onpolicy.meets_target("random", total(1, 0, 0)) is None
+    # issue 18's league bar: 70% wins against every rung, whatever the losses.
+    for rung in ("random", "greedy", "tactical"):
+        assert onpolicy.meets_target(rung, total(70, 0, 30), "league") is True
+        assert onpolicy.meets_target(rung, total(69, 31, 0), "league") is False
+    with pytest.raises(ValueError, match="bar must be one of"):
+        onpolicy.meets_target("greedy", total(1, 0, 0), "paper")
 
 
-def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None:
+def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path, capsys) -> None:
     torch.set_num_threads(1)
     folder = onpolicy.train(
         "mappo-vs-greedy",
@@ -91,6 +97,20 @@ def test_train_evaluate_curve_table_and_figure(onpolicy, tmp_path: Path) -> None
     body = text.splitlines()[2:]
     assert len(body) == 2 and all(line.startswith("| mappo-vs-greedy-s3 | 3 |") for line in body)
     assert body[0].split("|")[5].strip() == "greedy"
+    # The command reads several files in order, and checks the bar it is asked for.
+    first, second = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    onpolicy._append(first, iter(rows[:1]))
+    onpolicy._append(second, iter(rows[1:]))
+    capsys.readouterr()
+    assert onpolicy.main(["table", "--jsonl", str(first), str(second), "--bar", "league"]) == 0
+    league = capsys.readouterr().out.splitlines()[2:]
+    assert len(league) == 2
+    for line in league:
+        cells = [c.strip() for c in line.split("|")]
+        rung = cells[5]
+        total_ = next(r for r in rows if r["opponent"] == rung)["result"]["total"]
+        wins = total_["wins"] / total_["episodes"]
+        assert cells[-2] == ("yes" if wins >= 0.70 else "no"), line
 
     curve = tmp_path / "curve.jsonl"
     onpolicy._append(curve, onpolicy.curve_points(folder, 10))

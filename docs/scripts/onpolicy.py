@@ -489,11 +489,20 @@ def figure(points: list[dict], out: Path) -> Path:
     return out
 
 
-def meets_target(opponent: str, total: dict[str, Any]) -> bool | None:
-    """Whether an evaluation's totals meet the issue's bar for the rung (greedy: at least 60%
-    wins and at most 20% losses; tactical: wins at least 10 points above losses; None: the
-    rung has none)."""
+BARS = ("mappo", "league")  # issue 7's bars per rung; issue 18's 70% wins against every rung
+LEAGUE_BAR = 0.70
+
+
+def meets_target(opponent: str, total: dict[str, Any], bar: str = "mappo") -> bool | None:
+    """Whether an evaluation's totals meet the issue's bar for the rung.  ``mappo`` (issue 7):
+    greedy at least 60% wins and at most 20% losses, tactical wins at least 10 points above
+    losses, None for a rung without one; ``league`` (issue 18): at least 70% wins against
+    every rung."""
+    if bar not in BARS:
+        raise ValueError(f"bar must be one of {BARS}, got {bar!r}")
     wins, losses = total["wins"] / total["episodes"], total["losses"] / total["episodes"]
+    if bar == "league":
+        return wins >= LEAGUE_BAR
     if opponent == "greedy":
         return wins >= 0.60 and losses <= 0.20
     if opponent == "tactical":
@@ -501,8 +510,9 @@ def meets_target(opponent: str, total: dict[str, Any]) -> bool | None:
     return None
 
 
-def table(rows: list[dict]) -> str:
-    """A markdown table of the evaluations, the newest row per run, seed, checkpoint and rung."""
+def table(rows: list[dict], bar: str = "mappo") -> str:
+    """A markdown table of the evaluations, the newest row per run, seed, checkpoint and rung,
+    each checked against ``bar`` (``meets_target``)."""
     latest: dict[tuple, dict] = {}
     for row in rows:
         latest[(row["run"], row["seed"], row["checkpoint"], row["opponent"])] = row
@@ -516,7 +526,7 @@ def table(rows: list[dict]) -> str:
         n = t["episodes"]
         w_lo, w_hi = t["win_rate_ci95"]
         l_lo, l_hi = t["loss_rate_ci95"]
-        met = meets_target(rung, t)
+        met = meets_target(rung, t, bar)
         lines.append(
             f"| {run} | {seed} | {row['env_steps'] / 1e6:.1f}M | {row['wall_s'] / 60:.1f} min "
             f"| {rung} | {t['wins']}/{t['draws']}/{t['losses']} of {n} "
@@ -849,7 +859,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     st.add_argument("--jsonl", type=Path, default=FIGURES / "mappo-learning-steps.jsonl")
     tb = sub.add_parser("table", help="the evaluations as a markdown table, with the bars")
-    tb.add_argument("--jsonl", type=Path, default=FIGURES / "onpolicy-evaluation.jsonl")
+    tb.add_argument(
+        "--jsonl",
+        type=Path,
+        nargs="+",
+        default=[FIGURES / "onpolicy-evaluation.jsonl"],
+        help="evaluation rows, one file or several (read in order)",
+    )
+    tb.add_argument(
+        "--bar",
+        choices=BARS,
+        default="mappo",
+        help="mappo: issue 7's bar per rung; league: issue 18's 70%% wins against every rung",
+    )
     ex = sub.add_parser("exploit", help="a fresh MAPPO best response against a run's team")
     ex.add_argument("runs", type=Path, nargs="+", help="run folders (their last checkpoint)")
     ex.add_argument("--episodes", type=int, default=30000, help="the best response's budget")
@@ -905,9 +927,13 @@ def main(argv: list[str] | None = None) -> int:
         HANDLERS[args.what](args)
     elif args.what == "league":
         print(league_table(args.run))
+    elif args.what == "table":
+        files = args.jsonl
+        rows = [json.loads(line) for f in files for line in f.read_text().splitlines() if line]
+        print(table(rows, args.bar))
     else:
         rows = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
-        print(table(rows) if args.what == "table" else figure(rows, args.out))
+        print(figure(rows, args.out))
     return 0
 
 
