@@ -47,6 +47,7 @@ from agents.learner import TeamLearner
 from agents.run_config import LeagueTeam
 from envs.config import ScenarioConfig
 from envs.observations import ACTION_MIRROR, mirror_signs
+from envs.scripted import ScriptedPolicy, act_in_groups, make_policy
 from envs.state import BattleState
 
 if TYPE_CHECKING:
@@ -377,7 +378,6 @@ def admission_scores(
     """The gate's matches: the candidate's score (wins + draws/2, both sides, ``battles``
     per side) against the previous snapshot and each anchor."""
     from agents.evaluate import LearnerPolicy, evaluate
-    from envs.scripted import make_policy
 
     me = LearnerPolicy(candidate)
     rivals: dict[str, Any] = {} if previous is None else {"previous": LearnerPolicy(previous)}
@@ -396,7 +396,7 @@ class _Act:
     def __init__(
         self,
         learner: TeamLearner | None = None,
-        policy: Callable[..., np.ndarray] | None = None,
+        policy: ScriptedPolicy | None = None,
     ) -> None:
         self.learner, self.policy = learner, policy
 
@@ -430,6 +430,11 @@ class SnapshotStack:
         self.snapshots = self.ids = ids
         self.device = learners[0].device
         self.live = None if live is None else live.greedy_module()
+        # Its tensors, listed once (walking the module tree each step cost more than the
+        # stacked pass's matmuls): updates and ``set_weights`` write into these same tensors.
+        self._live_tensors = (
+            () if self.live is None else (*self.live.parameters(), *self.live.buffers())
+        )
         self._live_version: tuple[int, ...] = ()
         self.stacked = learners[0].stacked_greedy(learners + ([] if live is None else [live]))
         if self.stacked is not None:
@@ -450,7 +455,7 @@ class SnapshotStack:
         last pass (an update or ``set_weights`` writes them in place, which bumps each
         tensor's version counter)."""
         assert self.live is not None and self.stacked is not None
-        version = tuple(t._version for t in (*self.live.parameters(), *self.live.buffers()))
+        version = tuple(t._version for t in self._live_tensors)
         if version != self._live_version:
             self.stacked.load(len(self.ids) - 1, self.live)  # type: ignore[operator]
             self._live_version = version
@@ -536,8 +541,6 @@ class LeaguePlayer:
         if member_id == LATEST:
             return _Act(learner=self.main)
         if member_id.startswith("anchor:"):
-            from envs.scripted import make_policy
-
             return _Act(policy=make_policy(member_id.split(":", 1)[1]))
         if member_id.startswith("frozen:"):
             return _Act(learner=self.frozen(member_id))
@@ -596,20 +599,24 @@ class LeaguePlayer:
         if stack is not None and len(rows):
             mine = obs[rows, own] * self.signs
             out[rows] = stack.act(mine, in_stack[code[rows]]) * ACTION_MIRROR
-        for k, member_id in enumerate(ids):
-            if in_stack[k] >= 0:
+        alone = [(m, np.flatnonzero(code == k)) for k, m in enumerate(ids) if in_stack[k] < 0]
+        # The anchors first, as in the members' sorted order ("anchor:" before every other
+        # kind), from one team view of all their battles.
+        anchors = [(self.acts[m].policy, idx) for m, idx in alone if self.acts[m].policy]
+        if anchors:
+            policies, groups = zip(*anchors, strict=True)
+            acts = act_in_groups(policies, groups, state, self.cfg, "blue", rng)
+            for idx, act in zip(groups, acts, strict=True):
+                out[idx] = act
+        for member_id, idx in alone:
+            learner = self.acts[member_id].learner
+            if learner is None:
                 continue
-            idx = np.flatnonzero(code == k)
-            a = self.acts[member_id]
-            if a.policy is not None:
-                out[idx] = a.policy(state.take(idx), self.cfg, "blue", rng)
-                continue
-            assert a.learner is not None
             mine_obs = obs[idx, own]
-            if a.learner.spec.team == "blue":
-                out[idx] = a.learner.act(mine_obs, False, rng)
+            if learner.spec.team == "blue":
+                out[idx] = learner.act(mine_obs, False, rng)
             else:  # trained as red: the battle mirrored east-west, its turns mirrored back
-                out[idx] = a.learner.act(mine_obs * self.signs, False, rng) * ACTION_MIRROR
+                out[idx] = learner.act(mine_obs * self.signs, False, rng) * ACTION_MIRROR
         return out
 
     def _snapshot_stack(self) -> SnapshotStack | None:

@@ -163,7 +163,11 @@ class BattleRunner:
             if labels is not None:
                 self.pending["teacher"] = labels
         self.obs = res.obs
-        self.gstate = core.global_states(self.state, cfg) if res.ended is not None else final_g
+        self.gstate = final_g
+        if res.ended is not None:  # the battles that reset start from their fresh states
+            fresh = np.flatnonzero(res.done)
+            self.gstate = final_g.copy()
+            self.gstate[fresh] = core.global_states(self.state.take(fresh), cfg)
         self.seconds["simulation"] += time.perf_counter() - t0
         self.returns += res.reward
         if explore:

@@ -5,6 +5,8 @@ recording its segments, as a worker runs it; without the preset's teacher, whose
 taught run computes whatever its opponent) is timed against:
 
 * ``fixed-greedy``: one fixed opponent, the greedy rung (``mappo-vs-greedy``'s);
+* ``fixed-tactical``: one fixed opponent, the tactical rung (the strongest anchor, the one a
+  run aimed at it would train against);
 * ``fixed-snapshot``: one fixed opponent, a frozen MAPPO team (a self-play opponent);
 * ``league16``: a pool of 16 members, the three scripted anchors, 12 snapshots of red and
   red itself, each battle against its own member drawn by the preset's shares.
@@ -49,8 +51,9 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
     red = build_controller(red_team, cfg, "red", seed=team_seed(seed, "red"))
     assert red.learner is not None
     rng = np.random.default_rng(seed)
-    if opponent == "fixed-greedy":
-        blue = build_controller(ScriptedTeam(name="greedy"), cfg, "blue", seed=1)
+    if opponent in ("fixed-greedy", "fixed-tactical"):
+        rung = opponent.removeprefix("fixed-")
+        blue = build_controller(ScriptedTeam(name=rung), cfg, "blue", seed=1)
     else:
         size = 16
         league_cfg = run.blue
@@ -86,7 +89,8 @@ def _time(runner: Any, seconds: float) -> tuple[int, float]:
     return steps, time.perf_counter() - t0
 
 
-ROWS = ("fixed-greedy", "fixed-snapshot", "league16")
+ROWS = ("fixed-greedy", "fixed-tactical", "fixed-snapshot", "league16")
+FIXED = ROWS[:-1]
 
 
 def run(
@@ -128,10 +132,7 @@ def run(
     ]
     by = {r["id"]: r for r in rows}
     league = by["league16"]["env_steps_per_s"]
-    costs = {
-        f"league16 vs {base}": 1.0 - league / by[base]["env_steps_per_s"]
-        for base in ("fixed-greedy", "fixed-snapshot")
-    }
+    costs = {f"league16 vs {base}": 1.0 - league / by[base]["env_steps_per_s"] for base in FIXED}
     return {
         "machine": machine(),
         "n_battles": n_battles,

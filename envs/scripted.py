@@ -46,8 +46,9 @@ rung with probability ``strength`` and otherwise acts uniformly at random, so st
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -67,6 +68,7 @@ __all__ = [
     "ScriptedPolicy",
     "Tactics",
     "TeamView",
+    "act_in_groups",
     "avoid_boundary",
     "bearing",
     "joint_actions",
@@ -104,34 +106,43 @@ class TeamView:
     ac: Aircraft  # the own UAVs' rules (float, or (n,) where their types differ)
     enemy_ac: Aircraft  # the enemies' rules (their types are visible), (m,) or float
 
+    def part(self, battles: slice) -> TeamView:
+        """The view of the battles in ``battles`` (a slice: views of these arrays, no copy)."""
+        arrays = (f.name for f in dataclasses.fields(self) if f.name not in ("ac", "enemy_ac"))
+        return dataclasses.replace(self, **{k: getattr(self, k)[battles] for k in arrays})
 
-def team_view(state: BattleState, cfg: ScenarioConfig, team: str) -> TeamView:
-    """Slice the batched state into what ``team`` knows."""
+
+def team_view(
+    state: BattleState, cfg: ScenarioConfig, team: str, battles: np.ndarray | None = None
+) -> TeamView:
+    """Slice the batched state into what ``team`` knows, in the battles at ``battles``
+    (indices; all of them when None): the view of ``state.take(battles)`` without copying
+    the fields no view reads."""
     n_red = cfg.n_red
     own, other = (slice(0, n_red), slice(n_red, cfg.n_agents))
     if team == "blue":
         own, other = other, own
-    pos, epos = state.pos[:, own], state.pos[:, other]
-    seen = state.picture[:, own, other] & state.alive[:, own, None]
+    b = slice(None) if battles is None else battles
+    pos, epos = state.pos[b, own], state.pos[b, other]
+    alive = state.alive[b, own]
+    seen = state.picture[b, own, other] & alive[:, :, None]
     true_rel = epos[:, None, :, :] - pos[:, :, None, :]
     true_dist = norm2(true_rel)
-    meas = state.range_meas[:, own, other]
+    meas = state.range_meas[b, own, other]
     # Bearing is true, range is what the UAV measures (jamming corrupts it).
     rel = true_rel * (meas / np.maximum(true_dist, 1e-9))[..., None]
-    eh = state.heading[:, other]
-    enemy_dir = unit_heading(eh)[:, None] * seen[..., None]
-    alive = state.alive[:, own]
+    enemy_dir = unit_heading(state.heading[b, other])[:, None] * seen[..., None]
     n = alive.shape[1]
     # Allies are known through the communication network, as in the observations.
-    ally_live = state.reach[:, own, own] & alive[:, None, :] & ~np.eye(n, dtype=bool)[None]
+    ally_live = state.reach[b, own, own] & alive[:, None, :] & ~np.eye(n, dtype=bool)[None]
     return TeamView(
         pos=pos,
-        heading=state.heading[:, own],
-        roll=state.roll[:, own],
-        speed=state.speed[:, own],
+        heading=state.heading[b, own],
+        roll=state.roll[b, own],
+        speed=state.speed[b, own],
         alive=alive,
-        missiles=state.missiles[:, own],
-        lock=state.lock[:, own, other],
+        missiles=state.missiles[b, own],
+        lock=state.lock[b, own, other],
         seen=seen,
         rel=rel * seen[..., None],
         dist=np.where(seen, meas, np.inf),
@@ -450,7 +461,7 @@ def _tactical(
 # --- policies ---------------------------------------------------------------------------
 
 # The rungs that read the team's view; ``random``, the floor of the ladder (what an untrained
-# policy does), needs only the team's size and is drawn in ``ScriptedPolicy.__call__``.
+# policy does), needs only the team's size and is drawn in ``ScriptedPolicy.random_play``.
 _RUNGS: dict[str, Rung] = {"greedy": _greedy, "tactical": _tactical}
 
 
@@ -478,14 +489,51 @@ class ScriptedPolicy:
         if team not in TEAMS:
             raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
         if self.name == "random":
-            own = cfg.n_red if team == "red" else cfg.n_blue
-            return np.clip(random_actions(rng, (state.n_battles, own)), -1.0, 1.0)
-        view = team_view(state, cfg, team)
+            return self.random_play(state.n_battles, cfg, team, rng)
+        return self.on_view(team_view(state, cfg, team), cfg, rng)
+
+    def random_play(
+        self, n_battles: int, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    ) -> np.ndarray:
+        """The ``random`` rung's actions (B, n, 3) for ``n_battles`` battles."""
+        own = cfg.n_red if team == "red" else cfg.n_blue
+        return np.clip(random_actions(rng, (n_battles, own)), -1.0, 1.0)
+
+    def on_view(self, view: TeamView, cfg: ScenarioConfig, rng: np.random.Generator) -> np.ndarray:
+        """A rung that reads the team's view: its actions (B, n, 3) from ``view``."""
         act = _RUNGS[self.name](view, cfg, rng, self.tactics)
         if self.strength < 1.0:
             follow = rng.random(view.alive.shape) < self.strength
             act = np.where(follow[..., None], act, random_actions(rng, view.alive.shape))
         return np.clip(act, -1.0, 1.0)
+
+
+def act_in_groups(
+    policies: Sequence[ScriptedPolicy],
+    groups: Sequence[np.ndarray],
+    state: BattleState,
+    cfg: ScenarioConfig,
+    team: str,
+    rng: np.random.Generator,
+) -> list[np.ndarray]:
+    """Each policy's actions for ``team`` in its own battles of ``state`` (``groups``, index
+    arrays), the same as calling the policies in turn on ``state.take(group)``, from one
+    team view of all the groups whose rungs read it (a league's anchors in one step)."""
+    if team not in TEAMS:
+        raise ValueError(f"team must be one of {TEAMS}, got {team!r}")
+    reads = [p.name != "random" for p in policies]
+    viewed = [g for g, r in zip(groups, reads, strict=True) if r]
+    view = team_view(state, cfg, team, np.concatenate(viewed)) if viewed else None
+    out, start = [], 0
+    for policy, group, read in zip(policies, groups, reads, strict=True):
+        if not read:
+            out.append(policy.random_play(len(group), cfg, team, rng))
+            continue
+        assert view is not None
+        part = slice(start, start + len(group))  # the group's battles lie together in the view
+        out.append(policy.on_view(view.part(part), cfg, rng))
+        start += len(group)
+    return out
 
 
 def make_policy(name: str, strength: float = 1.0) -> ScriptedPolicy:

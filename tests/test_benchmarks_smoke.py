@@ -186,11 +186,13 @@ def test_league_rollout_report_beside_one_fixed_opponent() -> None:
     assert all(r["env_steps"] > 0 and r["env_steps_per_s"] > 0 for r in report["rows"])
     league = next(r for r in report["rows"] if r["id"] == "league16")
     assert league["shares"]["scripted"] > 0  # the anchors and snapshots acted
-    assert set(report["costs"]) == {"league16 vs fixed-greedy", "league16 vs fixed-snapshot"}
+    assert set(report["costs"]) == {f"league16 vs {row}" for row in bench_league.FIXED}
     assert "15% bar" in bench_league.format_report(report)
     # The pool's cost, not the preset's teacher: red computes no tactical labels in any row.
-    for row in ("fixed-greedy", "league16"):
+    for row in bench_league.ROWS:
         assert bench_league._runner(row, 4).teams["red"].teacher is None
+    tactical = bench_league._runner("fixed-tactical", 4).teams["blue"]
+    assert tactical.policy is not None and tactical.policy.name == "tactical"
 
 
 def test_scale_report() -> None:

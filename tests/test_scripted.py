@@ -20,6 +20,7 @@ from envs.geometry import pairwise
 from envs.scripted import (
     LADDER,
     ScriptedPolicy,
+    act_in_groups,
     joint_actions,
     make_policy,
     roll_rate_command,
@@ -186,6 +187,27 @@ def test_deterministic_for_a_fixed_seed() -> None:
 
     np.testing.assert_array_equal(actions(5), actions(5))
     assert not np.array_equal(actions(5), actions(6))
+
+
+@pytest.mark.parametrize("team", ["red", "blue"])
+def test_rungs_in_groups_act_as_each_rung_alone_on_its_battles(team: str) -> None:
+    # A league's anchors in one step: one team view for all their battles, each rung on its
+    # own (interleaved, unsorted) battles, the random stream drawn in the same order.
+    state = _random_states(CFG, n_battles=90, steps=30, seed=11)
+    order = np.random.default_rng(12).permutation(90)
+    groups = [order[:25], order[25:40], order[40:70], order[70:]]
+    policies = [
+        make_policy("tactical"),
+        make_policy("random"),
+        make_policy("greedy", 0.6),
+        make_policy("tactical", 0.8),
+    ]
+    got = act_in_groups(policies, groups, state, CFG, team, np.random.default_rng(13))
+    rng = np.random.default_rng(13)
+    for policy, group, act in zip(policies, groups, got, strict=True):
+        np.testing.assert_array_equal(act, policy(state.take(group), CFG, team, rng))
+    with pytest.raises(ValueError, match=r"team must be one of \('red', 'blue'\)"):
+        act_in_groups(policies, groups, state, CFG, "green", rng)
 
 
 def test_bad_name_is_rejected_with_the_choices() -> None:
