@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +40,11 @@ from envs.state import BattleState
 SCENARIO = {"action_mode": "heading", "slot_order": "nearest"}  # the MAPPO presets' battle
 
 
-def tail_discipline(min_cos_de: float, jammed_only: bool = False) -> Any:
-    """Tactical that declines a shot about to be fired from off every target's tail."""
+JamRule = Callable[[scripted.TeamView, BattleState, ScenarioConfig, str], np.ndarray]
+
+
+def jam_when(rule: JamRule) -> Any:
+    """Tactical with its jammer also on where ``rule(view, state, cfg, team)`` (B, n) holds."""
     tactical = scripted.make_policy("tactical")
 
     def policy(
@@ -48,17 +52,28 @@ def tail_discipline(min_cos_de: float, jammed_only: bool = False) -> Any:
     ) -> np.ndarray:
         act = np.array(tactical(state, cfg, team, rng))
         view = scripted.team_view(state, cfg, team)
-        _, cos_de = scripted._pair_cosines(view)
-        ripe = view.lock >= cfg.lock_steps - 1  # one more step of lock fires
-        tail = (cos_de >= min_cos_de) & (view.dist <= np.asarray(view.enemy_ac.vulnerable_range))
-        decline = (ripe & ~tail).any(-1) & ~(ripe & tail).any(-1) & (view.missiles > 0)
-        if jammed_only:
-            own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, None)
-            decline &= state.jammed[:, own] > 0
-        act[..., 2] = np.where(decline, 1.0, act[..., 2])
+        act[..., 2] = np.where(rule(view, state, cfg, team), 1.0, act[..., 2])
         return act
 
     return policy
+
+
+def tail_discipline(min_cos_de: float, jammed_only: bool = False) -> Any:
+    """Tactical that declines a shot about to be fired from off every target's tail."""
+
+    def decline(
+        view: scripted.TeamView, state: BattleState, cfg: ScenarioConfig, team: str
+    ) -> np.ndarray:
+        _, cos_de = scripted._pair_cosines(view)
+        ripe = view.lock >= cfg.lock_steps - 1  # one more step of lock fires
+        tail = (cos_de >= min_cos_de) & (view.dist <= np.asarray(view.enemy_ac.vulnerable_range))
+        out = (ripe & ~tail).any(-1) & ~(ripe & tail).any(-1) & (view.missiles > 0)
+        if jammed_only:
+            own = slice(0, cfg.n_red) if team == "red" else slice(cfg.n_red, None)
+            out &= state.jammed[:, own] > 0
+        return out  # type: ignore[no-any-return]
+
+    return jam_when(decline)
 
 
 def escort_jamming(escort_range: float) -> Any:
@@ -67,21 +82,17 @@ def escort_jamming(escort_range: float) -> Any:
     measured ranges read 0.5 to 1.5 times the truth, so its own locks flicker and it misreads
     how near a nose on it is.  The escort gives up nothing it had (a UAV building no lock has
     no lock to drop)."""
-    tactical = scripted.make_policy("tactical")
 
-    def policy(
-        state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    def escort(
+        view: scripted.TeamView, state: BattleState, cfg: ScenarioConfig, team: str
     ) -> np.ndarray:
-        act = np.array(tactical(state, cfg, team, rng))
-        view = scripted.team_view(state, cfg, team)
         building = (view.lock > 0) & view.seen  # (B, n, m) locks under way
         locked = building.any(axis=1)  # (B, m) enemies an ally is locking
         idle = ~building.any(axis=-1) & view.alive
         near = ((view.dist <= escort_range) & locked[:, None, :]).any(axis=-1)
-        act[..., 2] = np.where(idle & near, 1.0, act[..., 2])
-        return act
+        return idle & near  # type: ignore[no-any-return]
 
-    return policy
+    return jam_when(escort)
 
 
 def probe_rows(battles: int, min_cos_de: float, escort_range: float = 400.0) -> list[dict]:
