@@ -6,7 +6,6 @@ check the CLI alone; ``test_real_ladder`` runs the real scripted policies when t
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 import types
@@ -263,12 +262,9 @@ def test_play_battles_agrees_with_record_battle() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# The real ladder, once envs.scripted has landed
+# The real ladder
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("envs.scripted") is None, reason="envs.scripted not written yet"
-)
 def test_real_ladder(tmp_path, capsys) -> None:
     from envs import scripted
 
