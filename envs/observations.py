@@ -262,6 +262,10 @@ def observe(
     # Sorted slots: the order comes from the range keys alone (``slot_order``), and only the
     # kept slots are gathered, never the whole block (the nearest 8 of 64 at 64 vs 64).
     key_flat = nearest_key(flat_pairs) if sort else None
+    # Row gathers from the pairs as one (B * (A * A + 1), F) table: each battle's rows start
+    # at ``battle_rows`` (a gather of whole rows costs a sixth of take_along_axis's).
+    table = flat_pairs.reshape(-1, n_pair)
+    battle_rows = (np.arange(b) * (a * a + 1))[:, None, None]
     for block, flat, width, keep in (
         (ally_block, allies_flat, n_ally, keep_a),
         (enemy_block, enemies_flat, n_pair, keep_e),
@@ -272,9 +276,9 @@ def observe(
             block[...] = np.take(flat_pairs, flat, axis=1)[..., :width]
             continue
         order = np.argsort(np.take(key_flat, flat, axis=1), axis=2, kind="stable")[..., :keep]
-        chosen = np.take_along_axis(np.broadcast_to(flat, (b, *flat.shape)), order, axis=2)
-        rows = np.take_along_axis(flat_pairs, chosen.reshape(b, -1, 1), axis=1)
-        block[...] = rows.reshape(b, a, keep, -1)[..., :width]
+        # chosen[b, i, s] = flat[i, order[b, i, s]]: the pair each kept slot shows
+        chosen = np.take(flat.ravel(), order + (np.arange(a) * flat.shape[1])[:, None])
+        block[...] = np.take(table, chosen + battle_rows, axis=0)[..., :width]
     return obs
 
 
