@@ -602,7 +602,7 @@ class LeaguePlayer:
         alone = [(m, np.flatnonzero(code == k)) for k, m in enumerate(ids) if in_stack[k] < 0]
         # The anchors first, as in the members' sorted order ("anchor:" before every other
         # kind), from one team view of all their battles.
-        anchors = [(self.acts[m].policy, idx) for m, idx in alone if self.acts[m].policy]
+        anchors = [(a.policy, idx) for m, idx in alone if (a := self.acts[m]).policy is not None]
         if anchors:
             policies, groups = zip(*anchors, strict=True)
             acts = act_in_groups(policies, groups, state, self.cfg, "blue", rng)

@@ -262,10 +262,11 @@ def observe(
     # Sorted slots: the order comes from the range keys alone (``slot_order``), and only the
     # kept slots are gathered, never the whole block (the nearest 8 of 64 at 64 vs 64).
     key_flat = nearest_key(flat_pairs) if sort else None
-    # Row gathers from the pairs as one (B * (A * A + 1), F) table: each battle's rows start
-    # at ``battle_rows`` (a gather of whole rows costs a sixth of take_along_axis's).
-    table = flat_pairs.reshape(-1, n_pair)
-    battle_rows = (np.arange(b) * (a * a + 1))[:, None, None]
+    if key_flat is not None:
+        # Row gathers from the pairs as one (B * (A * A + 1), F) table: each battle's rows
+        # start at ``battle_rows`` (a gather of whole rows costs a sixth of take_along_axis's).
+        table = flat_pairs.reshape(-1, n_pair)
+        battle_rows = (np.arange(b) * (a * a + 1))[:, None, None]
     for block, flat, width, keep in (
         (ally_block, allies_flat, n_ally, keep_a),
         (enemy_block, enemies_flat, n_pair, keep_e),

@@ -50,8 +50,8 @@ def jam_when(rule: JamRule) -> Any:
     def policy(
         state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
     ) -> np.ndarray:
-        act = np.array(tactical(state, cfg, team, rng))
-        view = scripted.team_view(state, cfg, team)
+        view = scripted.team_view(state, cfg, team)  # the one view tactical and the rule read
+        act = np.array(tactical.on_view(view, cfg, rng))
         act[..., 2] = np.where(rule(view, state, cfg, team), 1.0, act[..., 2])
         return act
 
