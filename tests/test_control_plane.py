@@ -7,6 +7,7 @@ the path checks; evaluations; Prometheus; the CLI client; and a restart that los
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import sqlite3
@@ -441,8 +442,12 @@ def test_a_failed_run_shows_its_traceback_over_http_and_events(server):
     run = server.submit(small_run(name="breaks", episodes=100_000, checkpoint_every=40))
     server.wait_for(run["id"], lambda r: r["progress"]["episodes"] >= 5)
     out_dir = server.data_dir / run["id"]
-    shutil.rmtree(out_dir)
-    out_dir.write_text("not a folder")
+    for _ in range(20):  # the run may make its folder again between the two calls
+        shutil.rmtree(out_dir, ignore_errors=True)
+        with contextlib.suppress(IsADirectoryError):
+            out_dir.write_text("not a folder")
+            break
+    assert out_dir.is_file()
     failed = server.wait_for(run["id"], lambda r: r["state"] != "running", timeout=300)
     assert failed["state"] == "failed", failed
     assert failed["reason"] and failed["reason"].split(":")[0].endswith("Error"), failed
