@@ -38,7 +38,7 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
 
     from agents.league import League
     from agents.rollout import BattleRunner
-    from agents.run_config import LeagueTeam, ScriptedTeam, preset
+    from agents.run_config import LeagueTeam, MAPPOTeam, ScriptedTeam, preset
     from agents.teams import build_controller, league_controller, team_seed
 
     torch.set_num_threads(1)
@@ -46,6 +46,7 @@ def _runner(opponent: str, n_battles: int, seed: int = 0) -> Any:
     cfg = run.scenario
     # The pool's cost is the question: red without the preset's teacher, whose labels (the
     # tactical rung on every battle each step) a taught run pays whatever blue is.
+    assert isinstance(run.red, MAPPOTeam)
     untaught = run.red.config.model_copy(update={"teacher": None})
     red_team = run.red.model_copy(update={"config": untaught})
     red = build_controller(red_team, cfg, "red", seed=team_seed(seed, "red"))
@@ -117,7 +118,7 @@ def run(
             totals[name][1] += dt
             if progress:
                 progress(f"round {r + 1}/{rounds} {name}: {steps / dt:,.0f} env steps/s")
-    rows = [
+    rows: list[dict[str, Any]] = [
         {
             "id": name,
             "env_steps": steps,

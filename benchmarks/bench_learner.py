@@ -67,11 +67,12 @@ from torch import Tensor, nn
 
 from agents.batch import TeamBatch, TeamSpec, team_batch
 from agents.config import CriticInput, MADDPGConfig, MASACConfig
-from agents.learner import TeamLearner, native_bfloat16
+from agents.learner import native_bfloat16
 from agents.losses import squashed_gaussian_log_prob
 from agents.maddpg import MADDPG
 from agents.masac import LOG_STD_MAX, LOG_STD_MIN, MASAC
 from agents.networks import StackedMLP, layer_dims, polyak_update, to_modules
+from agents.offpolicy import OffPolicyLearner
 from agents.replay import ReplayBuffer
 from agents.teams import team_spec
 from benchmarks.bench_env import write_json
@@ -342,7 +343,7 @@ def make_pair(
     seed: int = 0,
     precision: str = "float32",
     split: bool = False,
-) -> tuple[TeamLearner, Learner]:
+) -> tuple[OffPolicyLearner, Learner]:
     """Our learner of ``algorithm`` ("maddpg" / "masac") and its loop peer, holding the same
     initial weights (and, for MASAC, the same noise generator)."""
     kinds: dict[str, tuple[Any, Any, Any]] = {
@@ -402,7 +403,9 @@ def update_flops(
 
 
 # ------------------------------------------------------------------ timing
-def timer(learner: Learner, pool: Sequence[Sample], device: torch.device, bf16: bool = False):
+def timer(
+    learner: Learner, pool: Sequence[Sample], device: torch.device, bf16: bool = False
+) -> Callable[[], None]:
     """A step function: one update on the next batch of the pool (``bf16``: under autocast,
     for the loop peer; our learner's own ``precision`` needs none)."""
     state = {"k": 0}

@@ -36,13 +36,13 @@ import numpy as np
 import torch
 
 from agents.ppo import PPOLearner, value_inputs
-from agents.run_config import RunConfig, preset
+from agents.run_config import MAPPOTeam, RunConfig, preset
 from agents.segments import Segment
 from agents.teams import make_learner, team_spec
 from benchmarks.bench_env import machine, write_json
 from envs import core
 
-NETWORKS = {
+NETWORKS: dict[str, dict[str, Any]] = {
     "mlp": {"network": "mlp"},
     "slots, width 32": {"network": "slots", "slot_width": 32},
     "slots, width 16": {"network": "slots", "slot_width": 16},
@@ -112,6 +112,8 @@ def _measure(
     seconds: float, battles: int | None, progress: Callable[[str], None]
 ) -> dict[str, Any]:
     base = preset("mappo-vs-greedy")
+    assert isinstance(base.red, MAPPOTeam)
+    red = base.red.config
     battles = battles or base.n_battles
     seg, last_obs = segment(base, battles)
     state = seg.state[-1]
@@ -121,7 +123,7 @@ def _measure(
     rows = []
     for name, fields in NETWORKS.items():
         progress(f"ppo update, {name}")
-        config = base.red.config.model_copy(update=fields)  # type: ignore[union-attr]
+        config = red.model_copy(update=fields)
         learner = make_learner(config, spec, seed=0)
         assert isinstance(learner, PPOLearner)
         update_s = timed(lambda: learner.learn([seg]), seconds)  # noqa: B023 - called at once
@@ -137,7 +139,7 @@ def _measure(
         )
     progress("value at acting time, state per UAV against per battle")
     slots = make_learner(
-        base.red.config.model_copy(update=NETWORKS["slots, width 32"]),  # type: ignore[union-attr]
+        red.model_copy(update=NETWORKS["slots, width 32"]),
         spec,
         seed=0,
     )

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from agents.replay import field_specs
-from agents.run_config import preset
+from agents.run_config import RunConfig, preset
 from envs import core
 from envs.config import ScenarioConfig
 
@@ -42,7 +42,7 @@ DIMS = {"n_agents": CFG.n_agents, "obs_dim": TB.obs_dim, "state_dim": TB.state_d
 def chunk(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     out = {}
-    for name, (shape, dtype) in field_specs(**DIMS).items():
+    for name, (shape, dtype) in field_specs(CFG.n_agents, TB.obs_dim, TB.state_dim).items():
         if dtype == np.bool_:
             out[name] = rng.random((n, *shape)) < 0.5
         else:
@@ -85,7 +85,7 @@ def _shards(n: int, capacity: int = 200_000) -> list[Any]:
 def rtt(calls: int = 2000) -> float:
     import ray
 
-    echo = ray.remote(num_cpus=0)(Echo).remote()
+    echo: Any = ray.remote(num_cpus=0)(Echo).remote()
     ray.get(echo.ping.remote())
     t0 = time.perf_counter()
     for _ in range(calls):
@@ -100,7 +100,7 @@ def intake(chunk_size: int, pushers: int, n_shards: int, seconds: float) -> floa
 
     shards = _shards(n_shards)
     cls = ray.remote(num_cpus=0)(Pusher)
-    actors = [cls.remote(chunk_size, k) for k in range(pushers)]
+    actors: list[Any] = [cls.remote(chunk_size, k) for k in range(pushers)]
     ray.get([a.push.remote(shards[k % n_shards], 0.3) for k, a in enumerate(actors)])  # warm
     t0 = time.perf_counter()
     sent = sum(
@@ -112,28 +112,33 @@ def intake(chunk_size: int, pushers: int, n_shards: int, seconds: float) -> floa
     return rate
 
 
-def _paper_run() -> Any:
+def _paper_run() -> RunConfig:
     base = preset("paper-maddpg").model_dump(mode="json")
     base["red"]["config"]["critic_input"] = "team"
     base["blue"]["config"]["critic_input"] = "team"
-    from agents.run_config import RunConfig
-
     return RunConfig.model_validate(base)
 
 
-def sampling(seconds: float, progress: Callable[[str], None]) -> dict[str, float]:
+def sampling(
+    seconds: float, progress: Callable[[str], None], transitions: int = 50_000
+) -> dict[str, float]:
+    """Updates/s in process and through a learner actor, from ``transitions`` stored ones."""
     import ray
     import torch
 
+    from agents.offpolicy import OffPolicyLearner
     from agents.replay import ReplayBuffer
+    from agents.run_config import MADDPGTeam
     from agents.teams import make_learner, team_spec
     from services.runtime.learner_actor import LearnerActor
 
     run = _paper_run()
     torch.set_num_threads(1)
-    learner = make_learner(run.red.config, team_spec(CFG, "red"), seed=0, device="cpu")  # type: ignore[union-attr]
-    buf = ReplayBuffer(50_000, **DIMS, seed=0)
-    buf.add(chunk(50_000))
+    assert isinstance(run.red, MADDPGTeam)
+    learner = make_learner(run.red.config, team_spec(CFG, "red"), seed=0, device="cpu")
+    assert isinstance(learner, OffPolicyLearner)
+    buf = ReplayBuffer(transitions, CFG.n_agents, TB.obs_dim, TB.state_dim, seed=0)
+    buf.add(chunk(transitions))
     for _ in range(3):
         learner.update(buf.sample(512))
     n, t0 = 0, time.perf_counter()
@@ -143,9 +148,9 @@ def sampling(seconds: float, progress: Callable[[str], None]) -> dict[str, float
     local = n / (time.perf_counter() - t0)
     progress(f"in-process: {local:.1f} updates/s")
 
-    (shard,) = _shards(1, 50_000)
-    ray.get(shard.insert.remote(chunk(50_000)))
-    actor = ray.remote(num_cpus=0)(LearnerActor).remote(
+    (shard,) = _shards(1, transitions)
+    ray.get(shard.insert.remote(chunk(transitions)))
+    actor: Any = ray.remote(num_cpus=0)(LearnerActor).remote(
         run.model_dump_json(), "red", [shard], threads=1
     )
     ray.get(actor.train.remote(3, 0))
@@ -154,13 +159,14 @@ def sampling(seconds: float, progress: Callable[[str], None]) -> dict[str, float
         per_call = max(1, int(local * 0.5))
         done, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            done += ray.get(actor.train.remote(per_call, 0))["done"]
+            done += ray.get(actor.train.remote(per_call, 0)).done
         return done / (time.perf_counter() - t0)
 
     idle = timed()
     progress(f"through Ray: {idle:.1f} updates/s")
-    pushers = [ray.remote(num_cpus=0)(Pusher).remote(400, k) for k in range(2)]
-    pushing = [p.push.remote(shard, seconds + 5) for p in pushers]
+    pushers: list[Any] = [ray.remote(num_cpus=0)(Pusher).remote(400, k) for k in range(2)]
+    ray.get([p.__ray_ready__.remote() for p in pushers])  # each has built its chunk
+    pushing = [p.push.remote(shard, seconds + 1.5) for p in pushers]  # outlasts timed()
     time.sleep(0.5)
     busy = timed()
     ray.get(pushing)

@@ -167,6 +167,18 @@ def test_onpolicy_pipeline_report_beside_the_paper_pipeline() -> None:
     assert "limited by" in bench_onpolicy.format_report(report)
 
 
+def test_ray_sampling_row_reads_the_typed_learner_result() -> None:
+    """bench_ray's sampling row at a tiny budget: it read the learner actor's reply as a dict
+    for a while after the replies became dataclasses (mypy now checks benchmarks/ too)."""
+    from benchmarks import bench_ray
+    from services.runtime.ray_runtime import ensure_ray
+
+    ensure_ray()
+    rates = bench_ray.sampling(0.05, lambda m: None, transitions=1024)
+    assert set(rates) == {"in_process", "ray", "ray_pushing"}
+    assert all(v > 0 for v in rates.values())
+
+
 def test_the_limit_counts_a_worker_blocked_in_the_rate_limiter_as_waiting() -> None:
     from benchmarks.bench_onpolicy import _limit
 

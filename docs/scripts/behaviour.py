@@ -37,7 +37,7 @@ from services.jobs.policies import checkpoint_policy
 EXPOSED_RANGE, EXPOSED_ANGLE = 350.0, 40.0  # the tactical rung's threat_range and jam_angle
 
 
-def probe(rule: str):
+def probe(rule: str) -> Policy:
     """Greedy with the jammer ``rule`` ("exposed" or "unless-shot") as a Policy."""
     greedy = make_policy("greedy")
 
@@ -68,7 +68,9 @@ PROBES = {"greedy-jam-exposed": "exposed", "greedy-jam-unless-shot": "unless-sho
 def jammer_off(policy: Policy) -> Policy:
     """``policy`` with its jammer held off: what its steering and thrust win on their own."""
 
-    def off(state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator):
+    def off(
+        state: BattleState, cfg: ScenarioConfig, team: str, rng: np.random.Generator
+    ) -> np.ndarray:
         act = np.array(policy(state, cfg, team, rng), copy=True)
         act[..., 2] = -1.0
         return act
@@ -90,6 +92,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     for name in args.red:
+        red: Policy
         if name in LADDER:
             cfg, red = ScenarioConfig(), make_policy(name)
         elif name in PROBES:

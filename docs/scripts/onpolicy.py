@@ -61,6 +61,7 @@ from agents import checkpoint, run_folder  # noqa: E402
 from agents.evaluate import LearnerPolicy, evaluate  # noqa: E402
 from agents.run_config import RunConfig, preset  # noqa: E402
 from agents.teams import load_frozen, team_spec  # noqa: E402
+from envs.policy import Policy  # noqa: E402
 from envs.scripted import make_policy  # noqa: E402
 
 FIGURES = ROOT / "docs" / "figures"
@@ -267,7 +268,8 @@ def shot_counts(red: Any, blue: Any, scenario: Any, battles: int, seed: int) -> 
     rng = np.random.default_rng(seed)
     state = core.reset(scenario, np.random.default_rng([seed, 1]), battles)
     sides = {"red": slice(0, scenario.n_red), "blue": slice(scenario.n_red, None)}
-    kinds = ("fired", "hit", "fired_jammed", "hit_jammed", "fired_tail", "hit_tail", "beyond")
+    kinds: tuple[str, ...] = ("fired", "hit", "fired_jammed", "hit_jammed", "fired_tail")
+    kinds += ("hit_tail", "beyond")
     kinds += ("jammed_by_target", "at_unarmed", "at_committed", "committed_jammed")
     kinds += ("committed_jammed_by_target", "committed_hit")
     counts = {side: dict.fromkeys(kinds, 0) for side in sides}
@@ -588,7 +590,9 @@ def metagame(policies: list[str], battles: int, seeds: int, first_only: bool = F
     from agents.crossplay import PayoffTable, play_pair
     from agents.metagame import solve_zero_sum
 
-    acting, names, scenario = [], [], None
+    acting: list[Policy] = []
+    names: list[str] = []
+    scenario = None
     for spec in policies:
         if spec in RUNGS:
             acting.append(make_policy(spec))
@@ -690,7 +694,9 @@ def learning_steps(
     def at_marks(trainer: LocalTrainer) -> None:
         while marks and trainer.env_steps >= marks[0]:
             marks.pop(0)
-            policy = LearnerPolicy(trainer.teams["red"].learner)
+            learner = trainer.teams["red"].learner
+            assert learner is not None
+            policy = LearnerPolicy(learner)
             total = evaluate(policy, make_policy("greedy"), scenario, battles, EVAL_SEEDS).total
             rows.append(
                 {
@@ -929,11 +935,13 @@ def main(argv: list[str] | None = None) -> int:
         print(league_table(args.run))
     elif args.what == "table":
         files = args.jsonl
-        rows = [json.loads(line) for f in files for line in f.read_text().splitlines() if line]
-        print(table(rows, args.bar))
+        table_rows = [
+            json.loads(line) for f in files for line in f.read_text().splitlines() if line
+        ]
+        print(table(table_rows, args.bar))
     else:
-        rows = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
-        print(figure(rows, args.out))
+        points = [json.loads(line) for line in args.jsonl.read_text().splitlines() if line]
+        print(figure(points, args.out))
     return 0
 
 

@@ -86,7 +86,7 @@ def collect_policies(
         final = max(ckpts)
         picks = [(final, "", "")]
         for stage in sorted(set(stages)):
-            near = min(ckpts, key=lambda e, s=stage: (abs(e - s), e))
+            near = min(ckpts, key=lambda e: (abs(e - stage), e))
             if near != final and near not in [p[0] for p in picks]:
                 picks.append((near, f"-e{near}", f"-e{stage}"))
         for team in ("red", "blue"):
