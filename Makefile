@@ -10,7 +10,7 @@ POSTGRES_STAMP := $(VENV)/.installed-postgres
 PYTEST_ARGS ?=
 # Two pytest-xdist lanes, one per core (tests/conftest.py says which tests share a lane):
 # 30-34 minutes of tests against 38-45 in one process on this project's 2-core machine
-# (2026-12-24); 33 minutes with the bfloat16 learning tests on a CPU that runs them
+# (2026-12-24); 29-33 minutes with the bfloat16 learning tests on a CPU that runs them
 # (2026-12-25). TEST_WORKERS=0 runs the suite in one process.
 TEST_WORKERS ?= 2
 
